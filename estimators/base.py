@@ -1,0 +1,105 @@
+"""The estimator plugin interface: sensor batches in, timestamped body poses out.
+
+Estimators register under the entry-point group ``executive.estimators`` and are
+constructed with ``cls(params, context)``. Only estimators that declare
+``needs_evaluation_channel`` (motion capture) receive ground truth in their context.
+"""
+
+from __future__ import annotations
+
+import enum
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from hal.types import CameraCalibration, SensorBatch
+from hal.vehicle import VehicleParams
+
+
+class TrackingQuality(enum.Enum):
+    """PTAM's tracking quality: good, poor (pose usable with care), lost (no pose)."""
+
+    GOOD = "good"
+    POOR = "poor"
+    LOST = "lost"
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    """The body pose in the inertial frame at a capture time; r_I and R_IH are None when lost."""
+
+    t_capture_s: float
+    t_available_s: float  # when the estimator delivered it (capture + processing delay)
+    quality: TrackingQuality
+    r_I: np.ndarray | None = None
+    R_IH: np.ndarray | None = None
+    keyframes: int = 0
+    points: int = 0
+    scale: float = 1.0
+    flags: frozenset[str] = field(default_factory=frozenset)
+
+    @property
+    def has_pose(self) -> bool:
+        return self.r_I is not None and self.quality is not TrackingQuality.LOST
+
+    @property
+    def yaw_rad(self) -> float:
+        """Yaw of R_IH (ZYX Tait-Bryan)."""
+        R = self.R_IH
+        return float(np.arctan2(R[1, 0], R[0, 0]))
+
+
+@dataclass(frozen=True)
+class RealignResult:
+    """What a realign to gravity did: the map rotation removed and the jump of the position estimate."""
+
+    applied: bool
+    rotation_rad: float
+    delta_r_I: np.ndarray
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class EstimatorSnapshot:
+    """What the estimator holds now, for visualisation only: tracked features and the map in I."""
+
+    tracked_px: np.ndarray  # (N, 2) pixel positions of the features tracked in the newest frame
+    tracked_inlier: np.ndarray  # (N,) bool: used by the pose (inlier) or rejected
+    map_points_I: np.ndarray  # (M, 3)
+    keyframes_r_I: np.ndarray  # (K, 3) keyframe camera centres
+    frame_seq: int = -1  # the camera frame the features belong to
+
+
+@dataclass(frozen=True)
+class EstimatorContext:
+    """What an estimator may know besides the sensor batches it is given."""
+
+    vehicle: VehicleParams
+    seed: int
+    calibration: CameraCalibration | None
+    evaluation: Any = None  # ground truth; only for estimators with needs_evaluation_channel
+
+
+class Estimator(ABC):
+    """A pose source for the executive."""
+
+    description: ClassVar[str] = ""
+    Params: ClassVar[type | None] = None
+    needs_evaluation_channel: ClassVar[bool] = False
+
+    @abstractmethod
+    def update(self, batch: SensorBatch) -> list[PoseEstimate]:
+        """Consume one sensor batch; return the poses completed since the last call, oldest first."""
+
+    def realign(self) -> RealignResult:
+        """Realign the map to gravity (call while hovering). Default: nothing to do."""
+        return RealignResult(applied=False, rotation_rad=0.0, delta_r_I=np.zeros(3), reason="not supported")
+
+    def snapshot(self) -> EstimatorSnapshot | None:
+        """Tracked features and map for visualisation (read-only; None when there is nothing to show)."""
+        return None
+
+    def close(self) -> None:
+        """Stop background work. Idempotent."""

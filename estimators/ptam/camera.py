@@ -1,0 +1,111 @@
+"""The camera model: pinhole with radial-tangential distortion (k1, k2, p1, p2), OpenCV pixels.
+
+Everything inside the estimator uses OpenCV's pixel convention (pixel centre (0, 0) at 0);
+pycolmap puts pixel centres at +0.5, so `to_colmap` shifts points and the pycolmap camera's
+principal point by half a pixel at that boundary only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import pycolmap
+
+from hal.types import CameraCalibration
+
+COLMAP_PIXEL_SHIFT = 0.5
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """Intrinsics and distortion of one camera; projection and undistortion, vectorised."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    distortion: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+
+    @staticmethod
+    def from_calibration(cal: CameraCalibration) -> "CameraModel":
+        return CameraModel(cal.width, cal.height, cal.fx, cal.fy, cal.cx, cal.cy, tuple(cal.distortion))
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def distorted(self) -> bool:
+        return any(d != 0.0 for d in self.distortion)
+
+    def distort_normalized(self, xy: np.ndarray) -> np.ndarray:
+        """Apply the radial-tangential model to normalised image coordinates (N, 2)."""
+        if not self.distorted:
+            return xy
+        k1, k2, p1, p2 = self.distortion
+        x, y = xy[:, 0], xy[:, 1]
+        r2 = x * x + y * y
+        radial = 1.0 + k1 * r2 + k2 * r2 * r2
+        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        return np.column_stack((xd, yd))
+
+    def project(self, X_C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels (N, 2) of camera-frame points (N, 3) and a mask of points in front of the camera."""
+        z = X_C[:, 2]
+        front = z > 1e-6
+        zs = np.where(front, z, 1.0)
+        xy = X_C[:, :2] / zs[:, None]
+        xy = self.distort_normalized(xy)
+        uv = np.column_stack((self.fx * xy[:, 0] + self.cx, self.fy * xy[:, 1] + self.cy))
+        return uv, front
+
+    def normalized(self, uv: np.ndarray) -> np.ndarray:
+        """Undistorted normalised coordinates (N, 2) of pixels (N, 2)."""
+        uv = np.asarray(uv, np.float64).reshape(-1, 2)
+        if not self.distorted:
+            return np.column_stack(((uv[:, 0] - self.cx) / self.fx, (uv[:, 1] - self.cy) / self.fy))
+        out = cv2.undistortPoints(uv.reshape(-1, 1, 2), self.K, np.array(self.distortion))
+        return out.reshape(-1, 2)
+
+    def rays(self, uv: np.ndarray) -> np.ndarray:
+        """Unit bearing vectors (N, 3) in the camera frame."""
+        xy = self.normalized(uv)
+        r = np.column_stack((xy, np.ones(len(xy))))
+        return r / np.linalg.norm(r, axis=1, keepdims=True)
+
+    def inside(self, uv: np.ndarray, margin_px: float = 0.0) -> np.ndarray:
+        """Mask of pixels at least margin_px inside the image."""
+        return ((uv[:, 0] >= margin_px) & (uv[:, 0] <= self.width - 1 - margin_px)
+                & (uv[:, 1] >= margin_px) & (uv[:, 1] <= self.height - 1 - margin_px))
+
+    def pycolmap_camera(self, camera_id: int = 1) -> pycolmap.Camera:
+        """The same camera for pycolmap (PINHOLE, or OPENCV with distortion), COLMAP pixel convention."""
+        cx, cy = self.cx + COLMAP_PIXEL_SHIFT, self.cy + COLMAP_PIXEL_SHIFT
+        if self.distorted:
+            params = [self.fx, self.fy, cx, cy, *self.distortion]
+            return pycolmap.Camera(model="OPENCV", width=self.width, height=self.height, params=params,
+                                   camera_id=camera_id)
+        return pycolmap.Camera(model="PINHOLE", width=self.width, height=self.height,
+                               params=[self.fx, self.fy, cx, cy], camera_id=camera_id)
+
+    @staticmethod
+    def from_pycolmap(camera: pycolmap.Camera) -> "CameraModel":
+        """Inverse of `pycolmap_camera` (PINHOLE or OPENCV models)."""
+        p = [float(v) for v in camera.params]
+        distortion = tuple(p[4:8]) if len(p) >= 8 else (0.0, 0.0, 0.0, 0.0)
+        return CameraModel(int(camera.width), int(camera.height), p[0], p[1], p[2] - COLMAP_PIXEL_SHIFT,
+                           p[3] - COLMAP_PIXEL_SHIFT, distortion)
+
+
+def to_colmap(uv: np.ndarray) -> np.ndarray:
+    """OpenCV pixel coordinates to COLMAP's (pixel centres at +0.5), float64."""
+    return np.asarray(uv, np.float64) + COLMAP_PIXEL_SHIFT
+
+
+def from_colmap(uv: np.ndarray) -> np.ndarray:
+    return np.asarray(uv, np.float64) - COLMAP_PIXEL_SHIFT

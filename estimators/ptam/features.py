@@ -1,0 +1,123 @@
+"""Image features: well-spread corners, a repetition (distinctiveness) test, ORB descriptors, thumbnails.
+
+Corners are Shi-Tomasi minimum-eigenvalue corners with an absolute quality floor, so a blurry
+or texture-less image yields few or none instead of noise. A corner whose patch also matches
+nearby (a checkerboard, a grating) is ambiguous for tracking and never becomes a map point.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+THUMBNAIL_SIZE = (48, 30)  # width, height: PTAM's small blurry image for relocalisation
+
+
+def detect_corners(image: np.ndarray, max_corners: int, min_distance_px: float, min_eigen: float,
+                   mask: np.ndarray | None = None, border_px: int = 12) -> np.ndarray:
+    """Up to max_corners corners (N, 2) float64, at least min_distance_px apart, eigenvalue >= min_eigen."""
+    h, w = image.shape
+    region = np.zeros((h, w), np.uint8)
+    region[border_px:h - border_px, border_px:w - border_px] = 255
+    if mask is not None:
+        region = cv2.bitwise_and(region, mask)
+    eig = cv2.cornerMinEigenVal(image, 3, ksize=3)
+    peak = float(eig.max()) if eig.size else 0.0
+    if peak < min_eigen:
+        return np.zeros((0, 2))
+    quality = max(min_eigen / peak, 1e-4)
+    corners = cv2.goodFeaturesToTrack(image, max_corners, quality, min_distance_px, mask=region,
+                                      blockSize=3, useHarrisDetector=False)
+    if corners is None:
+        return np.zeros((0, 2))
+    return corners.reshape(-1, 2).astype(np.float64)
+
+
+def occupancy_mask(shape: tuple[int, int], uv: np.ndarray, radius_px: int) -> np.ndarray:
+    """A uint8 mask, 255 everywhere except discs of radius_px around the given pixels."""
+    mask = np.full(shape, 255, np.uint8)
+    for u, v in np.round(uv).astype(int):
+        cv2.circle(mask, (int(u), int(v)), radius_px, 0, -1)
+    return mask
+
+
+def distinctive(image: np.ndarray, uv: np.ndarray, patch_px: int = 7, search_px: int = 32,
+                exclusion_px: int = 6, max_similarity: float = 0.9) -> np.ndarray:
+    """Mask of corners whose patch has no near-duplicate nearby (repetitive texture test).
+
+    Runs at half resolution (sizes are half-resolution pixels: the search reaches ~64 full-resolution
+    pixels, the tracker's capture range). The patch is correlated (zero-mean NCC) with its
+    surroundings; the best score outside an exclusion zone around the corner must stay below
+    max_similarity. A checkerboard scores ~0.94, natural textures mostly below 0.9.
+    """
+    small = cv2.pyrDown(image).astype(np.float32)
+    h, w = small.shape
+    half, reach = patch_px // 2, search_px + patch_px // 2
+    ok = np.zeros(len(uv), bool)
+    for i, (u, v) in enumerate(np.round(np.asarray(uv) / 2.0).astype(int)):
+        if u - half < 0 or v - half < 0 or u + half >= w or v + half >= h:
+            continue
+        patch = small[v - half:v + half + 1, u - half:u + half + 1]
+        if float(patch.std()) < 1.0:
+            continue
+        x0, y0 = max(0, u - reach), max(0, v - reach)
+        x1, y1 = min(w, u + reach + 1), min(h, v + reach + 1)
+        scores = cv2.matchTemplate(small[y0:y1, x0:x1], patch, cv2.TM_CCOEFF_NORMED)
+        cu, cv_ = u - half - x0, v - half - y0
+        scores[max(0, cv_ - exclusion_px):cv_ + exclusion_px + 1,
+               max(0, cu - exclusion_px):cu + exclusion_px + 1] = -1.0
+        ok[i] = float(scores.max()) < max_similarity
+    return ok
+
+
+_ORB = None
+
+
+def orb_descriptors(image: np.ndarray, uv: np.ndarray, size_px: float = 31.0) -> tuple[np.ndarray, np.ndarray]:
+    """ORB descriptors (N, 32) at given pixels and a mask of those OpenCV could describe."""
+    global _ORB
+    if _ORB is None:
+        _ORB = cv2.ORB_create(edgeThreshold=16, patchSize=31)
+    descriptors = np.zeros((len(uv), 32), np.uint8)
+    valid = np.zeros(len(uv), bool)
+    if len(uv) == 0:
+        return descriptors, valid
+    keypoints = [cv2.KeyPoint(float(u), float(v), size_px, -1.0, 0.0, 0, i) for i, (u, v) in enumerate(uv)]
+    keypoints, desc = _ORB.compute(image, keypoints)
+    if desc is not None:
+        idx = np.array([k.class_id for k in keypoints], int)
+        descriptors[idx] = desc
+        valid[idx] = True
+    return descriptors, valid
+
+
+def orb_features(image: np.ndarray, n_features: int, mask: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """ORB keypoints (N, 2) and descriptors (N, 32) detected on a pyramid (relocalisation)."""
+    orb = cv2.ORB_create(nfeatures=n_features, scaleFactor=1.3, nlevels=5, edgeThreshold=16, patchSize=31,
+                         fastThreshold=10)
+    keypoints, desc = orb.detectAndCompute(image, mask)
+    if desc is None or not keypoints:
+        return np.zeros((0, 2)), np.zeros((0, 32), np.uint8)
+    return cv2.KeyPoint_convert(keypoints).astype(np.float64), desc
+
+
+def thumbnail(image: np.ndarray) -> np.ndarray:
+    """PTAM's relocalisation thumbnail: a small, blurred, zero-mean, unit-norm image."""
+    small = cv2.resize(image, THUMBNAIL_SIZE, interpolation=cv2.INTER_AREA).astype(np.float32)
+    small = cv2.GaussianBlur(small, (0, 0), 1.0)
+    small -= small.mean()
+    norm = float(np.linalg.norm(small))
+    return small / norm if norm > 1e-6 else small
+
+
+def texture_fraction(image: np.ndarray, grid: tuple[int, int] = (8, 5), min_std: float = 6.0) -> float:
+    """Share of grid cells with some texture (gray-level std above min_std): occlusion and blackout cue."""
+    h, w = image.shape
+    cols, rows = grid
+    textured = 0
+    for r in range(rows):
+        for c in range(cols):
+            cell = image[r * h // rows:(r + 1) * h // rows, c * w // cols:(c + 1) * w // cols]
+            textured += float(cell.std()) > min_std
+    return textured / (rows * cols)

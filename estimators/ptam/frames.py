@@ -1,0 +1,166 @@
+"""Rigid transforms and the frames the estimator uses: map M, inertial I, body H, camera C.
+
+A keyframe or frame pose is stored as ``cam_from_world`` (R_CM, t_CM: x_C = R_CM x_M + t_CM),
+pycolmap's convention. The body pose in I follows from the camera mount (R_HC, t_H_cam) and
+the map-to-inertial similarity (scale, R_IM, t_IM) kept by the estimator.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def skew(w: np.ndarray) -> np.ndarray:
+    """The cross-product matrix [w]x."""
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def so3_exp(w: np.ndarray) -> np.ndarray:
+    """Rotation matrix of the rotation vector w (Rodrigues)."""
+    angle = float(np.linalg.norm(w))
+    if angle < 1e-12:
+        return np.eye(3) + skew(w)
+    K = skew(np.asarray(w, float) / angle)
+    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
+
+
+def so3_log(R: np.ndarray) -> np.ndarray:
+    """Rotation vector of a rotation matrix."""
+    cos_angle = max(-1.0, min(1.0, (float(np.trace(R)) - 1.0) / 2.0))
+    angle = math.acos(cos_angle)
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if angle < 1e-9:
+        return 0.5 * v
+    if math.pi - angle < 1e-6:
+        w, V = np.linalg.eigh(0.5 * (R + R.T))
+        axis = V[:, int(np.argmax(w))]
+        return axis * angle
+    return v * (angle / (2.0 * math.sin(angle)))
+
+
+def rotation_angle(R: np.ndarray) -> float:
+    """Angle of a rotation matrix, radians."""
+    return float(np.linalg.norm(so3_log(R)))
+
+
+def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking direction a onto direction b."""
+    a = np.asarray(a, float) / np.linalg.norm(a)
+    b = np.asarray(b, float) / np.linalg.norm(b)
+    axis = np.cross(a, b)
+    s = float(np.linalg.norm(axis))
+    c = float(np.dot(a, b))
+    if s < 1e-12:
+        if c > 0:
+            return np.eye(3)
+        perp = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        return so3_exp(math.pi * perp / np.linalg.norm(perp))
+    return so3_exp(axis / s * math.atan2(s, c))
+
+
+def orthonormalize(R: np.ndarray) -> np.ndarray:
+    """The nearest rotation matrix (SVD), to stop round-off from accumulating."""
+    U, _, Vt = np.linalg.svd(R)
+    D = np.diag([1.0, 1.0, float(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
+
+
+def yaw_of(R_IH: np.ndarray) -> float:
+    """ZYX yaw of a body rotation."""
+    return math.atan2(R_IH[1, 0], R_IH[0, 0])
+
+
+def R_z(yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A rigid transform ``b_from_a``: x_b = R x_a + t (e.g. cam_from_world: R_CM, t_CM)."""
+
+    R: np.ndarray
+    t: np.ndarray
+
+    @staticmethod
+    def identity() -> "Pose":
+        return Pose(np.eye(3), np.zeros(3))
+
+    def inverse(self) -> "Pose":
+        return Pose(self.R.T, -self.R.T @ self.t)
+
+    def compose(self, other: "Pose") -> "Pose":
+        """self * other: apply other first."""
+        return Pose(self.R @ other.R, self.R @ other.t + self.t)
+
+    def apply(self, X: np.ndarray) -> np.ndarray:
+        """Transform (N, 3) or (3,) points."""
+        return X @ self.R.T + self.t
+
+    @property
+    def center(self) -> np.ndarray:
+        """Origin of frame b expressed in frame a (the camera centre for cam_from_world)."""
+        return -self.R.T @ self.t
+
+    def matrix3x4(self) -> np.ndarray:
+        return np.column_stack((self.R, self.t))
+
+    @staticmethod
+    def from_center(R_ba: np.ndarray, center_a: np.ndarray) -> "Pose":
+        """b_from_a from its rotation and the origin of b in a."""
+        return Pose(R_ba, -R_ba @ center_a)
+
+
+@dataclass(frozen=True)
+class Mount:
+    """The camera on the body: R_HC (camera axes in H) and t_H_cam (camera centre in H, metres)."""
+
+    R_HC: np.ndarray
+    t_H_cam: np.ndarray
+
+    def body_from_camera(self, R_IC: np.ndarray, p_C_I: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(r_I, R_IH) of the body from the camera's rotation and centre in I."""
+        R_IH = R_IC @ self.R_HC.T
+        return p_C_I - R_IH @ self.t_H_cam, R_IH
+
+    def camera_from_body(self, r_I: np.ndarray, R_IH: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(R_IC, p_C_I) of the camera from the body pose in I."""
+        return R_IH @ self.R_HC, r_I + R_IH @ self.t_H_cam
+
+
+@dataclass(frozen=True)
+class MapAlignment:
+    """The similarity from the map frame M to the inertial frame I: x_I = scale R_IM x_M + t_IM."""
+
+    scale: float
+    R_IM: np.ndarray
+    t_IM: np.ndarray
+
+    @staticmethod
+    def identity() -> "MapAlignment":
+        return MapAlignment(1.0, np.eye(3), np.zeros(3))
+
+    def point_to_I(self, x_M: np.ndarray) -> np.ndarray:
+        return self.scale * (x_M @ self.R_IM.T) + self.t_IM
+
+    def camera_in_I(self, cam_from_map: Pose) -> tuple[np.ndarray, np.ndarray]:
+        """(R_IC, p_C_I) of a camera with pose cam_from_world in M."""
+        return self.R_IM @ cam_from_map.R.T, self.point_to_I(cam_from_map.center)
+
+    def camera_in_M(self, R_IC: np.ndarray, p_C_I: np.ndarray) -> Pose:
+        """cam_from_world in M of a camera given in I."""
+        R_MC = self.R_IM.T @ R_IC
+        center_M = self.R_IM.T @ (p_C_I - self.t_IM) / self.scale
+        return Pose.from_center(R_MC.T, center_M)
+
+    def rotated_about(self, R_corr: np.ndarray, pivot_I: np.ndarray) -> "MapAlignment":
+        """The alignment after rotating the map's image in I by R_corr about pivot_I (pivot stays put)."""
+        return MapAlignment(self.scale, R_corr @ self.R_IM, R_corr @ (self.t_IM - pivot_I) + pivot_I)
+
+    def rescaled_about(self, scale: float, pivot_I: np.ndarray) -> "MapAlignment":
+        """The alignment with a new scale, keeping pivot_I (a point in I) fixed."""
+        ratio = scale / self.scale
+        return MapAlignment(scale, self.R_IM, ratio * (self.t_IM - pivot_I) + pivot_I)

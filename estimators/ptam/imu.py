@@ -1,0 +1,176 @@
+"""IMU bookkeeping: a short sample history, gyro integration between frames, rest detection, strapdown.
+
+Specific force is in the body frame H (it reads (0, 0, -g) at rest); the inertial frame I has
+z pointing down, so the body acceleration is a_I = R_IH f_H + g e_z.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimators.ptam.frames import R_z, orthonormalize, so3_exp
+from hal.types import ImuSample
+
+E_Z = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class ImuArrays:
+    """Samples as arrays: times (N,), specific force (N, 3), rates (N, 3)."""
+
+    t_s: np.ndarray
+    accel_H: np.ndarray
+    gyro_H: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+
+class ImuHistory:
+    """The last few seconds of IMU samples, queried by time interval."""
+
+    def __init__(self, keep_s: float = 5.0) -> None:
+        self._samples: deque[ImuSample] = deque()
+        self._keep_s = keep_s
+
+    def extend(self, samples: tuple[ImuSample, ...]) -> None:
+        self._samples.extend(samples)
+        if self._samples:
+            horizon = self._samples[-1].t_s - self._keep_s
+            while self._samples and self._samples[0].t_s < horizon:
+                self._samples.popleft()
+
+    @property
+    def latest_t_s(self) -> float | None:
+        return self._samples[-1].t_s if self._samples else None
+
+    def between(self, t0_s: float, t1_s: float) -> ImuArrays:
+        """Samples with t0 < t <= t1."""
+        chosen = [s for s in self._samples if t0_s < s.t_s <= t1_s]
+        if not chosen:
+            return ImuArrays(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)))
+        return ImuArrays(np.array([s.t_s for s in chosen]), np.array([s.accel_H for s in chosen]),
+                         np.array([s.gyro_H for s in chosen]))
+
+
+def integrate_gyro(imu: ImuArrays, t0_s: float, t1_s: float, bias_rad_s: np.ndarray | None = None) -> np.ndarray:
+    """R_H0H1: the body attitude at t1 relative to t0 from the rates in (t0, t1] (zero-order hold)."""
+    R = np.eye(3)
+    t_prev = t0_s
+    for t, w in zip(imu.t_s, imu.gyro_H):
+        dt = min(t, t1_s) - t_prev
+        if dt > 0:
+            rate = w - bias_rad_s if bias_rad_s is not None else w
+            R = R @ so3_exp(rate * dt)
+        t_prev = t
+    return orthonormalize(R)
+
+
+def attitude_from_gravity(mean_accel_H: np.ndarray, yaw_rad: float) -> np.ndarray:
+    """R_IH with roll and pitch from the specific force at rest, and a given yaw."""
+    f = mean_accel_H
+    roll = math.atan2(-f[1], -f[2])
+    pitch = math.atan2(f[0], math.hypot(f[1], f[2]))
+    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+    R_y = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    R_x = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+    return R_z(yaw_rad) @ R_y @ R_x
+
+
+class RestDetector:
+    """Latching detector of the vehicle at rest before its first motion (the INS's zero-velocity phase)."""
+
+    def __init__(self, window_s: float = 0.2, accel_tol_m_s2: float = 0.15, gyro_tol_rad_s: float = 0.01) -> None:
+        self.window_s = window_s
+        self.accel_tol = accel_tol_m_s2
+        self.gyro_tol = gyro_tol_rad_s
+        self.min_samples = 40
+        self._recent: deque[ImuSample] = deque()
+        self._rest: list[np.ndarray] = []
+        self.moved = False
+
+    def add(self, sample: ImuSample) -> bool:
+        """Feed one sample; True while the vehicle has not moved since the start."""
+        if self.moved:
+            return False
+        self._recent.append(sample)
+        while self._recent and self._recent[0].t_s < sample.t_s - self.window_s:
+            self._recent.popleft()
+        accel = np.array(sample.accel_H)
+        gyro = np.array(sample.gyro_H)
+        if len(self._rest) >= self.min_samples:
+            reference = np.mean(self._rest[-400:], axis=0)
+            mean_recent = np.mean([s.accel_H for s in self._recent], axis=0)
+            if (np.linalg.norm(mean_recent - reference) > self.accel_tol / 3
+                    or np.linalg.norm(accel - reference) > self.accel_tol * 3
+                    or np.linalg.norm(gyro) > self.gyro_tol * 5):
+                self.moved = True
+                return False
+        self._rest.append(accel)
+        return True
+
+    @property
+    def window(self) -> list[ImuSample]:
+        """The samples of the last detection window."""
+        return list(self._recent)
+
+    @property
+    def mean_accel_H(self) -> np.ndarray | None:
+        return np.mean(self._rest, axis=0) if self._rest else None
+
+
+class Strapdown:
+    """Inertial dead reckoning from a known start at rest: gyro attitude, integrated specific force."""
+
+    def __init__(self, start_r_I: np.ndarray, start_yaw_rad: float, g_m_s2: float) -> None:
+        self.start_r_I = np.asarray(start_r_I, float)
+        self.start_yaw_rad = start_yaw_rad
+        self.g = g_m_s2
+        self.R_IH = R_z(start_yaw_rad)
+        self.v_I = np.zeros(3)
+        self.r_I = self.start_r_I.copy()
+        self.t_s: float | None = None
+        self.rest = RestDetector()
+
+    def add(self, sample: ImuSample) -> None:
+        """Propagate with one sample; while at rest, hold the start pose and level from gravity.
+
+        When the first motion is detected, the samples of the detector's window are replayed from
+        the rest state, so the start of the motion is not lost to the detection delay.
+        """
+        was_moving = self.rest.moved
+        at_rest = self.rest.add(sample)
+        if at_rest:
+            mean = self.rest.mean_accel_H
+            self.g = float(np.linalg.norm(mean))
+            self.R_IH = attitude_from_gravity(mean, self.start_yaw_rad)
+            self.v_I = np.zeros(3)
+            self.r_I = self.start_r_I.copy()
+            self.t_s = sample.t_s
+            return
+        if not was_moving:
+            window = [s for s in self.rest.window if s.t_s < sample.t_s]
+            if window:
+                self.t_s = window[0].t_s
+                for s in window[1:]:
+                    self._propagate(s)
+        self._propagate(sample)
+
+    def _propagate(self, sample: ImuSample) -> None:
+        if self.t_s is None:
+            self.t_s = sample.t_s
+            return
+        dt = sample.t_s - self.t_s
+        self.t_s = sample.t_s
+        if dt <= 0:
+            return
+        w = np.asarray(sample.gyro_H)
+        R_mid = self.R_IH @ so3_exp(w * dt / 2.0)
+        a_I = R_mid @ np.asarray(sample.accel_H) + self.g * E_Z
+        self.R_IH = orthonormalize(self.R_IH @ so3_exp(w * dt))
+        self.r_I = self.r_I + self.v_I * dt + 0.5 * a_I * dt * dt
+        self.v_I = self.v_I + a_I * dt

@@ -1,0 +1,275 @@
+"""The tracking thread's per-frame work: find map points in the image and refine the camera pose.
+
+Tracked map points move frame to frame by KLT started at their projection under the motion
+model's predicted pose; the pose is refined robustly (pycolmap, Cauchy loss; seeded RANSAC when
+the prediction fails). Map points are (re)acquired from the nearest keyframe: its image is warped
+into the current view by the homography of its dominant plane, then KLT finds each point near its
+projection. Re-acquiring long tracks the same way removes KLT drift: every measurement stays
+anchored to a keyframe's appearance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from estimators.ptam import klt
+from estimators.ptam.camera import CameraModel
+from estimators.ptam.colmap import absolute_pose_ransac, refine_pose
+from estimators.ptam.frames import Pose, rotation_angle
+from estimators.ptam.mapdata import Keyframe, MapSnapshot
+from estimators.ptam.triangulation import reprojection_errors
+
+
+@dataclass(frozen=True)
+class TrackerParams:
+    """How many points to track, how to search for them and when a correspondence is an inlier."""
+
+    max_points: int = 200  # paper Section 4.3: reduced from 1000 to 200
+    klt: klt.KltOptions = field(default_factory=lambda: klt.KltOptions(window_px=15, levels=2, iterations=15))
+    acquire_klt: klt.KltOptions = field(default_factory=lambda: klt.KltOptions(window_px=15, levels=2,
+                                                                               iterations=20, max_error=25.0))
+    inlier_px: float = 2.5
+    acquire_every_frames: int = 2
+    max_acquire: int = 120
+    reanchor_age_frames: int = 20
+    margin_px: int = 12
+    grid: tuple[int, int] = (10, 6)
+
+
+@dataclass(frozen=True)
+class TrackResult:
+    """One frame's outcome: pose cam_from_world in M (None when it failed) and the statistics."""
+
+    pose: Pose | None
+    inliers: int
+    candidates: int
+    used_ransac: bool
+    anchor_kf: int | None  # keyframe used for (re)acquisition in this frame
+
+    @property
+    def ratio(self) -> float:
+        return self.inliers / self.candidates if self.candidates else 0.0
+
+
+def plane_homography(camera: CameraModel, cur_from_kf: Pose, normal_kf: np.ndarray, distance_kf: float) -> np.ndarray:
+    """Homography mapping keyframe pixels to current pixels for the plane n.X = d (keyframe frame)."""
+    K = camera.K
+    H = K @ (cur_from_kf.R + np.outer(cur_from_kf.t, normal_kf) / distance_kf) @ np.linalg.inv(K)
+    return H / H[2, 2]
+
+
+def apply_homography(H: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    p = np.column_stack((uv, np.ones(len(uv)))) @ H.T
+    return p[:, :2] / p[:, 2:3]
+
+
+def keyframe_plane(kf: Keyframe, snapshot: MapSnapshot) -> tuple[np.ndarray, float] | None:
+    """The dominant plane (n, d) of a keyframe's map points in its camera frame (least squares)."""
+    rows = snapshot.rows(kf.point_ids[kf.point_ids >= 0])
+    rows = rows[rows >= 0]
+    if len(rows) < 8:
+        return None
+    X = kf.pose.apply(snapshot.points_xyz[rows])
+    centroid = np.median(X, axis=0)
+    _, _, Vt = np.linalg.svd(X - centroid, full_matrices=False)
+    n = Vt[2]
+    if n[2] < 0:
+        n = -n
+    d = float(n @ centroid)
+    if d <= 1e-6 or n[2] < 0.3:
+        return np.array([0.0, 0.0, 1.0]), float(np.median(X[:, 2]))
+    return n, d
+
+
+def grid_cells(uv: np.ndarray, camera: CameraModel, grid: tuple[int, int]) -> np.ndarray:
+    cols, rows = grid
+    cx = np.clip((uv[:, 0] * cols / camera.width).astype(int), 0, cols - 1)
+    cy = np.clip((uv[:, 1] * rows / camera.height).astype(int), 0, rows - 1)
+    return cy * cols + cx
+
+
+def spread_selection(uv: np.ndarray, camera: CameraModel, grid: tuple[int, int], limit: int,
+                     priority: np.ndarray | None = None) -> np.ndarray:
+    """Indices of at most `limit` points taken round-robin over grid cells (by priority within a cell)."""
+    n = len(uv)
+    if n <= limit:
+        return np.arange(n)
+    cells = grid_cells(uv, camera, grid)
+    prio = np.zeros(n) if priority is None else priority
+    order = np.lexsort((-prio, cells))
+    sorted_cells = cells[order]
+    first = np.searchsorted(sorted_cells, sorted_cells, side="left")
+    rank = np.arange(n) - first
+    chosen = order[np.lexsort((sorted_cells, rank))][:limit]
+    return np.sort(chosen)
+
+
+class Tracker:
+    """Frame-to-frame tracking against the map snapshot; keeps the set of tracked map points."""
+
+    def __init__(self, camera: CameraModel, params: TrackerParams, seed: int) -> None:
+        self.camera = camera
+        self.colmap_camera = camera.pycolmap_camera()
+        self.params = params
+        self.seed = seed
+        self.ids = np.zeros(0, np.int64)
+        self.uv = np.zeros((0, 2))
+        self.age = np.zeros(0, np.int64)
+        self.prev_image: np.ndarray | None = None
+        self.frame_count = 0
+        self._plane_cache: dict[tuple[int, int], tuple[np.ndarray, float] | None] = {}
+
+    def reset(self, image: np.ndarray, ids: np.ndarray, uv: np.ndarray) -> None:
+        """Start tracking these map points, observed at uv in image."""
+        self.ids = np.asarray(ids, np.int64).copy()
+        self.uv = np.asarray(uv, float).copy()
+        self.age = np.zeros(len(ids), np.int64)
+        self.prev_image = image
+
+    def clear(self) -> None:
+        self.reset(None, np.zeros(0, np.int64), np.zeros((0, 2)))
+
+    @property
+    def num_tracked(self) -> int:
+        return len(self.ids)
+
+    def track(self, image: np.ndarray, predicted: Pose, snapshot: MapSnapshot) -> TrackResult:
+        """Track one frame from the predicted pose; updates the tracked set."""
+        self.frame_count += 1
+        uv_cur, xyz, ids, age = self._follow(image, predicted, snapshot)
+        pose, inliers, used_ransac = self._estimate(predicted, uv_cur, xyz)
+        candidates = len(ids)
+        if pose is None:
+            self.reset(image, np.zeros(0, np.int64), np.zeros((0, 2)))
+            return TrackResult(None, 0, candidates, used_ransac, None)
+        ids, uv_cur, age = ids[inliers], uv_cur[inliers], age[inliers]
+        anchor = None
+        due = self.frame_count % self.params.acquire_every_frames == 0 or len(ids) < self.params.max_points * 0.6
+        if due and snapshot.num_keyframes:
+            anchor_kf = self.nearest_keyframe(snapshot, pose, ids)
+            if anchor_kf is not None:
+                anchor = anchor_kf.id
+                ids, uv_cur, age, added = self._acquire(image, pose, snapshot, anchor_kf, ids, uv_cur, age)
+                candidates += added
+        rows = snapshot.rows(ids)
+        final = refine_pose(self.colmap_camera, pose, uv_cur, snapshot.points_xyz[rows]) if len(ids) >= 6 else None
+        if final is not None:
+            err = reprojection_errors(self.camera, final, snapshot.points_xyz[rows], uv_cur)
+            keep = err < self.params.inlier_px
+            if keep.sum() >= 6:
+                pose = final
+                ids, uv_cur, age = ids[keep], uv_cur[keep], age[keep]
+        keep = spread_selection(uv_cur, self.camera, self.params.grid, self.params.max_points, priority=age)
+        self.ids, self.uv, self.age = ids[keep], uv_cur[keep], age[keep] + 1
+        self.prev_image = image
+        return TrackResult(pose, len(self.ids), max(candidates, len(self.ids)), used_ransac, anchor)
+
+    def _follow(self, image: np.ndarray, predicted: Pose, snapshot: MapSnapshot):
+        """KLT of the tracked points from the previous frame, started at their predicted projections."""
+        rows = snapshot.rows(self.ids)
+        known = rows >= 0
+        ids, uv_prev, age, rows = self.ids[known], self.uv[known], self.age[known], rows[known]
+        if len(ids) == 0 or self.prev_image is None:
+            return np.zeros((0, 2)), np.zeros((0, 3)), ids, age
+        xyz = snapshot.points_xyz[rows]
+        proj, front = self.camera.project(predicted.apply(xyz))
+        guess = np.where((front & self.camera.inside(proj, -30.0))[:, None], proj, uv_prev)
+        uv_cur, ok = klt.track(self.prev_image, image, uv_prev, guess, self.params.klt)
+        return uv_cur[ok], xyz[ok], ids[ok], age[ok]
+
+    def _estimate(self, predicted: Pose, uv: np.ndarray, xyz: np.ndarray) -> tuple[Pose | None, np.ndarray, bool]:
+        """Robust refinement from the prediction; RANSAC when too many correspondences disagree."""
+        thr = self.params.inlier_px
+        pose = refine_pose(self.colmap_camera, predicted, uv, xyz) if len(uv) >= 6 else None
+        if pose is not None:
+            inliers = reprojection_errors(self.camera, pose, xyz, uv) < thr
+            if inliers.sum() >= 15 and inliers.mean() >= 0.6:
+                return pose, inliers, False
+        found = absolute_pose_ransac(self.colmap_camera, uv, xyz, self.seed + self.frame_count, thr)
+        if found is None:
+            return None, np.zeros(len(uv), bool), True
+        pose, _ = found
+        inliers = reprojection_errors(self.camera, pose, xyz, uv) < thr
+        if inliers.sum() < 6:
+            return None, inliers, True
+        return pose, inliers, True
+
+    def nearest_keyframe(self, snapshot: MapSnapshot, pose: Pose, tracked_ids: np.ndarray) -> Keyframe | None:
+        """The keyframe whose viewpoint is closest to the current one (position over depth, rotation)."""
+        rows = snapshot.rows(tracked_ids)
+        rows = rows[rows >= 0]
+        depth = float(np.median(pose.apply(snapshot.points_xyz[rows])[:, 2])) if len(rows) else 1.0
+        depth = max(depth, 1e-3)
+        best, best_score = None, np.inf
+        for kf in snapshot.keyframes:
+            offset = np.linalg.norm(kf.center - pose.center) / depth
+            score = offset + 2.0 * rotation_angle(kf.pose.R @ pose.R.T)
+            if score < best_score:
+                best, best_score = kf, score
+        return best
+
+    def _plane(self, kf: Keyframe, snapshot: MapSnapshot) -> tuple[np.ndarray, float] | None:
+        key = (kf.id, snapshot.version)
+        if key not in self._plane_cache:
+            if len(self._plane_cache) > 64:
+                self._plane_cache.clear()
+            self._plane_cache[key] = keyframe_plane(kf, snapshot)
+        return self._plane_cache[key]
+
+    def _acquire(self, image: np.ndarray, pose: Pose, snapshot: MapSnapshot, kf: Keyframe, ids: np.ndarray,
+                 uv: np.ndarray, age: np.ndarray):
+        """Find the keyframe's map points in the image (new ones, and old tracks to re-anchor)."""
+        p = self.params
+        plane = self._plane(kf, snapshot)
+        if plane is None:
+            return ids, uv, age, 0
+        has_point = kf.point_ids >= 0
+        kf_ids = kf.point_ids[has_point]
+        kf_uv = kf.uv[has_point]
+        rows = snapshot.rows(kf_ids)
+        valid = rows >= 0
+        kf_ids, kf_uv, rows = kf_ids[valid], kf_uv[valid], rows[valid]
+        xyz = snapshot.points_xyz[rows]
+        proj, front = self.camera.project(pose.apply(xyz))
+        visible = front & self.camera.inside(proj, p.margin_px)
+        tracked_pos = {int(i): k for k, i in enumerate(ids)}
+        is_tracked = np.array([int(i) in tracked_pos for i in kf_ids], bool)
+        old = np.array([age[tracked_pos[int(i)]] >= p.reanchor_age_frames if int(i) in tracked_pos else False
+                        for i in kf_ids], bool)
+        new = visible & ~is_tracked
+        reanchor = visible & old
+        room = max(0, p.max_points - len(ids))
+        new_idx = np.flatnonzero(new)
+        if len(new_idx) > min(room + 20, p.max_acquire):
+            occupied = np.bincount(grid_cells(uv, self.camera, p.grid), minlength=p.grid[0] * p.grid[1])
+            sparse_first = occupied[grid_cells(proj[new_idx], self.camera, p.grid)]
+            new_idx = new_idx[np.argsort(sparse_first, kind="stable")[:min(room + 20, p.max_acquire)]]
+        chosen = np.concatenate((new_idx, np.flatnonzero(reanchor)[:p.max_acquire]))
+        if len(chosen) == 0:
+            return ids, uv, age, 0
+        cur_from_kf = pose.compose(kf.pose.inverse())
+        H = plane_homography(self.camera, cur_from_kf, plane[0], plane[1])
+        warped = cv2.warpPerspective(kf.image, H, (self.camera.width, self.camera.height), flags=cv2.INTER_LINEAR,
+                                     borderMode=cv2.BORDER_REPLICATE)
+        start = apply_homography(H, kf_uv[chosen])
+        found_uv, ok = klt.track(warped, image, start, proj[chosen], p.acquire_klt)
+        err = reprojection_errors(self.camera, pose, xyz[chosen], found_uv)
+        ok &= err < p.inlier_px
+        ids, uv, age = ids.copy(), uv.copy(), age.copy()
+        added = 0
+        n_new = len(new_idx)
+        for j in np.flatnonzero(ok):
+            pid = int(kf_ids[chosen[j]])
+            if j < n_new:
+                ids = np.append(ids, pid)
+                uv = np.vstack((uv, found_uv[j]))
+                age = np.append(age, 0)
+                added += 1
+            else:
+                k = tracked_pos[pid]
+                uv[k] = found_uv[j]
+                age[k] = 0
+        return ids, uv, age, added

@@ -1,0 +1,146 @@
+"""Offline search of the profile weights stored in profiles.py (run: python -m executive.control.tune PROFILE).
+
+`paper`: least squares on the paper's four figures (PM 27.7 deg, GM 5.5 dB, T90 1 s, 20 % overshoot) with
+penalties keeping the non-delay closed-loop poles within 1-32 rad/s and damped >= 0.5 (Figure 7).
+`default`: the feedback loop maximises its gain crossover subject to PM >= 50 deg, |GM| >= 7.5 dB both ways and
+q <= 1e4 (headroom over the 45 deg / 6 dB requirement); the reference model separately minimises T90 subject to
+overshoot <= 5 % and a 1 m step staying within 90 % of its force clip.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from dataclasses import replace
+from typing import Callable
+
+import numpy as np
+from scipy.optimize import minimize
+
+from executive.control.design import axis_plant, reference_force_limits, synthesize
+from executive.control.errors import ControlDesignError
+from executive.control.profiles import DEFAULT, PAPER, AxisWeights, ReferenceShaping
+from hal.vehicle import VehicleParams
+
+SEARCH_POINTS = 1200
+BIG = 1e6
+
+
+def _axis_weights(log_params: np.ndarray) -> AxisWeights:
+    qp, qv, qi, q = (10.0 ** np.asarray(log_params)).tolist()
+    return AxisWeights(q_position=qp, q_velocity=qv, q_integral=qi, q_ltr=q)
+
+
+def _pole_penalty(figures, wn_low: float, wn_high: float, min_damping: float) -> float:
+    pen = 0.0
+    for p in figures.non_delay_poles:
+        pen += (20.0 * max(0.0, wn_low - p.wn_rad_s)) ** 2 + (2.0 * max(0.0, p.wn_rad_s - wn_high)) ** 2
+        pen += (20.0 * max(0.0, min_damping - p.damping)) ** 2
+    return pen
+
+
+def paper_cost(plant, log_params: np.ndarray) -> float:
+    """Squared, tolerance-scaled distance to the paper's figures plus pole-window penalties."""
+    try:
+        d = synthesize(plant, _axis_weights(log_params), "predictor", frequency_points=SEARCH_POINTS, disk=False)
+    except ControlDesignError:
+        return BIG
+    f = d.figures
+    if not math.isfinite(f.t90_s + f.gain_margin_db + f.phase_margin_deg):
+        return BIG
+    cost = ((f.phase_margin_deg - 27.7) / 0.3) ** 2 + ((f.gain_margin_db - 5.5) / 0.08) ** 2
+    cost += ((f.t90_s - 1.0) / 0.015) ** 2 + ((f.overshoot_pct - 20.0) / 0.5) ** 2
+    return cost + _pole_penalty(f, 1.05, 31.5, 0.5)
+
+
+def default_feedback_cost(plant, log_params: np.ndarray) -> float:
+    """Negative gain crossover plus penalties for PM < 50 deg, |GM| < 7.5 dB, q > 1e4, slow or poorly damped poles."""
+    if log_params[3] > 4.0 or np.any(np.abs(log_params) > 6.0):
+        return BIG
+    try:
+        d = synthesize(plant, _axis_weights(log_params), "filter", frequency_points=SEARCH_POINTS, disk=False)
+    except ControlDesignError:
+        return BIG
+    f = d.figures
+    pen = (max(0.0, 50.0 - f.phase_margin_deg)) ** 2
+    pen += (10.0 * max(0.0, 7.5 - f.gain_margin_upper_db)) ** 2 + (10.0 * max(0.0, 7.5 + f.gain_margin_lower_db)) ** 2
+    pen += _pole_penalty(f, 0.5, math.inf, 0.5)
+    return -f.gain_crossover_rad_s + pen
+
+
+def default_reference_cost(plant, feedback: AxisWeights, limits: tuple[float, float], log_params: np.ndarray) -> float:
+    """T90 of the shaped 1 m step plus penalties for overshoot > 5 % and peak force > 90 % of the clip."""
+    qp, qv, r = (10.0 ** np.asarray(log_params)).tolist()
+    shaping = ReferenceShaping(q_position=qp, q_velocity=qv, q_force=0.0, r_force_rate=r)
+    try:
+        d = synthesize(plant, feedback, "filter", shaping, limits, frequency_points=200, disk=False)
+    except ControlDesignError:
+        return BIG
+    f = d.figures
+    if not math.isfinite(f.t90_s):
+        return BIG
+    pen = (max(0.0, f.overshoot_pct - 5.0)) ** 2 + (10.0 * max(0.0, f.peak_command_n - 0.9 * limits[1])) ** 2
+    return f.t90_s + pen
+
+
+def _search(cost: Callable[[np.ndarray], float], starts: list[tuple[float, ...]], iterations: int) -> np.ndarray:
+    """Multi-start Nelder-Mead over log10 weights; returns the best point."""
+    best_x, best_f = None, math.inf
+    for x0 in starts:
+        res = minimize(cost, np.asarray(x0, dtype=float), method="Nelder-Mead",
+                       options={"maxiter": iterations, "xatol": 1e-4, "fatol": 1e-6})
+        print(f"  start {x0}: cost {res.fun:.6g} at log10 weights {np.round(res.x, 5).tolist()}", flush=True)
+        if res.fun < best_f:
+            best_x, best_f = res.x, res.fun
+    return best_x
+
+
+def tune_paper(vehicle: VehicleParams) -> dict[str, AxisWeights]:
+    """Weights for the paper profile, per axis family ('xy', 'z')."""
+    out = {}
+    for family, axis in (("xy", "x"), ("z", "z")):
+        plant = axis_plant(vehicle, axis, 20.0, vehicle.loop_delay_s)
+        print(f"paper {family}:", flush=True)
+        x = _search(lambda p: paper_cost(plant, p), [(2, 1, 1, 2), (2, 0, 1, 0), (1.5, 0.5, 1, 1)], 800)
+        out[family] = _axis_weights(x)
+    return out
+
+
+def tune_default(vehicle: VehicleParams) -> tuple[dict[str, AxisWeights], dict[str, ReferenceShaping]]:
+    """Feedback weights and reference shaping for the default profile, per axis family."""
+    weights, shaping = {}, {}
+    for family, axis in (("xy", "x"), ("z", "z")):
+        plant = axis_plant(vehicle, axis, 20.0, vehicle.loop_delay_s)
+        print(f"default {family} feedback:", flush=True)
+        x = _search(lambda p: default_feedback_cost(plant, p), [(0, 2, 1, 3), (1, 1, 1, 3), (0, 1, 0, 2)], 800)
+        weights[family] = _axis_weights(x)
+        template = DEFAULT.reference_xy if family == "xy" else DEFAULT.reference_z
+        limits = reference_force_limits(vehicle, axis, template)
+        print(f"default {family} reference:", flush=True)
+        xr = _search(lambda p: default_reference_cost(plant, weights[family], limits, p),
+                     [(1, 0, -2), (2, 1, -1), (0, -1, -3)], 600)
+        qp, qv, r = (10.0 ** xr).tolist()
+        shaping[family] = replace(template, q_position=qp, q_velocity=qv, q_force=0.0, r_force_rate=r)
+    return weights, shaping
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("profile", choices=["paper", "default"])
+    args = parser.parse_args(argv)
+    vehicle = VehicleParams()
+    if args.profile == "paper":
+        found = tune_paper(vehicle)
+        for family, w in found.items():
+            print(f"{family} = {w!r}")
+    else:
+        weights, shaping = tune_default(vehicle)
+        for family in weights:
+            print(f"{family} = {weights[family]!r}")
+            print(f"reference_{family} = {shaping[family]!r}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

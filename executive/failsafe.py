@@ -1,0 +1,77 @@
+"""The failsafe policy: maps health flags to one action, ordered by severity, with hysteresis.
+
+Escalation is immediate; relaxing to a milder action needs the flags behind the severe one
+to stay clear for `clear_s`. Time is an argument, as in PX4's failsafe framework.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+from executive.health import HealthFlags
+
+
+class Action(enum.IntEnum):
+    """What the executive must do, mildest first: a larger value always wins."""
+
+    NONE = 0
+    HOLD = 1  # stop mission progress, hover in place (poor tracking)
+    LAND = 2  # controlled descent with the pose
+    SAFE_THRUST = 3  # no usable pose: level attitude at the mean hover thrust, Eq. (7)
+    BLIND_LAND = 4  # no pose for good: rate-limited open-loop descent
+    DISARM = 5  # the vehicle is tumbling: stop the motors
+
+
+FLAG_ACTIONS: dict[str, Action] = {
+    "estimator_poor": Action.HOLD,
+    "battery_low": Action.LAND,
+    "battery_critical": Action.LAND,
+    "geofence_breach": Action.LAND,
+    "link_lost": Action.LAND,
+    "estimator_lost": Action.SAFE_THRUST,
+    "pose_stale": Action.SAFE_THRUST,
+    "estimator_exception": Action.SAFE_THRUST,
+    "attitude_excessive": Action.DISARM,
+}
+assert set(FLAG_ACTIONS) == set(HealthFlags.names()), "every health flag needs an action"
+
+
+def required_action(flags: HealthFlags) -> tuple[Action, tuple[str, ...]]:
+    """The most severe action any raised flag asks for, and the flags asking for it."""
+    raised = flags.raised()
+    action = max((FLAG_ACTIONS[name] for name in raised), default=Action.NONE)
+    return action, tuple(name for name in raised if FLAG_ACTIONS[name] == action)
+
+
+@dataclass
+class FailsafeDecision:
+    action: Action
+    reasons: tuple[str, ...]
+    changed: bool
+
+
+class FailsafePolicy:
+    """Stateful policy: severe actions latch until their cause has been clear for `clear_s`."""
+
+    def __init__(self, clear_s: float = 0.5) -> None:
+        if clear_s < 0:
+            raise ValueError(f"clear_s: must be >= 0, got {clear_s}")
+        self.clear_s = clear_s
+        self.action = Action.NONE
+        self.reasons: tuple[str, ...] = ()
+        self._calm_since: float | None = None
+
+    def update(self, now_s: float, flags: HealthFlags) -> FailsafeDecision:
+        wanted, reasons = required_action(flags)
+        previous = self.action
+        if wanted >= self.action:
+            self.action, self._calm_since = wanted, None
+            if wanted > previous or reasons:
+                self.reasons = reasons
+        else:
+            if self._calm_since is None:
+                self._calm_since = now_s
+            if now_s - self._calm_since >= self.clear_s:
+                self.action, self.reasons, self._calm_since = wanted, reasons, None
+        return FailsafeDecision(self.action, self.reasons, self.action != previous)

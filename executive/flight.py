@@ -1,0 +1,211 @@
+"""`executive run`: build the mission's plugins, fly, write the summary and trajectories.
+
+The only place besides the CLI that reads the wall clock, to report `wall_time_s`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+
+from executive import plugins
+from executive.assembly import make_backend, make_estimator
+from executive.flightlog import FlightLogWriter
+from executive.mission.model import Mission, load_mission
+from executive.summary import (FlightRecorder, estimate_error, estimate_rows, outcome, phase_errors,
+                               truth_rows, tum_lines)
+from executive.tick import Executive, ExecutiveParams, WaypointTarget
+from hal.backend import NotSupported
+
+
+def make_controller(mission: Mission):
+    cls = plugins.load("controller", mission.controller.name)
+    params = mission.controller.params
+    kwargs = dataclasses.asdict(params) if params is not None else {}
+    return cls(mission.vehicle, **kwargs)
+
+
+def executive_params(mission: Mission) -> ExecutiveParams:
+    return ExecutiveParams(takeoff_height_m=mission.mission.takeoff_height_m, takeoff=mission.takeoff,
+                           hover=mission.hover, realign=mission.realign, land=mission.land,
+                           safe_thrust=mission.safe_thrust, failsafe=mission.failsafe,
+                           geofence=mission.geofence, land_at_end=mission.mission.land,
+                           cruise_speed_m_s=mission.mission.cruise_speed_m_s)
+
+
+def waypoint_targets(mission: Mission) -> list[WaypointTarget]:
+    return [WaypointTarget(r_I=np.array([w.xy_m[0], w.xy_m[1], -w.height_m]), acceptance_rms_m=w.acceptance_rms_m,
+                           dwell_s=w.dwell_s, timeout_s=w.timeout_s) for w in mission.mission.waypoints]
+
+
+@dataclasses.dataclass
+class FlightResult:
+    summary: dict
+    recorder: FlightRecorder
+    executive: Executive
+
+
+def mission_info(mission: Mission, mission_path: Path | None, backend, seed: int, names: tuple[str, str]) -> dict:
+    """What a flight log needs to rebuild the executive for a replay."""
+    calibration = backend.camera_calibration()
+    return {"mission_path": str(mission_path.resolve()) if mission_path else "",
+            "mission_text": mission_path.read_text() if mission_path else "",
+            "seed": seed, "backend": names[0], "estimator": names[1], "controller": mission.controller.name,
+            "calibration": dataclasses.asdict(calibration) if calibration is not None else None,
+            "limits": dataclasses.asdict(backend.limits())}
+
+
+@dataclasses.dataclass(frozen=True)
+class Outputs:
+    """What a run leaves behind besides its summary: flight log, rerun recording, EuRoC dataset."""
+
+    log_path: Path | None = None
+    log_frames_every: int = 0
+    rerun_mode: str | None = None  # "save", "spawn" or "serve"
+    rerun_target: str | None = None  # the .rrd file for "save"
+    dataset_dir: Path | None = None
+
+
+def _output_observers(outputs: Outputs, mission: Mission, mission_path: Path | None, backend, truth, seed: int,
+                      names: tuple[str, str]) -> list:
+    observers = []
+    if outputs.log_path is not None:
+        observers.append(FlightLogWriter(outputs.log_path, mission_info(mission, mission_path, backend, seed, names),
+                                         truth, frame_every=outputs.log_frames_every))
+    if outputs.rerun_mode is not None:
+        from executive.viz_rerun import RerunObserver
+
+        observers.append(RerunObserver(outputs.rerun_mode, outputs.rerun_target, mission.world,
+                                       [w.r_I for w in waypoint_targets(mission)], truth))
+    if outputs.dataset_dir is not None:
+        from executive.dataset import EurocWriter
+
+        params = mission.backend.params
+        camera_hz = getattr(getattr(params, "camera", None), "rate_hz", 30.0)
+        imu_hz = getattr(getattr(params, "imu", None), "rate_hz", 200.0)
+        observers.append(EurocWriter(outputs.dataset_dir, backend.camera_calibration(), camera_hz, imu_hz, truth))
+    return observers
+
+
+def run_mission(mission: Mission, backend_name: str | None = None, estimator_name: str | None = None,
+                seed: int | None = None, realtime: bool = False, observers: list | None = None,
+                outputs: Outputs = Outputs(), mission_path: Path | None = None) -> FlightResult:
+    """Fly one mission to the end and return its figures; raises only on bad set-up."""
+    seed = mission.seed if seed is None else seed
+    if realtime:
+        params = mission.backend.params
+        if params is None or not hasattr(params, "realtime"):
+            raise ValueError(f"backend {mission.backend.name!r} has no real-time pacing option")
+        mission = dataclasses.replace(mission, backend=dataclasses.replace(
+            mission.backend, params=dataclasses.replace(params, realtime=True)))
+    backend = make_backend(mission, backend_name, seed)
+    try:
+        truth = backend.evaluation_channel()
+    except NotSupported:
+        truth = None
+    estimator = make_estimator(mission, backend, estimator_name, seed)
+    controller = make_controller(mission)
+    recorder = FlightRecorder(truth=truth)
+    names = (backend_name or mission.backend.name, estimator_name or mission.estimator.name)
+    closing = _output_observers(outputs, mission, mission_path, backend, truth, seed, names)
+    executive = Executive(backend, estimator, controller, mission.vehicle, executive_params(mission),
+                          waypoint_targets(mission), observers=[recorder] + list(observers or []) + closing,
+                          snapshots=outputs.rerun_mode is not None)
+    wall0 = time.perf_counter()
+    try:
+        executive.run(mission.max_time_s)
+    finally:
+        estimator.close()
+        backend.close()
+        for observer in closing:
+            observer.close()
+    wall = time.perf_counter() - wall0
+    sim_time = executive.now_s
+    crashed = None
+    window_passed = None
+    if truth is not None:
+        state = truth.latest()
+        crashed = state.crashed
+        events = [e for _, e in truth.events]
+        if any(w.openings for w in mission.world.walls):
+            window_passed = any(e.startswith("passed opening") for e in events)
+    transitions = [t for rec in recorder.records for t in rec.transitions]
+    phases = phase_errors(recorder, use_truth=False)
+    summary = {
+        "mission": mission.name,
+        "outcome": outcome(executive.state, executive.degraded, crashed),
+        "window_passed": window_passed,
+        "final_state": executive.state,
+        "states": [[0.0, "preflight"]] + [[round(t.t_s, 3), t.dest] for t in transitions],
+        "transitions": [[round(t.t_s, 3), t.source, t.dest, t.trigger, t.reason] for t in transitions],
+        "phases": phases,
+        "truth_phases": phase_errors(recorder, use_truth=True) if truth is not None else None,
+        "estimate_error": estimate_error(recorder) if truth is not None else None,
+        "max_error_m": max((p["max_m"] for p in phases.values() if p["max_m"] is not None), default=None),
+        "realign_count": executive.realign_count,
+        "sim_time_s": round(sim_time, 3),
+        "wall_time_s": round(wall, 3),
+        "realtime_factor": round(sim_time / wall, 1) if wall > 0 else None,
+        "estimator": estimator_name or mission.estimator.name,
+        "backend": backend_name or mission.backend.name,
+        "seed": seed,
+        "events": [[round(t, 3), e] for t, e in truth.events] if truth is not None else [],
+    }
+    return FlightResult(summary, recorder, executive)
+
+
+def write_outputs(result: FlightResult, out_dir: Path) -> None:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "summary.json").write_text(json.dumps(result.summary, indent=2) + "\n")
+    (out_dir / "trajectory_estimate.tum").write_text(tum_lines(estimate_rows(result.recorder)))
+    if result.recorder.truth is not None:
+        (out_dir / "trajectory_truth.tum").write_text(tum_lines(truth_rows(result.recorder)))
+
+
+def print_summary(s: dict, out_dir: Path, args: argparse.Namespace) -> None:
+    window = {True: "passed", False: "NOT passed", None: "n/a"}[s["window_passed"]]
+    print(f"mission {s['mission']}: {s['outcome']} (final state {s['final_state']}), window {window}")
+    print(f"  {s['sim_time_s']:.1f} s simulated in {s['wall_time_s']:.1f} s wall ({s['realtime_factor']}x), "
+          f"{s['realign_count']} realigns, backend {s['backend']}, estimator {s['estimator']}, seed {s['seed']}")
+    print("  states: " + " -> ".join(state for _, state in s["states"]))
+    for state, e in s["phases"].items():
+        if e["samples"]:
+            print(f"  {state:<16} RMS x {e['x_rms_m'] * 100:5.2f}  y {e['y_rms_m'] * 100:5.2f}  "
+                  f"z {e['z_rms_m'] * 100:5.2f}  abs {e['abs_rms_m'] * 100:5.2f} cm  max {e['max_m'] * 100:5.1f} cm")
+    if s["estimate_error"] and s["estimate_error"]["samples"]:
+        e = s["estimate_error"]
+        print(f"  estimate vs truth: abs RMS {e['abs_rms_m'] * 100:.2f} cm, max {e['max_m'] * 100:.1f} cm")
+    print(f"  wrote {out_dir}/summary.json, trajectory_*.tum, flight.mcap, executive.log"
+          + ("" if args.no_rerun or args.rerun else f", {args.rrd or out_dir / 'flight.rrd'}"))
+
+
+def fly(args: argparse.Namespace) -> int:
+    mission = load_mission(args.mission)
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    handler = logging.FileHandler(out_dir / "executive.log", mode="w")
+    handler.setFormatter(logging.Formatter("%(levelname)s %(message)s"))
+    logger = logging.getLogger("executive")
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+    try:
+        rerun_mode, rerun_target = ("save", args.rrd or str(out_dir / "flight.rrd"))
+        if args.rerun:
+            rerun_mode, rerun_target = args.rerun, None
+        outputs = Outputs(log_path=out_dir / "flight.mcap", log_frames_every=args.log_frames,
+                          rerun_mode=None if args.no_rerun else rerun_mode, rerun_target=rerun_target,
+                          dataset_dir=Path(args.dataset) if args.dataset else None)
+        result = run_mission(mission, args.backend, args.estimator, args.seed, args.realtime,
+                             outputs=outputs, mission_path=Path(args.mission))
+    finally:
+        logger.removeHandler(handler)
+        handler.close()
+    write_outputs(result, out_dir)
+    print_summary(result.summary, out_dir, args)
+    return 0 if result.summary["outcome"] in ("landed", "safe_landed") else 2

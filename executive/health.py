@@ -1,0 +1,89 @@
+"""Health checks: each looks at one input and only sets a flag; the failsafe policy decides what to do."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+from estimators.base import PoseEstimate, TrackingQuality
+from hal.types import SensorBatch
+
+
+@dataclass(frozen=True)
+class HealthFlags:
+    """One boolean per fault the executive can see. All False is a healthy vehicle."""
+
+    estimator_lost: bool = False  # tracking lost (outside the expected blind phases)
+    estimator_poor: bool = False  # tracking poor: pose usable, but no new mission steps
+    pose_stale: bool = False  # no pose newer than the staleness limit
+    estimator_exception: bool = False  # the estimator raised: no pose source at all
+    link_lost: bool = False  # the HAL link to the vehicle is down
+    battery_low: bool = False
+    battery_critical: bool = False
+    geofence_breach: bool = False
+    attitude_excessive: bool = False  # the onboard attitude estimate says the vehicle is tumbling
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in fields(cls))
+
+    def raised(self) -> tuple[str, ...]:
+        return tuple(name for name in self.names() if getattr(self, name))
+
+
+@dataclass(frozen=True)
+class HealthParams:
+    """Thresholds of the health checks (mission `failsafe` section)."""
+
+    pose_stale_s: float = 0.3  # a pose older than this (since capture) is stale
+    link_timeout_s: float = 0.3  # no data from the vehicle for this long is a lost link
+    battery_low_v: float = 10.8  # 3S LiPo under load
+    battery_critical_v: float = 10.2
+    max_tilt_rad: float = 1.0
+
+    def validate(self) -> None:
+        for f in fields(self):
+            if not getattr(self, f.name) > 0:
+                raise ValueError(f"{f.name}: must be > 0, got {getattr(self, f.name)}")
+        if self.battery_critical_v >= self.battery_low_v:
+            raise ValueError("battery_critical_v: must be below battery_low_v")
+
+
+@dataclass(frozen=True)
+class Geofence:
+    """An axis-aligned box the vehicle must stay in (mission `geofence` section); heights above ground."""
+
+    x_m: tuple[float, float] = (-50.0, 50.0)
+    y_m: tuple[float, float] = (-50.0, 50.0)
+    max_height_m: float = 10.0
+
+    def validate(self) -> None:
+        if not (self.x_m[0] < self.x_m[1] and self.y_m[0] < self.y_m[1] and self.max_height_m > 0):
+            raise ValueError("x_m: the geofence needs min < max on x and y and a positive max_height_m")
+
+    def contains(self, r_I) -> bool:
+        x, y, z = (float(v) for v in r_I)
+        return self.x_m[0] <= x <= self.x_m[1] and self.y_m[0] <= y <= self.y_m[1] and -z <= self.max_height_m
+
+
+def check_health(now_s: float, batch: SensorBatch, latest: PoseEstimate | None, last_good: PoseEstimate | None,
+                 estimator_failed: bool, expect_tracking: bool, params: HealthParams, fence: Geofence) -> HealthFlags:
+    """Flags from the newest inputs: `latest` estimate of any quality, `last_good` the newest with a pose."""
+    lost = expect_tracking and (latest is None or latest.quality is TrackingQuality.LOST)
+    stale = expect_tracking and (last_good is None or now_s - last_good.t_capture_s > params.pose_stale_s)
+    volts = batch.battery_v
+    attitude = batch.attitude
+    tilt = 0.0
+    if attitude is not None:
+        tilt = math.acos(max(-1.0, min(1.0, math.cos(attitude.roll_rad) * math.cos(attitude.pitch_rad))))
+    return HealthFlags(
+        estimator_lost=lost,
+        estimator_poor=expect_tracking and latest is not None and latest.quality is TrackingQuality.POOR,
+        pose_stale=stale,
+        estimator_exception=estimator_failed,
+        link_lost=(not batch.link.connected) or now_s - batch.link.last_rx_s > params.link_timeout_s,
+        battery_low=volts is not None and volts < params.battery_low_v,
+        battery_critical=volts is not None and volts < params.battery_critical_v,
+        geofence_breach=last_good is not None and not fence.contains(last_good.r_I),
+        attitude_excessive=tilt > params.max_tilt_rad,
+    )

@@ -1,0 +1,104 @@
+"""The mission file's model: vehicle, plugins (backend, estimator, controller), world and plan.
+
+Units are in the key names (`_m`, `_s`, `_hz`). Heights are metres above the ground;
+positions in the inertial frame I have z pointing down, as in the paper.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from executive import plugins
+from executive.health import Geofence
+from executive.params import (FailsafeParams, HoverParams, LandParams, RealignParams, SafeThrustParams,
+                              TakeoffParams)
+from executive.mission.schema import PluginSection, load_file, load_text
+from hal.sim.world import World
+from hal.vehicle import VehicleParams
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    """A place to fly to and hover at until the position error is small enough."""
+
+    xy_m: tuple[float, float]
+    height_m: float
+    acceptance_rms_m: float = 0.10  # paper: absolute RMS error below 10 cm
+    dwell_s: float = 0.0
+    timeout_s: float = 30.0
+
+    def validate(self) -> None:
+        if self.height_m <= 0:
+            raise ValueError(f"height_m: must be > 0, got {self.height_m}")
+        if self.acceptance_rms_m <= 0:
+            raise ValueError(f"acceptance_rms_m: must be > 0, got {self.acceptance_rms_m}")
+        if self.dwell_s < 0 or self.timeout_s <= 0:
+            raise ValueError("timeout_s: dwell_s must be >= 0 and timeout_s > 0")
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What to fly: take off to a height, visit waypoints, land."""
+
+    takeoff_height_m: float = 1.0
+    waypoints: tuple[Waypoint, ...] = ()
+    land: bool = True
+    cruise_speed_m_s: float = 0.5  # the setpoint moves along each leg at this speed; 0 steps (paper)
+
+    def validate(self) -> None:
+        if self.takeoff_height_m <= 0:
+            raise ValueError(f"takeoff_height_m: must be > 0, got {self.takeoff_height_m}")
+        if self.cruise_speed_m_s < 0:
+            raise ValueError(f"cruise_speed_m_s: must be >= 0, got {self.cruise_speed_m_s}")
+
+
+@dataclass(frozen=True)
+class Mission:
+    """A whole mission file."""
+
+    name: str
+    seed: int = 0
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    backend: PluginSection = field(default_factory=lambda: PluginSection("sim"))
+    estimator: PluginSection = field(default_factory=lambda: PluginSection("mocap"))
+    controller: PluginSection = field(default_factory=lambda: PluginSection("lqg"))
+    world: World = field(default_factory=World)
+    mission: Plan = field(default_factory=Plan)
+    takeoff: TakeoffParams = field(default_factory=TakeoffParams)
+    hover: HoverParams = field(default_factory=HoverParams)
+    realign: RealignParams = field(default_factory=RealignParams)
+    land: LandParams = field(default_factory=LandParams)
+    safe_thrust: SafeThrustParams = field(default_factory=SafeThrustParams)
+    failsafe: FailsafeParams = field(default_factory=FailsafeParams)
+    geofence: Geofence = field(default_factory=Geofence)
+    max_time_s: float = 300.0
+
+    def validate(self) -> None:
+        if not self.max_time_s > 0:
+            raise ValueError(f"max_time_s: must be > 0, got {self.max_time_s}")
+
+
+def resolve(section: str, name: str) -> type:
+    """Plugin lookup for the loader: the mission key names the plugin kind."""
+    return plugins.load(section, name)
+
+
+def load_mission(path: str | Path) -> Mission:
+    """Parse and validate a mission file; raises MissionError naming file, line, column and key."""
+    return _with_plugin_defaults(load_file(path, Mission, resolve))
+
+
+def load_mission_text(text: str, file: str, base_dir: Path) -> Mission:
+    """The same from text (a flight log embeds its mission file)."""
+    return _with_plugin_defaults(load_text(text, file, Mission, resolve, base_dir))
+
+
+def _with_plugin_defaults(mission: Mission) -> Mission:
+    """Fill in the parameters of plugins the file chose without giving any."""
+    for section in ("backend", "estimator", "controller"):
+        chosen: PluginSection = getattr(mission, section)
+        params_cls = getattr(plugins.load(section, chosen.name), "Params", None)
+        if chosen.params is None and params_cls is not None:
+            mission = replace(mission, **{section: PluginSection(chosen.name, params_cls())})
+    return mission

@@ -1,0 +1,103 @@
+"""Executive parameters (mission sections `takeoff`, `hover`, `realign`, `land`, `safe_thrust`, `failsafe`).
+
+Defaults are the paper's values where it gives one (Sections 7-9).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+from executive.health import HealthParams
+
+
+def _positive(obj, *names: str) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if not value > 0:
+            raise ValueError(f"{name}: must be > 0, got {value}")
+
+
+@dataclass(frozen=True)
+class TakeoffParams:
+    """Blind takeoff: level attitude, thrust ramped open-loop until the estimator tracks."""
+
+    preflight_s: float = 0.5  # listen to the sensors on the ground before arming
+    start_thrust_ratio: float = 0.6  # of m g
+    ramp_ratio_per_s: float = 0.25  # of m g per second
+    max_thrust_ratio: float = 1.25  # never ramp beyond this
+    timeout_s: float = 8.0
+    acquire_timeout_s: float = 10.0  # map acquire: wait this long for a metric map...
+    acquire_retries: int = 2  # ...this many times (asking the estimator to re-bootstrap between)
+
+    def validate(self) -> None:
+        _positive(self, "preflight_s", "start_thrust_ratio", "ramp_ratio_per_s", "timeout_s", "acquire_timeout_s")
+        if not self.start_thrust_ratio < 1.0 < self.max_thrust_ratio:
+            raise ValueError("max_thrust_ratio: need start_thrust_ratio < 1 < max_thrust_ratio")
+        if self.acquire_retries < 0:
+            raise ValueError(f"acquire_retries: must be >= 0, got {self.acquire_retries}")
+
+
+@dataclass(frozen=True)
+class HoverParams:
+    """Hover convergence: RMS of the last `window` position errors below `converged_rms_m` (paper)."""
+
+    window: int = 30  # ~1.5 s at 20 Hz
+    converged_rms_m: float = 0.06
+
+    def validate(self) -> None:
+        _positive(self, "window", "converged_rms_m")
+
+
+@dataclass(frozen=True)
+class RealignParams:
+    """Realign the map to gravity after every `distance_m` travelled, when hovering level (paper: 0.4 m)."""
+
+    enabled: bool = True
+    distance_m: float = 0.4
+    timeout_s: float = 6.0  # give up waiting for convergence and go on without realigning
+
+    def validate(self) -> None:
+        _positive(self, "distance_m", "timeout_s")
+
+
+@dataclass(frozen=True)
+class LandParams:
+    """Descent at a set rate, then a blind final phase near the ground, touchdown from the IMU."""
+
+    descent_rate_m_s: float = 0.3
+    blind_below_m: float = 0.3  # below this height the camera is expected to lose the map
+    final_thrust_ratio: float = 0.95  # of the mean hover thrust, in the blind final descent
+    touchdown_window_s: float = 0.25
+    touchdown_accel_tol: float = 0.015  # |specific force| within this fraction of g while thrust is low
+    max_descent_s: float = 30.0
+
+    def validate(self) -> None:
+        _positive(self, "descent_rate_m_s", "blind_below_m", "touchdown_window_s", "touchdown_accel_tol",
+                  "max_descent_s")
+        if not 0.5 < self.final_thrust_ratio < 1.0:
+            raise ValueError(f"final_thrust_ratio: must be in (0.5, 1), got {self.final_thrust_ratio}")
+
+
+@dataclass(frozen=True)
+class SafeThrustParams:
+    """Safe thrust, Eq. (7): level attitude at the mean hover thrust; blind landing after `timeout_s`."""
+
+    timeout_s: float = 3.0
+    blind_descent_rate_m_s: float = 0.3
+    descent_gain: float = 0.5  # thrust fraction per m/s of vertical speed error, blind descent
+
+    def validate(self) -> None:
+        _positive(self, "timeout_s", "blind_descent_rate_m_s", "descent_gain")
+
+
+@dataclass(frozen=True)
+class FailsafeParams:
+    """Health-check thresholds and the policy's hysteresis."""
+
+    clear_s: float = 0.5  # a fault must stay clear this long before the action relaxes
+    health: HealthParams = field(default_factory=HealthParams)
+
+    def validate(self) -> None:
+        if self.clear_s < 0:
+            raise ValueError(f"clear_s: must be >= 0, got {self.clear_s}")
+        self.health.validate()

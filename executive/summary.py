@@ -1,0 +1,117 @@
+"""Flight figures from the step records: per-phase RMS error to the setpoint, outcome, trajectories.
+
+Keys of summary.json (stable; other tools read them):
+  outcome: landed | safe_landed | crashed | aborted
+  window_passed: true | false | null (no window in the world, or no ground truth)
+  states: [[time_s, state], ...] every state entered, in order
+  transitions: [[time_s, source, dest, trigger, reason], ...]
+  phases: {state: {x_rms_m, y_rms_m, z_rms_m, abs_rms_m, max_m, samples}} estimate minus setpoint
+  truth_phases: the same with ground truth minus setpoint (sim only)
+  estimate_error: {x_rms_m, y_rms_m, z_rms_m, abs_rms_m, max_m, samples} estimate minus truth (sim only)
+  max_error_m, realign_count, sim_time_s, wall_time_s, realtime_factor, estimator, backend, seed, mission
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from executive.tick import StepRecord
+
+
+@dataclass
+class TruthSample:
+    """Ground truth at one estimate's capture time (from the evaluation channel, sim only)."""
+
+    t_s: float
+    r_I: np.ndarray
+    euler_rad: np.ndarray
+
+
+@dataclass
+class FlightRecorder:
+    """Observer that keeps what the summary needs; with `truth`, also samples ground truth."""
+
+    truth: object | None = None  # the backend's evaluation channel, if it has one
+    records: list[StepRecord] = field(default_factory=list)
+    truth_at_pose: list[TruthSample | None] = field(default_factory=list)
+    truth_at_step: list[np.ndarray] = field(default_factory=list)
+
+    def __call__(self, record: StepRecord) -> None:
+        self.records.append(record)
+        if self.truth is None:
+            return
+        self.truth_at_step.append(self.truth.latest().r_I)
+        for pose in record.poses:
+            if pose.has_pose:
+                t = self.truth.at(pose.t_capture_s)
+                self.truth_at_pose.append(TruthSample(pose.t_capture_s, t.r_I, t.euler_rad))
+
+
+def error_stats(errors: np.ndarray) -> dict:
+    """RMS per axis, absolute RMS and maximum of an (N, 3) array of position errors (metres)."""
+    if len(errors) == 0:
+        return {"x_rms_m": None, "y_rms_m": None, "z_rms_m": None, "abs_rms_m": None, "max_m": None, "samples": 0}
+    rms = np.sqrt(np.mean(errors ** 2, axis=0))
+    norms = np.linalg.norm(errors, axis=1)
+    return {"x_rms_m": float(rms[0]), "y_rms_m": float(rms[1]), "z_rms_m": float(rms[2]),
+            "abs_rms_m": float(math.sqrt(np.mean(norms ** 2))), "max_m": float(norms.max()),
+            "samples": int(len(errors))}
+
+
+def phase_errors(recorder: FlightRecorder, use_truth: bool) -> dict[str, dict]:
+    """Error to the setpoint per state, at every step with a new pose (estimate) or every step (truth)."""
+    per_phase: dict[str, list[np.ndarray]] = {}
+    for i, rec in enumerate(recorder.records):
+        if rec.setpoint_r_I is None or rec.state not in _CONTROLLED:
+            continue
+        if use_truth:
+            position = recorder.truth_at_step[i]
+        elif rec.pose is not None and rec.pose.has_pose:
+            position = rec.pose.r_I
+        else:
+            continue
+        per_phase.setdefault(rec.state, []).append(position - np.array(rec.setpoint_r_I))
+    return {state: error_stats(np.array(errs)) for state, errs in per_phase.items()}
+
+
+_CONTROLLED = ("flight_hover", "flight_waypoint", "flight_realign", "land", "acquire")
+
+
+def estimate_error(recorder: FlightRecorder) -> dict:
+    poses = [p for rec in recorder.records for p in rec.poses if p.has_pose]
+    if not recorder.truth_at_pose:
+        return error_stats(np.zeros((0, 3)))
+    errors = np.array([p.r_I - t.r_I for p, t in zip(poses, recorder.truth_at_pose)])
+    return error_stats(errors)
+
+
+def outcome(final_state: str, degraded: bool, crashed: bool | None) -> str:
+    if crashed or final_state == "emergency":
+        return "crashed"
+    if final_state == "abort":
+        return "aborted"
+    if final_state == "landed":
+        return "safe_landed" if degraded else "landed"
+    return "aborted"
+
+
+def tum_lines(rows: list[tuple[float, np.ndarray, np.ndarray]]) -> str:
+    """TUM trajectory text: t x y z qx qy qz qw, from (t, r_I, R_IH) rows."""
+    lines = []
+    for t, r, R in rows:
+        q = Rotation.from_matrix(R).as_quat()  # x, y, z, w
+        lines.append(f"{t:.6f} {r[0]:.6f} {r[1]:.6f} {r[2]:.6f} {q[0]:.7f} {q[1]:.7f} {q[2]:.7f} {q[3]:.7f}")
+    return "\n".join(lines) + ("\n" if lines else "")
+
+
+def estimate_rows(recorder: FlightRecorder) -> list[tuple[float, np.ndarray, np.ndarray]]:
+    return [(p.t_capture_s, p.r_I, p.R_IH) for rec in recorder.records for p in rec.poses if p.has_pose]
+
+
+def truth_rows(recorder: FlightRecorder) -> list[tuple[float, np.ndarray, np.ndarray]]:
+    return [(t.t_s, t.r_I, Rotation.from_euler("ZYX", t.euler_rad[::-1]).as_matrix())
+            for t in recorder.truth_at_pose]

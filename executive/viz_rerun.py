@@ -1,0 +1,153 @@
+"""The rerun adapter: every rerun call of the project lives here; nothing else imports rerun.
+
+An observer of the executive's step records that logs, on the `sim_time` timeline: the camera
+image with tracked features, map points and keyframes, estimate and ground truth, setpoint and
+waypoints, walls and the window, the state as a text log, and scalar plots.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import rerun as rr
+
+from executive.tick import StepRecord
+from hal.sim.world import World
+
+QUALITY_LEVEL = {"good": 2.0, "poor": 1.0, "lost": 0.0}
+
+
+class RerunObserver:
+    """Logs each step to a rerun recording (a file, a spawned viewer or a served stream)."""
+
+    def __init__(self, mode: str, target: str | None = None, world: World | None = None,
+                 waypoints: list[np.ndarray] | None = None, truth=None, image_every: int = 15,
+                 recording_id: str | None = None) -> None:
+        self.rec = rr.RecordingStream("mav_executive", recording_id=recording_id)
+        if mode == "save":
+            self.rec.save(target)
+        elif mode == "spawn":
+            self.rec.spawn()
+        elif mode == "serve":
+            self.rec.serve_grpc()
+        else:
+            raise ValueError(f"rerun mode must be save, spawn or serve, got {mode!r}")
+        self.truth = truth
+        self.image_every = image_every
+        self.live = mode != "save"
+        self._scalars: dict[str, tuple[list, list]] = {}
+        self._points: dict[str, tuple[list, list]] = {}
+        self._text: list[tuple[float, str]] = []
+        self._frames = 0
+        self._estimate: list[np.ndarray] = []
+        self._truth_path: list[np.ndarray] = []
+        self._log_static(world or World(), waypoints or [])
+
+    def _log_static(self, world: World, waypoints: list[np.ndarray]) -> None:
+        rec = self.rec
+        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_DOWN, static=True)
+        for i, wall in enumerate(world.walls):
+            (x0, y0), (x1, y1) = wall.start_m, wall.end_m
+            yaw = math.atan2(y1 - y0, x1 - x0)
+            rec.log(f"world/walls/{i}", rr.Boxes3D(
+                centers=[((x0 + x1) / 2, (y0 + y1) / 2, -wall.height_m / 2)],
+                half_sizes=[(wall.length_m / 2, wall.thickness_m / 2, wall.height_m / 2)],
+                rotation_axis_angles=[rr.RotationAxisAngle(axis=(0, 0, 1), radians=yaw)],
+                colors=[(150, 150, 160)]), static=True)
+            for j, o in enumerate(wall.openings):
+                c = wall.center_of(j)
+                ux, uy = math.cos(yaw), math.sin(yaw)
+                ring = [(c[0] + o.radius_m * math.cos(a) * ux, c[1] + o.radius_m * math.cos(a) * uy,
+                         c[2] - o.radius_m * math.sin(a)) for a in np.linspace(0, 2 * math.pi, 49)]
+                rec.log(f"world/walls/{i}/opening_{j}", rr.LineStrips3D([ring], colors=[(255, 200, 0)]), static=True)
+        if waypoints:
+            rec.log("world/waypoints", rr.Points3D(np.array(waypoints), radii=0.04, colors=[(0, 200, 255)]),
+                    static=True)
+
+    def __call__(self, r: StepRecord) -> None:
+        """Collect the step; a live viewer gets it at once, a file gets it in columns at close()."""
+        for t in r.transitions:
+            self._text.append((r.t_s, f"{t.source} -> {t.dest} ({t.trigger}: {t.reason})"))
+        if r.setpoint_r_I is not None:
+            self._series("world/setpoint", r.t_s, r.setpoint_r_I)
+        if r.pose is not None:
+            self._scalar("plots/quality", r.t_s, QUALITY_LEVEL[r.pose.quality.value])
+            self._scalar("plots/keyframes", r.t_s, float(r.pose.keyframes))
+            if r.pose.has_pose:
+                self._estimate.append(np.asarray(r.pose.r_I, float))
+                self._series("world/estimate", r.t_s, r.pose.r_I)
+                if r.setpoint_r_I is not None:
+                    for axis, value in zip("xyz", np.asarray(r.pose.r_I) - np.asarray(r.setpoint_r_I)):
+                        self._scalar(f"plots/error/{axis}_m", r.t_s, float(value))
+        if r.command is not None:
+            self._scalar("plots/thrust_n", r.t_s, r.command.thrust_n)
+        if self.truth is not None:
+            truth = self.truth.latest()
+            self._truth_path.append(truth.r_I)
+            self._series("world/truth", r.t_s, truth.r_I)
+        self._camera(r)
+        if self.live:
+            self._flush_columns()
+
+    def _scalar(self, entity: str, t: float, value: float) -> None:
+        self._scalars.setdefault(entity, ([], []))
+        self._scalars[entity][0].append(t)
+        self._scalars[entity][1].append(value)
+
+    def _series(self, entity: str, t: float, position) -> None:
+        self._points.setdefault(entity, ([], []))
+        self._points[entity][0].append(t)
+        self._points[entity][1].append(np.asarray(position, float))
+
+    def _camera(self, r: StepRecord) -> None:
+        """Every `image_every`-th frame as JPEG, with the tracked features and the map of that step."""
+        snap = r.snapshot
+        for frame in r.batch.frames:
+            self._frames += 1
+            if self._frames % self.image_every:
+                continue
+            self.rec.set_time("sim_time", duration=frame.t_capture_s)
+            self.rec.log("camera/image", rr.Image(frame.image).compress(jpeg_quality=75))
+            if snap is not None and len(snap.tracked_px):
+                colours = np.where(snap.tracked_inlier[:, None], [[0, 255, 0]], [[255, 0, 0]])
+                self.rec.log("camera/image/features", rr.Points2D(snap.tracked_px, radii=2.0, colors=colours))
+            if snap is not None and len(snap.map_points_I):
+                self.rec.log("world/map/points", rr.Points3D(snap.map_points_I, radii=0.005, colors=[(200, 200, 200)]))
+            if snap is not None and len(snap.keyframes_r_I):
+                self.rec.log("world/map/keyframes", rr.Points3D(snap.keyframes_r_I, radii=0.02,
+                                                                colors=[(255, 255, 0)]))
+
+    def _flush_columns(self) -> None:
+        """Send what was collected as columns (one call per entity, not one per step)."""
+        rec = self.rec
+        colours = {"world/setpoint": (255, 0, 255), "world/estimate": (0, 255, 0), "world/truth": (255, 80, 80)}
+        for entity, (times, values) in self._scalars.items():
+            if times:
+                rec.send_columns(entity, indexes=[rr.TimeColumn("sim_time", duration=times)],
+                                 columns=rr.Scalars.columns(scalars=values))
+        for entity, (times, positions) in self._points.items():
+            if times:
+                rec.send_columns(entity, indexes=[rr.TimeColumn("sim_time", duration=times)],
+                                 columns=rr.Points3D.columns(positions=np.array(positions)))
+                rec.log(entity, rr.Points3D.from_fields(radii=0.03, colors=[colours.get(entity, (255, 255, 255))]),
+                        static=True)
+        if self._text:
+            times, texts = zip(*self._text)
+            rec.send_columns("log/state", indexes=[rr.TimeColumn("sim_time", duration=list(times))],
+                             columns=rr.TextLog.columns(text=list(texts), level=["INFO"] * len(texts)))
+        self._scalars = {}
+        self._points = {}
+        self._text = []
+
+    def close(self) -> None:
+        """Send the collected columns and the whole trajectories as lines, then flush the recording."""
+        self._flush_columns()
+        if len(self._estimate) > 1:
+            self.rec.log("world/estimate_path", rr.LineStrips3D([np.array(self._estimate)], colors=[(0, 255, 0)]),
+                         static=True)
+        if len(self._truth_path) > 1:
+            self.rec.log("world/truth_path", rr.LineStrips3D([np.array(self._truth_path)], colors=[(255, 80, 80)]),
+                         static=True)
+        self.rec.flush()
+        self.rec.disconnect()

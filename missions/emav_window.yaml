@@ -1,0 +1,45 @@
+# EMAV'09 indoor task (paper Sections 2 and 9): take off blind from a known patch,
+# approach a small building, pass through its 1 m circular window, land inside.
+# Frames: x forward towards the building, y to the right, heights above the ground.
+name: emav_window
+seed: 7
+
+vehicle:
+  mass_kg: 1.2
+  attitude_omega_rad_s: 15.92
+  attitude_damping: 1.22
+  loop_delay_s: 0.0806
+
+backend:
+  name: sim
+  params:
+    physics_rate_hz: 600
+    camera: {rate_hz: 30, width: 752, height: 480, hfov_deg: 100}
+    wind: {mean_m_s: [0.0, 0.0, 0.0], gust_std_m_s: 0.3, gust_tau_s: 1.5}
+
+estimator:
+  name: mocap
+
+controller:
+  name: lqg
+
+world:
+  ground: {texture: mosaic, x_min_m: -3.0, y_min_m: -6.0, size_m: 12.0}
+  walls:
+    # The building: front wall with the window, two side walls, a back wall.
+    - start_m: [3.0, -2.0]
+      end_m: [3.0, 2.0]
+      height_m: 2.5
+      openings: [{center_along_m: 2.0, center_height_m: 1.0, diameter_m: 1.0}]
+    - {start_m: [3.0, -2.0], end_m: [7.0, -2.0], height_m: 2.5}
+    - {start_m: [3.0, 2.0], end_m: [7.0, 2.0], height_m: 2.5}
+    - {start_m: [7.0, -2.0], end_m: [7.0, 2.0], height_m: 2.5}
+
+mission:
+  takeoff_height_m: 1.0
+  waypoints:
+    - {xy_m: [1.0, 0.0], height_m: 1.0}
+    - {xy_m: [2.2, 0.0], height_m: 1.0}
+    - {xy_m: [3.8, 0.0], height_m: 1.0}
+    - {xy_m: [4.6, 0.0], height_m: 1.0}
+  land: true

@@ -1,0 +1,34 @@
+# Paper Figure 16: a rectangular loop of a little more than 10 m inside 3.5 x 2 x 1 m,
+# split into waypoints with a realign stop every 0.4 m travelled, then landing.
+name: rect_loop
+seed: 5
+
+backend:
+  name: sim
+  params:
+    wind: {mean_m_s: [0.0, 0.0, 0.0], gust_std_m_s: 0.3, gust_tau_s: 1.5}
+
+estimator:
+  name: mocap
+  params: {map_drift_deg_per_m: 0.5}
+
+controller:
+  name: lqg
+
+geofence: {x_m: [-1.0, 4.5], y_m: [-1.0, 3.0], max_height_m: 2.5}
+
+mission:
+  takeoff_height_m: 0.8
+  cruise_speed_m_s: 0.4
+  waypoints:
+    - {xy_m: [1.0, 0.0], height_m: 0.8}
+    - {xy_m: [2.0, 0.0], height_m: 1.0}
+    - {xy_m: [3.5, 0.0], height_m: 1.2}
+    - {xy_m: [3.5, 1.0], height_m: 1.5}
+    - {xy_m: [3.5, 2.0], height_m: 1.8}
+    - {xy_m: [2.5, 2.0], height_m: 1.8}
+    - {xy_m: [1.0, 2.0], height_m: 1.5}
+    - {xy_m: [0.0, 2.0], height_m: 1.2}
+    - {xy_m: [0.0, 1.0], height_m: 1.0}
+    - {xy_m: [0.0, 0.0], height_m: 0.8}
+  land: true

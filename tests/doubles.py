@@ -1,0 +1,176 @@
+"""Scripted test doubles for the executive: a backend, an estimator and a controller a test steers by hand."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from estimators.base import Estimator, PoseEstimate, RealignResult, TrackingQuality
+from executive.health import Geofence
+from executive.params import (FailsafeParams, HoverParams, LandParams, RealignParams, SafeThrustParams,
+                              TakeoffParams)
+from executive.tick import Executive, ExecutiveParams, WaypointTarget
+from hal.backend import Clock, VehicleBackend
+from hal.types import (AttitudeCommand, AttitudeEstimate, CommandLimits, ImuSample, LinkHealth, SensorBatch)
+from hal.vehicle import VehicleParams
+
+
+class ManualClock(Clock):
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep_until(self, t_s: float) -> None:
+        self.t = max(self.t, t_s)
+
+
+class ScriptedBackend(VehicleBackend):
+    """IMU at 200 Hz reading `specific_force_H`; link, battery and attitude as the test sets them."""
+
+    description = "test double"
+
+    def __init__(self) -> None:
+        self._clock = ManualClock()
+        self.connected = True
+        self.battery_v = 12.0
+        self.specific_force_H = (0.0, 0.0, -9.81)
+        self.roll_rad = 0.0
+        self.armed = False
+        self.writes: list[AttitudeCommand] = []
+        self._last_read = 0.0
+
+    def clock(self) -> Clock:
+        return self._clock
+
+    def read(self) -> SensorBatch:
+        t = self._clock.t
+        n = int(round((t - self._last_read) * 200))
+        imu = tuple(ImuSample(self._last_read + (i + 1) / 200, self.specific_force_H, (0.0, 0.0, 0.0))
+                    for i in range(n))
+        self._last_read = t
+        return SensorBatch(t_s=t, imu=imu, frames=(), attitude=AttitudeEstimate(t, self.roll_rad, 0.0, 0.0),
+                           battery_v=self.battery_v,
+                           link=LinkHealth(self.connected, t if self.connected else 0.0), armed=self.armed)
+
+    def write(self, cmd: AttitudeCommand) -> None:
+        self.writes.append(cmd)
+
+    def arm(self) -> None:
+        self.armed = True
+
+    def disarm(self) -> None:
+        self.armed = False
+
+    def limits(self) -> CommandLimits:
+        return CommandLimits(0.5, 3.0, 30.0)
+
+    def close(self) -> None:
+        pass
+
+
+class ScriptedEstimator(Estimator):
+    """Delivers one pose per update at the position and quality the test sets (no delay)."""
+
+    def __init__(self) -> None:
+        self.r_I: np.ndarray | None = None
+        self.quality = TrackingQuality.LOST
+        self.flags: frozenset[str] = frozenset()
+        self.realign_delta = np.zeros(3)
+        self.realign_calls = 0
+        self.bootstrap_restarts = 0
+        self.raises = False
+
+    def update(self, batch: SensorBatch) -> list[PoseEstimate]:
+        if self.raises:
+            raise RuntimeError("estimator exploded")
+        if self.r_I is None or self.quality is TrackingQuality.LOST:
+            return [PoseEstimate(batch.t_s, batch.t_s, TrackingQuality.LOST, flags=self.flags)]
+        return [PoseEstimate(batch.t_s, batch.t_s, self.quality, r_I=self.r_I.copy(), R_IH=np.eye(3),
+                             flags=self.flags)]
+
+    def realign(self) -> RealignResult:
+        self.realign_calls += 1
+        return RealignResult(True, 0.01, self.realign_delta.copy())
+
+    def restart_bootstrap(self) -> None:
+        self.bootstrap_restarts += 1
+
+
+@dataclass
+class RecordingController:
+    """Commands a fixed thrust; remembers resets, shifts and the references it was given."""
+
+    thrust_n: float = 11.77
+    dt_s: float = 0.05
+    resets: list = field(default_factory=list)
+    shifts: list = field(default_factory=list)
+    refs: list = field(default_factory=list)
+    last_forces_I: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def reset(self, r_I, yaw_rad) -> None:
+        self.resets.append((np.array(r_I), yaw_rad))
+
+    def step(self, r_I_meas, yaw_meas, r_I_ref, yaw_ref) -> AttitudeCommand:
+        self.refs.append(np.array(r_I_ref))
+        return AttitudeCommand(0.0, 0.0, 0.0, self.thrust_n)
+
+    def shift(self, delta_r_I) -> None:
+        self.shifts.append(np.array(delta_r_I))
+
+
+def default_params(**overrides) -> ExecutiveParams:
+    params = dict(takeoff_height_m=1.0, takeoff=TakeoffParams(), hover=HoverParams(), realign=RealignParams(),
+                  land=LandParams(), safe_thrust=SafeThrustParams(), failsafe=FailsafeParams(),
+                  geofence=Geofence(), land_at_end=True, cruise_speed_m_s=0.0)
+    params.update(overrides)
+    return ExecutiveParams(**params)
+
+
+def waypoints(*xyz: tuple[float, float, float], dwell_s: float = 0.0) -> list[WaypointTarget]:
+    return [WaypointTarget(np.array(p, float), 0.10, dwell_s, 30.0) for p in xyz]
+
+
+class Harness:
+    """An Executive wired to the doubles, with helpers to put it in a state and tick."""
+
+    def __init__(self, wps: list[WaypointTarget] | None = None, **params) -> None:
+        self.backend = ScriptedBackend()
+        self.estimator = ScriptedEstimator()
+        self.controller = RecordingController()
+        self.vehicle = VehicleParams()
+        self.ex = Executive(self.backend, self.estimator, self.controller, self.vehicle, default_params(**params),
+                            wps if wps is not None else [])
+        self.visited: list[str] = []
+
+    def tick(self, n: int = 1):
+        record = None
+        for _ in range(n):
+            record = self.ex.tick()
+            self.visited.extend(t.dest for t in record.transitions)
+        return record
+
+    def run_for(self, seconds: float):
+        return self.tick(int(round(seconds / self.ex.dt_s)))
+
+    def track(self, r_I=(0.0, 0.0, -1.0), quality=TrackingQuality.GOOD) -> None:
+        self.estimator.r_I = np.array(r_I, float)
+        self.estimator.quality = quality
+
+    def lose(self) -> None:
+        self.estimator.quality = TrackingQuality.LOST
+
+    def put(self, state: str, setpoint=(0.0, 0.0, -1.0)) -> None:
+        """Jump to a state as if its entry effects had run: tracked, controller engaged, setpoint set."""
+        self.backend.armed = True
+        self.ex.setpoint_r_I = np.array(setpoint, float)
+        self.ex.target_r_I = self.ex.setpoint_r_I.copy()
+        self.ex.machine.set_state(state)
+        self.ex.phase_started_s = self.ex.now_s
+        self.ex.errors.clear()
+
+    @property
+    def state(self) -> str:
+        return self.ex.state

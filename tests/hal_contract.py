@@ -1,0 +1,130 @@
+"""The HAL contract: one test class every backend must pass.
+
+A backend's test module subclasses `HalContract` and implements `make_backend()`; the
+vehicle must start disarmed and resting on the ground (or on a bench, for hardware emulators).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hal.backend import Clock, HalError, NotSupported, VehicleBackend
+from hal.types import AttitudeCommand, CameraCalibration, CommandLimits, SensorBatch
+
+
+class HalContract:
+    """Behaviour every VehicleBackend guarantees, in SI units."""
+
+    def make_backend(self) -> VehicleBackend:
+        raise NotImplementedError
+
+    @pytest.fixture
+    def backend(self):
+        b = self.make_backend()
+        yield b
+        b.close()
+
+    @staticmethod
+    def advance(backend: VehicleBackend, dt_s: float) -> None:
+        clock = backend.clock()
+        clock.sleep_until(clock.now() + dt_s)
+
+    def test_clock_advances_when_slept(self, backend):
+        clock = backend.clock()
+        assert isinstance(clock, Clock)
+        t0 = clock.now()
+        clock.sleep_until(t0 + 0.1)
+        assert clock.now() >= t0 + 0.1 - 1e-6
+
+    def test_read_returns_only_data_since_the_previous_read(self, backend):
+        first = backend.read()
+        self.advance(backend, 0.2)
+        second = backend.read()
+        assert isinstance(second, SensorBatch)
+        assert second.t_s >= first.t_s
+        assert second.imu, "an armed or resting vehicle streams IMU samples"
+        for sample in second.imu:
+            assert first.t_s < sample.t_s <= second.t_s + 1e-9
+        for frame in second.frames:
+            assert first.t_s < frame.t_capture_s <= second.t_s + 1e-9
+        assert backend.read().imu == ()  # nothing new without time passing
+
+    def test_imu_timestamps_strictly_increase(self, backend):
+        self.advance(backend, 0.3)
+        stamps = [s.t_s for s in backend.read().imu]
+        assert len(stamps) >= 2
+        assert all(b > a for a, b in zip(stamps, stamps[1:]))
+
+    def test_resting_accelerometer_reads_minus_g_in_si_units(self, backend):
+        self.advance(backend, 0.5)
+        batch = backend.read()
+        accel = np.array([s.accel_H for s in batch.imu])
+        assert np.linalg.norm(accel.mean(axis=0)) == pytest.approx(9.81, abs=0.3)
+        assert accel.mean(axis=0)[2] < -9.0  # z of H points down: specific force points up
+        gyro = np.array([s.gyro_H for s in batch.imu])
+        assert np.all(np.abs(gyro.mean(axis=0)) < 0.05)
+
+    def test_battery_voltage_and_link_health_are_reported(self, backend):
+        self.advance(backend, 0.1)
+        batch = backend.read()
+        assert batch.battery_v is not None and 3.0 < batch.battery_v < 60.0
+        assert batch.link.connected
+        assert batch.link.last_rx_s <= batch.t_s + 1e-9
+
+    def test_attitude_estimate_is_in_radians(self, backend):
+        self.advance(backend, 0.1)
+        att = backend.read().attitude
+        assert att is not None
+        for angle in (att.roll_rad, att.pitch_rad, att.yaw_rad):
+            assert -math.pi <= angle <= math.pi
+
+    def test_arm_and_disarm_are_reported_and_disarm_is_idempotent(self, backend):
+        assert not backend.read().armed
+        backend.arm()
+        assert backend.read().armed
+        backend.disarm()
+        backend.disarm()
+        assert not backend.read().armed
+
+    def test_commands_are_clamped_to_the_limits(self, backend):
+        limits = backend.limits()
+        assert isinstance(limits, CommandLimits)
+        wild = AttitudeCommand(roll_rad=3.0, pitch_rad=-3.0, yaw_rate_rad_s=100.0, thrust_n=1e4)
+        clamped = backend.clamp(wild)
+        assert abs(clamped.roll_rad) <= limits.max_tilt_rad
+        assert abs(clamped.pitch_rad) <= limits.max_tilt_rad
+        assert abs(clamped.yaw_rate_rad_s) <= limits.max_yaw_rate_rad_s
+        assert 0.0 <= clamped.thrust_n <= limits.max_thrust_n
+        backend.write(wild)  # accepted (clamped), never an exception
+
+    def test_non_finite_commands_cannot_be_built(self):
+        with pytest.raises(ValueError):
+            AttitudeCommand(float("nan"), 0.0, 0.0, 0.0)
+        with pytest.raises(ValueError):
+            AttitudeCommand(0.0, 0.0, 0.0, float("inf"))
+
+    def test_a_disarmed_vehicle_stays_on_the_ground_whatever_is_written(self, backend):
+        backend.write(AttitudeCommand(0.0, 0.0, 0.0, backend.limits().max_thrust_n))
+        self.advance(backend, 0.5)
+        accel = np.array([s.accel_H for s in backend.read().imu])
+        assert accel.mean(axis=0)[2] == pytest.approx(-9.81, abs=0.3)
+
+    def test_optional_capabilities_have_safe_defaults(self, backend):
+        calibration = backend.camera_calibration()
+        assert calibration is None or isinstance(calibration, CameraCalibration)
+        if not backend.supports_faults():
+            with pytest.raises(NotSupported):
+                backend.inject_fault("link_drop", duration_s=1.0)
+        try:
+            backend.evaluation_channel()
+        except NotSupported:
+            pass
+
+    def test_close_is_idempotent_and_final(self, backend):
+        backend.close()
+        backend.close()
+        with pytest.raises(HalError):
+            backend.read()

@@ -1,0 +1,397 @@
+"""The mission executive: every transition's guard (true and false) and effect, scripted PX4-style.
+
+Each test advances the executive's clock by ticking, flips an input on the doubles, and asserts
+the state, the command and the side effects.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from estimators.base import TrackingQuality
+from executive.failsafe import FLAG_ACTIONS, Action, FailsafePolicy, required_action
+from executive.health import HealthFlags
+from executive.machine import TRANSITIONS, build_machine, live_transitions, mermaid
+from executive.params import RealignParams
+from tests.doubles import Harness, waypoints
+
+HOVER = (0.0, 0.0, -1.0)
+
+
+# -- preflight ---------------------------------------------------------------------------------------
+def test_start_after_preflight_arms_and_calibrates_g():
+    h = Harness()
+    h.run_for(0.45)
+    assert h.state == "preflight" and not h.backend.armed
+    h.backend.specific_force_H = (0.0, 0.0, -9.79)
+    h.run_for(0.1)
+    assert h.state == "takeoff" and h.backend.armed
+    assert h.ex.g_cal == pytest.approx(9.81, abs=0.02)
+
+
+@pytest.mark.parametrize("fault", ["link", "battery"])
+def test_start_is_refused_without_link_or_with_a_low_battery(fault):
+    h = Harness()
+    if fault == "link":
+        h.backend.connected = False
+    else:
+        h.backend.battery_v = 10.0
+    h.run_for(0.6)
+    assert h.state == "abort" and not h.backend.armed and h.ex.finished
+
+
+# -- blind takeoff ----------------------------------------------------------------------------------
+def test_takeoff_ramps_thrust_open_loop_at_level_attitude_until_tracking():
+    h = Harness()
+    h.run_for(0.55)
+    assert h.state == "takeoff"
+    h.run_for(1.0)
+    thrusts = [c.thrust_n for c in h.backend.writes]
+    assert all(b >= a for a, b in zip(thrusts, thrusts[1:])) and thrusts[-1] > thrusts[0]
+    assert all(c.roll_rad == 0.0 and c.pitch_rad == 0.0 for c in h.backend.writes)
+    assert h.state == "takeoff"  # guard false: no tracking yet
+    h.track((0.1, 0.2, -0.2))
+    h.tick(2)
+    assert h.state != "takeoff"
+    assert np.allclose(h.controller.resets[0][0], (0.1, 0.2, -0.2))  # effect: controller engaged at the pose
+
+
+def test_takeoff_times_out_into_a_blind_landing():
+    h = Harness()
+    h.run_for(0.55)
+    h.run_for(7.9)
+    assert h.state == "takeoff"
+    h.run_for(0.2)
+    assert h.state == "blindland" and h.ex.degraded
+
+
+# -- map acquire ------------------------------------------------------------------------------------
+def test_map_ready_needs_metric_scale_and_then_hovers_at_takeoff_height():
+    h = Harness()
+    h.put("acquire")
+    h.track((0.3, -0.2, -0.25))
+    h.estimator.flags = frozenset({"no_metric_scale"})
+    h.tick(3)
+    assert h.state == "acquire"
+    h.estimator.flags = frozenset()
+    h.tick()
+    assert h.state == "flight_hover"
+    assert np.allclose(h.ex.target_r_I, (0.3, -0.2, -1.0))  # effect: climb to the takeoff height
+
+
+def test_acquire_retries_then_gives_up_into_a_blind_landing():
+    h = Harness()
+    h.put("acquire")
+    h.track((0.0, 0.0, -0.3))
+    h.estimator.flags = frozenset({"no_metric_scale"})
+    h.run_for(10.1)
+    assert h.state == "acquire" and h.estimator.bootstrap_restarts == 1
+    h.run_for(10.1)
+    assert h.state == "acquire" and h.estimator.bootstrap_restarts == 2
+    h.run_for(10.1)
+    assert "blindland" in h.visited
+
+
+# -- hover ------------------------------------------------------------------------------------------
+def converge(h: Harness, at=HOVER, ticks: int = 31) -> None:
+    h.track(at)
+    h.tick(ticks)
+
+
+def test_hover_converges_only_below_6_cm_rms_over_30_errors():
+    h = Harness(wps=waypoints((1.0, 0.0, -1.0)))
+    h.put("flight_hover")
+    converge(h, at=(0.07, 0.0, -1.0))  # 7 cm off: not converged
+    assert h.state == "flight_hover"
+    h.track(HOVER)
+    h.tick(7)  # RMS of 23 errors of 7 cm and 7 of 0 over the window of 30: 6.1 cm
+    assert h.state == "flight_hover"
+    h.tick(1)  # 22 and 8: 5.99 cm
+    assert h.state == "flight_waypoint"
+    assert np.allclose(h.ex.target_r_I, (1.0, 0.0, -1.0))  # effect: fly to the waypoint
+
+
+def test_converged_hover_realigns_when_far_enough_travelled():
+    h = Harness(wps=waypoints((1.0, 0.0, -1.0)))
+    h.put("flight_hover")
+    h.ex.distance_since_realign = 0.41
+    converge(h)
+    assert h.state == "flight_realign"
+
+
+def test_converged_hover_lands_when_the_plan_is_done_and_stays_when_it_does_not_land():
+    h = Harness()
+    h.put("flight_hover")
+    converge(h)
+    assert h.state == "land"
+    h = Harness(land_at_end=False)
+    h.put("flight_hover")
+    converge(h, ticks=60)
+    assert h.state == "flight_hover"
+
+
+def test_hover_thrust_is_recorded_for_safe_thrust_when_converged():
+    h = Harness(land_at_end=False)
+    h.put("flight_hover")
+    h.controller.thrust_n = 12.3
+    converge(h, ticks=40)
+    assert h.ex.hover_thrusts and h.ex.mean_hover_thrust_n() == pytest.approx(12.3)
+
+
+# -- waypoints --------------------------------------------------------------------------------------
+def test_waypoint_reached_below_10_cm_then_next_waypoint():
+    h = Harness(wps=waypoints((1.0, 0.0, -1.0), (1.3, 0.0, -1.0)), realign=RealignParams(enabled=False))
+    h.put("flight_waypoint", setpoint=(1.0, 0.0, -1.0))
+    converge(h, at=(1.11, 0.0, -1.0))
+    assert h.state == "flight_waypoint" and h.ex.waypoint_index == 0  # guard false: 11 cm
+    converge(h, at=(1.05, 0.0, -1.0))
+    assert h.state == "flight_waypoint" and h.ex.waypoint_index == 1
+    assert np.allclose(h.ex.setpoint_r_I, (1.3, 0.0, -1.0))
+
+
+def test_the_setpoint_travels_along_the_leg_at_the_cruise_speed():
+    h = Harness(wps=waypoints((2.0, 0.0, -1.0)), cruise_speed_m_s=0.5)
+    h.put("flight_hover", setpoint=(0.0, 0.0, -1.0))
+    converge(h, at=(0.0, 0.0, -1.0))
+    assert h.state == "flight_waypoint"
+    h.run_for(2.0)
+    assert h.ex.setpoint_r_I == pytest.approx([1.0, 0.0, -1.0], abs=0.03)
+    h.track((1.9, 0.0, -1.0))
+    h.run_for(1.0)
+    assert h.state == "flight_waypoint"  # guard false: within 10 cm of the setpoint, but not arrived
+    h.track((2.0, 0.0, -1.0))
+    h.run_for(2.5)
+    assert h.state == "flight_realign"  # 2 m travelled: realign before going on
+    assert np.allclose(h.ex.setpoint_r_I, (2.0, 0.0, -1.0))
+
+
+def test_waypoint_dwell_holds_before_accepting():
+    h = Harness(wps=waypoints((1.0, 0.0, -1.0), dwell_s=2.0))
+    h.put("flight_waypoint", setpoint=(1.0, 0.0, -1.0))
+    h.track((1.0, 0.0, -1.0))
+    h.run_for(3.0)
+    assert h.state == "flight_waypoint"
+    h.run_for(1.2)
+    assert h.state == "flight_hover" and h.ex.waypoint_index == 1  # last waypoint: hover
+
+
+def test_reached_waypoint_realigns_when_due():
+    h = Harness(wps=waypoints((1.0, 0.0, -1.0), (2.0, 0.0, -1.0)))
+    h.put("flight_waypoint", setpoint=(1.0, 0.0, -1.0))
+    h.ex.distance_since_realign = 1.0
+    converge(h, at=(1.0, 0.0, -1.0))
+    assert h.state == "flight_realign" and h.ex.waypoint_index == 1
+
+
+def test_waypoint_timeout_lands():
+    h = Harness(wps=waypoints((5.0, 0.0, -1.0)))
+    h.put("flight_waypoint", setpoint=(5.0, 0.0, -1.0))
+    h.track(HOVER)
+    h.run_for(29.9)
+    assert h.state == "flight_waypoint"
+    h.run_for(0.2)
+    assert h.state == "land" and h.ex.degraded
+
+
+# -- realign ----------------------------------------------------------------------------------------
+def test_realign_waits_for_level_hover_then_shifts_setpoint_and_controller():
+    h = Harness(wps=waypoints((2.0, 0.0, -1.0)))
+    h.put("flight_realign", setpoint=(1.0, 0.0, -1.0))
+    h.estimator.realign_delta = np.array([0.02, -0.01, 0.0])
+    converge(h, at=(1.08, 0.0, -1.0))
+    assert h.state == "flight_realign" and h.estimator.realign_calls == 0
+    converge(h, at=(1.0, 0.0, -1.0))
+    assert h.estimator.realign_calls == 1 and h.ex.realign_count == 1
+    assert np.allclose(h.controller.shifts[0], (0.02, -0.01, 0.0))
+    assert h.state == "flight_waypoint" and np.allclose(h.ex.setpoint_r_I, (2.0, 0.0, -1.0))
+    assert h.ex.distance_since_realign < 0.1
+
+
+def test_realign_without_waypoints_left_returns_to_hover():
+    h = Harness()
+    h.put("flight_realign")
+    converge(h)
+    assert h.state in ("flight_hover", "land")
+    assert h.estimator.realign_calls == 1
+
+
+def test_realign_gives_up_when_never_level():
+    h = Harness(land_at_end=False)
+    h.put("flight_realign")
+    h.track((0.1, 0.0, -1.0))
+    h.run_for(6.2)
+    assert h.state == "flight_hover" and h.estimator.realign_calls == 0
+
+
+# -- failsafe-driven transitions ---------------------------------------------------------------------
+def test_poor_tracking_holds_position_during_a_waypoint():
+    h = Harness(wps=waypoints((2.0, 0.0, -1.0)))
+    h.put("flight_waypoint", setpoint=(2.0, 0.0, -1.0))
+    h.track((1.2, 0.0, -1.0), TrackingQuality.POOR)
+    h.tick(2)
+    assert h.state == "flight_hover" and np.allclose(h.ex.setpoint_r_I, (1.2, 0.0, -1.0))
+
+
+def test_lost_tracking_goes_to_safe_thrust_at_the_mean_hover_thrust():
+    h = Harness(land_at_end=False)
+    h.put("flight_hover")
+    h.controller.thrust_n = 12.0
+    converge(h, ticks=40)
+    h.lose()
+    h.tick(2)
+    assert h.state == "safethrust" and not h.ex.degraded  # a recovery would finish the mission normally
+    last = h.backend.writes[-1]
+    assert (last.roll_rad, last.pitch_rad, last.yaw_rate_rad_s) == (0.0, 0.0, 0.0)
+    assert last.thrust_n == pytest.approx(12.0)  # Eq. (7)
+
+
+def test_safe_thrust_recovers_to_hover_when_tracking_returns():
+    h = Harness(land_at_end=False)
+    h.put("safethrust")
+    h.lose()
+    h.run_for(1.0)
+    assert h.state == "safethrust"  # guard false: still lost
+    h.track((0.4, 0.1, -1.1))
+    h.run_for(0.7)  # hysteresis: the policy relaxes after 0.5 s clear
+    assert h.state == "flight_hover"
+    assert np.allclose(h.controller.resets[-1][0], (0.4, 0.1, -1.1))
+    assert np.allclose(h.ex.setpoint_r_I, (0.4, 0.1, -1.1))
+
+
+def test_long_tracking_loss_ends_in_a_blind_landing():
+    h = Harness()
+    h.put("safethrust")
+    h.lose()
+    h.run_for(2.9)
+    assert h.state == "safethrust"
+    h.run_for(0.2)
+    assert h.state == "blindland" and h.ex.degraded
+
+
+def test_battery_low_lands_from_flight():
+    h = Harness(land_at_end=False)
+    h.put("flight_hover")
+    h.track(HOVER)
+    h.tick()
+    h.backend.battery_v = 10.5
+    h.tick()
+    assert h.state == "land" and h.ex.degraded
+
+
+def test_stale_pose_goes_to_safe_thrust():
+    h = Harness(land_at_end=False)
+    h.put("flight_hover")
+    h.track(HOVER)
+    h.tick()
+    h.estimator.r_I = None  # silent: no pose at all from now on
+    h.run_for(0.2)
+    assert h.state == "flight_hover" or h.state == "safethrust"
+    h.run_for(0.3)
+    assert h.state == "safethrust"
+
+
+def test_estimator_exception_is_a_flag_not_a_crash():
+    h = Harness(land_at_end=False)
+    h.put("flight_hover")
+    h.estimator.raises = True
+    record = h.tick()
+    assert "estimator_exception" in record.flags and h.state == "safethrust"
+
+
+def test_pose_lost_high_during_landing_goes_blind():
+    h = Harness()
+    h.put("land")
+    h.track((0.0, 0.0, -1.5))
+    h.tick()
+    h.estimator.r_I = None
+    h.run_for(0.5)
+    assert h.state == "blindland"
+
+
+def test_tumbling_disarms():
+    h = Harness()
+    h.put("flight_hover")
+    h.track(HOVER)
+    h.backend.roll_rad = 1.3
+    h.tick()
+    assert h.state == "emergency" and not h.backend.armed
+
+
+def test_mission_time_limit_forces_a_blind_landing():
+    h = Harness(land_at_end=False)
+    h.track(HOVER)
+    entered = []
+    h.ex.observers.append(lambda record: entered.extend(t.dest for t in record.transitions))
+    h.ex.run(max_time_s=5.0)
+    assert entered[:3] == ["takeoff", "acquire", "flight_hover"]
+    assert "blindland" in entered and h.state == "landed" and h.ex.degraded
+
+
+# -- landing ------------------------------------------------------------------------------------------
+def test_land_descends_at_the_set_rate_then_touches_down_on_the_imu():
+    h = Harness()
+    h.put("land", setpoint=(0.0, 0.0, -1.0))
+    h.track((0.0, 0.0, -1.0))
+    h.run_for(1.0)
+    assert h.ex.setpoint_r_I[2] == pytest.approx(-0.7, abs=0.02)  # 0.3 m/s down
+    h.track((0.0, 0.0, -0.2))  # below the blind height: final descent on the IMU
+    h.backend.specific_force_H = (0.0, 0.0, -9.81 * 0.95)  # descending on 95 % of hover thrust
+    h.run_for(1.0)
+    assert h.state == "land" and h.backend.armed
+    h.backend.specific_force_H = (0.0, 0.0, -9.81)  # the ground holds it up
+    h.run_for(1.5)
+    assert h.state == "landed" and not h.backend.armed
+    assert not h.ex.degraded
+
+
+def test_blind_landing_touchdown_disarms():
+    h = Harness()
+    h.put("blindland")
+    h.backend.specific_force_H = (0.0, 0.0, -9.81)
+    h.run_for(2.0)
+    assert h.state == "landed" and not h.backend.armed
+
+
+# -- failsafe policy -----------------------------------------------------------------------------------
+def test_every_combination_of_flags_resolves_to_the_most_severe_action():
+    names = HealthFlags.names()
+    for bits in itertools.product((False, True), repeat=len(names)):
+        flags = HealthFlags(**dict(zip(names, bits)))
+        action, reasons = required_action(flags)
+        raised = [n for n, b in zip(names, bits) if b]
+        expected = max((FLAG_ACTIONS[n] for n in raised), default=Action.NONE)
+        assert action == expected
+        assert set(reasons) == {n for n in raised if FLAG_ACTIONS[n] == expected}
+        assert all(FLAG_ACTIONS[n] <= action for n in raised)
+
+
+def test_policy_escalates_at_once_and_relaxes_only_after_the_clear_time():
+    policy = FailsafePolicy(clear_s=0.5)
+    assert policy.update(0.0, HealthFlags(battery_low=True)).action is Action.LAND
+    assert policy.update(0.1, HealthFlags(battery_low=True, estimator_lost=True)).action is Action.SAFE_THRUST
+    assert policy.update(0.2, HealthFlags(battery_low=True)).action is Action.SAFE_THRUST
+    assert policy.update(0.6, HealthFlags(battery_low=True)).action is Action.SAFE_THRUST
+    decision = policy.update(0.71, HealthFlags(battery_low=True))
+    assert decision.action is Action.LAND and decision.changed
+    assert policy.update(0.8, HealthFlags(estimator_lost=True)).action is Action.SAFE_THRUST
+
+
+# -- the machine itself -------------------------------------------------------------------------------
+def test_the_graph_is_drawn_from_the_live_machine_and_covers_the_table():
+    h = Harness()
+    rows = live_transitions(h.ex.machine)
+    expanded = sum(len(t["source"]) if isinstance(t["source"], list) else 1 for t in TRANSITIONS)
+    assert len(rows) == expanded
+    text = mermaid(h.ex.machine)
+    assert text.startswith("stateDiagram-v2") and "flight_hover --> flight_realign: converged [realign_due]" in text
+
+
+def test_state_names_do_not_collide_with_the_nesting_separator():
+    h = Harness()
+    assert set(h.ex.machine.get_nested_state_names()) >= {
+        "preflight", "takeoff", "acquire", "flight", "flight_hover", "flight_waypoint", "flight_realign",
+        "safethrust", "land", "blindland", "landed", "abort", "emergency"}
+    assert build_machine is not None

@@ -1,0 +1,302 @@
+"""The simulated vehicle and world: dynamics against closed forms, sensors, contact, walls, faults."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from hal.sim.backend import SimBackend, SimParams
+from hal.sim.dynamics import PhysicsParams
+from hal.sim.faults import FaultSpec
+from hal.sim.ground import GroundSpec
+from hal.sim.sensors import ImuParams, WindParams
+from hal.sim.world import Opening, Wall, World
+from hal.types import AttitudeCommand
+from hal.vehicle import VehicleParams
+
+CALM = WindParams(gust_std_m_s=0.0)
+IDEAL = PhysicsParams(drag_n_s_m=0.0, tilt_trim_error_rad=(0.0, 0.0), thrust_voltage_exponent=0.0)
+
+
+def ideal_sim(**overrides) -> SimBackend:
+    """No drag, no trim error, thrust gain exactly 1, no wind: the paper's model, Eq. (1)-(3)."""
+    params = SimParams(physics=IDEAL, wind=CALM, start_height_m=2.0)
+    return SimBackend(replace(params, **overrides), seed=1)
+
+
+def fly(sim: SimBackend, cmd: AttitudeCommand, duration_s: float, dt_s: float = 0.05) -> list:
+    """Hold a command, return the truth every dt."""
+    clock = sim.clock()
+    truths = []
+    t_end = clock.now() + duration_s
+    while clock.now() < t_end - 1e-9:
+        sim.write(cmd)
+        clock.sleep_until(clock.now() + dt_s)
+        truths.append(sim.truth.latest())
+    return truths
+
+
+def test_hover_trim_thrust_is_m_g():
+    sim = ideal_sim()
+    sim.arm()
+    hover = sim.vehicle.hover_thrust_n
+    assert hover == pytest.approx(1.2 * 9.81)
+    truths = fly(sim, AttitudeCommand(0.0, 0.0, 0.0, hover), 5.0)
+    assert np.allclose(truths[-1].v_I, 0.0, atol=1e-9)
+    assert truths[-1].r_I[2] == pytest.approx(-2.0, abs=1e-9)
+
+
+def test_free_fall_follows_half_g_t_squared():
+    sim = ideal_sim(start_height_m=20.0)  # disarmed: no thrust
+    truths = fly(sim, AttitudeCommand.idle(), 1.5)
+    t = truths[-1].t_s
+    assert truths[-1].r_I[2] == pytest.approx(-20.0 + 0.5 * 9.81 * t * t, abs=1e-9)
+    assert truths[-1].v_I[2] == pytest.approx(9.81 * t, abs=1e-9)
+
+
+def _second_order_step(t: np.ndarray, w: float, d: float) -> np.ndarray:
+    """Unit step response of w^2 / (s^2 + 2 d w s + w^2), overdamped (d > 1), closed form."""
+    s1 = -w * (d - math.sqrt(d * d - 1.0))
+    s2 = -w * (d + math.sqrt(d * d - 1.0))
+    return 1.0 + (s2 * np.exp(s1 * t) - s1 * np.exp(s2 * t)) / (s1 - s2)
+
+
+@pytest.mark.parametrize("axis", ["roll", "pitch"])
+def test_attitude_step_matches_the_identified_second_order_model(axis):
+    sim = ideal_sim()
+    sim.arm()
+    step = 0.1
+    cmd = AttitudeCommand(step if axis == "roll" else 0.0, step if axis == "pitch" else 0.0, 0.0,
+                          sim.vehicle.hover_thrust_n)
+    truths = fly(sim, cmd, 0.6, dt_s=1.0 / 600)
+    t = np.array([x.t_s for x in truths])
+    angle = np.array([x.euler_rad[0 if axis == "roll" else 1] for x in truths])
+    expected = step * _second_order_step(t, 15.92, 1.22)
+    assert np.max(np.abs(angle - expected)) < 0.02 * step
+
+
+def test_yaw_integrates_the_yaw_rate_command():
+    sim = ideal_sim()
+    sim.arm()
+    truths = fly(sim, AttitudeCommand(0.0, 0.0, 0.5, sim.vehicle.hover_thrust_n), 1.0)
+    assert truths[-1].euler_rad[2] == pytest.approx(0.5 * truths[-1].t_s, abs=1e-9)
+
+
+def test_tilt_accelerates_along_eq_1():
+    sim = ideal_sim()
+    sim.arm()
+    pitch = 0.1
+    # Eq. (1)/(4): with pitch theta and thrust m g / cos(theta), a_x = -g tan(theta), a_z = 0.
+    truths = fly(sim, AttitudeCommand(0.0, pitch, 0.0, sim.vehicle.hover_thrust_n / math.cos(pitch)), 3.0)
+    v = truths[-1].v_I
+    assert v[0] < 0 and abs(v[1]) < 1e-9
+    a_x = (truths[-1].v_I[0] - truths[-21].v_I[0]) / (truths[-1].t_s - truths[-21].t_s)
+    assert a_x == pytest.approx(-9.81 * math.tan(pitch), rel=1e-3)
+
+
+def test_same_seed_same_trajectory_bit_for_bit_and_other_seed_differs():
+    def run(seed: int):
+        sim = SimBackend(SimParams(), seed=seed)
+        sim.arm()
+        clock = sim.clock()
+        states, imu = [], []
+        for k in range(1, 81):
+            sim.write(AttitudeCommand(0.02 * math.sin(k / 7), 0.01, 0.0, 12.2))
+            clock.sleep_until(k * 0.05)
+            batch = sim.read()
+            imu.extend(s.accel_H + s.gyro_H for s in batch.imu)
+            states.append(tuple(sim.body.state))
+        return states, imu
+
+    a, b, c = run(5), run(5), run(6)
+    assert a == b
+    assert a != c
+
+
+def test_sensor_rates_and_timestamps():
+    sim = SimBackend(SimParams(), seed=2)
+    sim.clock().sleep_until(2.0)
+    batch = sim.read()
+    stamps = np.array([s.t_s for s in batch.imu])
+    assert len(stamps) == 400
+    assert np.allclose(np.diff(stamps), 1 / 200, atol=1e-12)
+    frames = np.array([f.t_capture_s for f in batch.frames])
+    assert len(frames) == 60
+    assert np.allclose(np.diff(frames), 1 / 30, atol=1 / 600 + 1e-12)
+    assert [f.seq for f in batch.frames] == list(range(60))
+
+
+def test_frames_are_rendered_only_when_asked_for():
+    sim = SimBackend(SimParams(start_height_m=1.0), seed=2)
+    sim.clock().sleep_until(0.2)
+    frames = sim.read().frames
+    assert not any(f.rendered for f in frames)
+    image = frames[-1].image
+    assert frames[-1].rendered and not frames[0].rendered
+    assert image.shape == (480, 752) and image.dtype == np.uint8
+    assert image.std() > 10  # a textured ground, not a blank image
+
+
+def test_camera_blackout_and_occlusion_faults_darken_frames():
+    faults = (FaultSpec("camera_blackout", start_s=0.5, duration_s=0.2),
+              FaultSpec("occlusion", start_s=1.0, duration_s=0.2, fraction=0.5))
+    sim = ideal_sim(start_height_m=1.0, faults=faults)
+    sim.arm()
+    fly(sim, AttitudeCommand(0.0, 0.0, 0.0, sim.vehicle.hover_thrust_n), 1.3)
+    frames = {round(f.t_capture_s, 2): f for f in sim.read().frames}
+    dark = [f for t, f in frames.items() if 0.5 <= t < 0.7]
+    lit = [f for t, f in frames.items() if t < 0.5]
+    half = [f for t, f in frames.items() if 1.0 <= t < 1.2]
+    assert dark and all(f.image.mean() < 5 for f in dark)
+    assert all(f.image.mean() > 60 for f in lit)
+    assert all(f.image[:, :376].std() < 5 and f.image[:, 376:].std() > 10 for f in half)
+
+
+def test_textureless_and_checker_regions_paint_the_ground():
+    faults = (FaultSpec("textureless_region", region_m=(-1.0, -1.0, 1.0, 1.0)),
+              FaultSpec("checker_region", region_m=(2.0, -1.0, 4.0, 1.0), cell_m=0.1))
+    sim = SimBackend(SimParams(start_height_m=0.5, faults=faults), seed=2)
+    sim.clock().sleep_until(0.1)
+    assert sim.read().frames[-1].image.std() < 4  # noise only, nothing to track
+    ground = sim.ground()
+    res = ground.spec.resolution_m_px
+    u = int((3.0 - ground.spec.x_min_m) / res)
+    v = int((0.0 - ground.spec.y_min_m) / res)
+    patch = ground.levels[0][v:v + 200, u:u + 200]
+    assert set(np.unique(patch)) == {40, 215}
+
+
+def test_link_drop_withholds_data_and_commands():
+    sim = SimBackend(SimParams(faults=(FaultSpec("link_drop", start_s=1.0, duration_s=0.5),)), seed=2)
+    clock = sim.clock()
+    clock.sleep_until(1.1)
+    sim.read()
+    clock.sleep_until(1.2)
+    batch = sim.read()
+    assert not batch.link.connected and batch.imu == () and batch.battery_v is None
+    assert batch.link.last_rx_s <= 1.0 + 1e-9
+    sim.write(AttitudeCommand(0.0, 0.0, 0.0, 20.0))
+    assert sim._cmd.thrust_n == 0.0  # lost on the link
+    clock.sleep_until(1.6)
+    assert sim.read().link.connected
+
+
+def test_imu_bias_step_shifts_the_accelerometer():
+    bias = FaultSpec("imu_bias_step", start_s=1.0, accel_bias_m_s2=(0.5, 0.0, 0.0))
+    sim = SimBackend(SimParams(faults=(bias,)), seed=2)
+    sim.clock().sleep_until(2.0)
+    imu = sim.read().imu
+    before = np.mean([s.accel_H[0] for s in imu if s.t_s < 1.0])
+    after = np.mean([s.accel_H[0] for s in imu if s.t_s >= 1.0])
+    assert after - before == pytest.approx(0.5, abs=0.02)
+
+
+def test_gentle_touchdown_lands_and_hard_impact_crashes():
+    sim = ideal_sim(start_height_m=0.5)
+    sim.arm()
+    fly(sim, AttitudeCommand(0.0, 0.0, 0.0, sim.vehicle.hover_thrust_n * 0.9), 3.0)
+    assert sim.on_ground and not sim.crashed
+    assert any(e == "touchdown" for _, e in sim.truth.events)
+
+    sim = ideal_sim(start_height_m=3.0)  # disarmed from 3 m: 7.7 m/s at impact
+    fly(sim, AttitudeCommand.idle(), 2.0)
+    assert sim.crashed
+    assert any(e.startswith("crash: ground impact") for _, e in sim.truth.events)
+
+
+def test_window_pass_and_wall_collision():
+    wall = Wall(start_m=(2.0, -2.0), end_m=(2.0, 2.0), height_m=2.5,
+                openings=(Opening(center_along_m=2.0, center_height_m=1.0, diameter_m=1.0),))
+    world = World(walls=(wall,))
+    through = np.array([2.0, 0.0, -1.0])
+    assert not wall.collides(through, 0.3)
+    assert wall.collides(np.array([2.0, 0.35, -1.0]), 0.3)  # sphere sticks out of the hole
+    assert wall.collides(np.array([2.0, 1.5, -1.0]), 0.3)
+    assert not wall.collides(np.array([1.0, 1.5, -1.0]), 0.3)
+    assert wall.crossing(np.array([1.9, 0.0, -1.0]), np.array([2.1, 0.0, -1.0])) == 0
+    assert wall.crossing(np.array([1.9, 1.5, -1.0]), np.array([2.1, 1.5, -1.0])) is None
+
+    params = SimParams(physics=IDEAL, wind=CALM, start_height_m=1.0, start_xy_m=(0.0, 0.0))
+    sim = SimBackend(params, world=world, seed=1)
+    sim.arm()
+    pitch = -0.15  # nose down: accelerate along +x towards the window
+    fly(sim, AttitudeCommand(0.0, pitch, 0.0, sim.vehicle.hover_thrust_n / math.cos(pitch)), 2.5)
+    assert not sim.crashed
+    assert any(e.startswith("passed opening 0") for _, e in sim.truth.events)
+
+    params = replace(params, start_xy_m=(0.0, 1.2))
+    sim = SimBackend(params, world=world, seed=1)
+    sim.arm()
+    fly(sim, AttitudeCommand(0.0, pitch, 0.0, sim.vehicle.hover_thrust_n / math.cos(pitch)), 2.5)
+    assert sim.crashed and any(e.startswith("crash: hit wall") for _, e in sim.truth.events)
+
+
+def test_battery_drains_and_thrust_gain_drifts():
+    sim = SimBackend(SimParams(start_height_m=1.0), seed=2)
+    sim.arm()
+    gain0 = None
+    clock = sim.clock()
+    for k in range(1, 601):
+        sim.write(AttitudeCommand(0.0, 0.0, 0.0, sim.vehicle.hover_thrust_n))
+        clock.sleep_until(k * 0.1)
+        if gain0 is None:
+            gain0 = sim.battery.thrust_gain()
+    assert sim.battery.thrust_gain() < gain0 - 0.005
+    assert sim.read().battery_v < 12.6
+
+
+def test_wind_gusts_push_a_hovering_vehicle():
+    sim = SimBackend(SimParams(physics=replace(IDEAL, drag_n_s_m=0.3), start_height_m=1.0,
+                               wind=WindParams(mean_m_s=(1.0, 0.0, 0.0), gust_std_m_s=0.5)), seed=2)
+    sim.arm()
+    truths = fly(sim, AttitudeCommand(0.0, 0.0, 0.0, sim.vehicle.hover_thrust_n), 5.0)
+    assert truths[-1].r_I[0] > 0.5  # blown downwind
+    assert abs(truths[-1].r_I[1]) > 1e-4  # gusts are not only along the mean
+
+
+def test_truth_history_answers_past_times_and_refuses_outside():
+    sim = SimBackend(SimParams(start_height_m=1.0, physics=IDEAL), seed=2)
+    sim.clock().sleep_until(1.0)
+    assert sim.truth.at(0.5).t_s == pytest.approx(0.5)
+    with pytest.raises(ValueError):
+        sim.truth.at(2.0)
+
+
+def test_the_sensor_batch_carries_no_ground_truth():
+    sim = SimBackend(SimParams(start_height_m=1.0), seed=2)
+    sim.clock().sleep_until(0.2)
+    batch = sim.read()
+    names = set(vars(type(batch))["__dataclass_fields__"])
+    assert names == {"t_s", "imu", "frames", "attitude", "battery_v", "link", "armed"}
+    assert not hasattr(batch.frames[0], "pose")
+
+
+@pytest.mark.parametrize("bad, message", [
+    (dict(physics_rate_hz=-10.0), "physics_rate_hz"),
+    (dict(physics_rate_hz=200.0), "physics_rate_hz"),
+    (dict(imu=ImuParams(rate_hz=-1.0)), "imu.rate_hz"),
+])
+def test_bad_parameters_name_the_field(bad, message):
+    with pytest.raises(ValueError, match=message):
+        SimBackend(replace(SimParams(), **bad))
+
+
+def test_missing_texture_file_is_a_one_line_error(tmp_path):
+    sim = SimBackend(SimParams(start_height_m=1.0), world=World(ground=GroundSpec(texture=str(tmp_path / "no.png"))))
+    sim.clock().sleep_until(0.1)
+    with pytest.raises(FileNotFoundError, match="ground texture file not found"):
+        sim.read().frames[0].image
+
+
+def test_an_image_file_can_be_the_ground(tmp_path):
+    import cv2
+
+    image = np.random.default_rng(0).integers(0, 255, (256, 256), dtype=np.uint8)
+    cv2.imwrite(str(tmp_path / "g.png"), image)
+    sim = SimBackend(SimParams(start_height_m=1.0),
+                     world=World(ground=GroundSpec(texture=str(tmp_path / "g.png"), resolution_m_px=0.01)))
+    sim.clock().sleep_until(0.1)
+    assert sim.read().frames[-1].image.std() > 20
