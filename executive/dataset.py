@@ -75,8 +75,8 @@ class EurocWriter:
             self._imu_csv.write(f"{_ns(s.t_s)},{g[0]!r},{g[1]!r},{g[2]!r},{a[0]!r},{a[1]!r},{a[2]!r}\n")
             if self._gt_csv is not None:
                 t = self._truth.at(s.t_s)
-                q = Rotation.from_euler("ZYX", t.euler_rad[::-1]).as_quat()  # x y z w
-                r, v = t.r_I, t.v_I
+                q = Rotation.from_euler("ZYX", t.euler_rad[::-1]).as_quat().tolist()  # x y z w
+                r, v = t.r_I.tolist(), t.v_I.tolist()
                 self._gt_csv.write(f"{_ns(s.t_s)},{r[0]!r},{r[1]!r},{r[2]!r},{q[3]!r},{q[0]!r},{q[1]!r},{q[2]!r},"
                                    f"{v[0]!r},{v[1]!r},{v[2]!r}\n")
 

@@ -254,6 +254,7 @@ class AxisDesign:
         return AxisGains(dt_s=p.dt_s, F=p.F.copy(), G=p.G[:, 0].copy(), C=p.C[0].copy(), psi=p.psi.copy(),
                          lam=p.lam, n_plant=p.n_plant, K_x=self.K_x.copy(), K_i=self.K_i, L=self.L.copy(),
                          M=self.M.copy(), filter_form=self.observer_form == "filter",
+                         setpoint_weight=self.weights.setpoint_weight,
                          K_ref=None if self.K_ref is None else self.K_ref.copy(),
                          ref_max_error_m=math.inf if self.reference is None else self.reference.max_error_m,
                          u_ref_limits=self.u_ref_max_n)

@@ -29,6 +29,7 @@ class AxisGains:
     L: np.ndarray
     M: np.ndarray
     filter_form: bool
+    setpoint_weight: float = 1.0
     K_ref: np.ndarray | None = None
     ref_max_error_m: float = math.inf
     u_ref_limits: tuple[float, float] | None = None
@@ -66,12 +67,20 @@ class AxisController:
         self._innovation = None
 
     def shift(self, delta: float) -> None:
-        """Frame jump new = old + delta: move every position-like state so the command is unchanged."""
+        """Frame jump new = old + delta: move every position-like state so the command is unchanged.
+
+        With a set-point weight b < 1 the static feed-forward alone would change u by (b - 1) K_x Psi delta
+        (plus b Lambda delta); the integrator absorbs that, as in bumpless transfer.
+        """
         g = self.g
         self.x_hat = self.x_hat + g.psi * delta
         self.x_ref = self.x_ref + g.psi * delta
         self.u_ref += g.lam * delta
         self._r += delta
+        if g.K_ref is None and g.K_i != 0.0:
+            b = g.setpoint_weight
+            du = ((b - 1.0) * float(g.K_x @ g.psi) + b * g.lam) * delta
+            self.xi += du / g.K_i
 
     def demand(self, y: float | None, r: float) -> float:
         """Force demand u[k] from the measurement y[k] (None: predict only) and the reference r[k]."""
@@ -79,8 +88,8 @@ class AxisController:
         self._r = r
         x_hat = self.x_hat
         if g.K_ref is None:
-            x_ref = g.psi * r
-            u_ref = g.lam * r
+            x_ref = g.psi * (g.setpoint_weight * r)
+            u_ref = g.lam * g.setpoint_weight * r
             y_ref = r
         else:
             x_ref = self.x_ref

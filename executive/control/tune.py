@@ -1,7 +1,9 @@
 """Offline search of the profile weights stored in profiles.py (run: python -m executive.control.tune PROFILE).
 
 `paper`: least squares on the paper's four figures (PM 27.7 deg, GM 5.5 dB, T90 1 s, 20 % overshoot) with
-penalties keeping the non-delay closed-loop poles within 1-32 rad/s and damped >= 0.5 (Figure 7).
+penalties keeping the non-delay closed-loop poles within 1-32 rad/s and damped >= 0.5 (Figure 7), over
+log10 of (q_position, q_velocity, q_integral, q_ltr) and the logit of the set-point weight b. With b = 1
+the LQR alone cannot give 20 % overshoot at T90 = 1 s without a regulator pole below 1 rad/s.
 `default`: the feedback loop maximises its gain crossover subject to PM >= 50 deg, |GM| >= 7.5 dB both ways and
 q <= 1e4 (headroom over the 45 deg / 6 dB requirement); the reference model separately minimises T90 subject to
 overshoot <= 5 % and a 1 m step staying within 90 % of its force clip.
@@ -27,9 +29,11 @@ SEARCH_POINTS = 1200
 BIG = 1e6
 
 
-def _axis_weights(log_params: np.ndarray) -> AxisWeights:
-    qp, qv, qi, q = (10.0 ** np.asarray(log_params)).tolist()
-    return AxisWeights(q_position=qp, q_velocity=qv, q_integral=qi, q_ltr=q)
+def _axis_weights(params: np.ndarray) -> AxisWeights:
+    """Weights from log10 (q_position, q_velocity, q_integral, q_ltr) and optionally logit(setpoint_weight)."""
+    qp, qv, qi, q = (10.0 ** np.asarray(params[:4])).tolist()
+    b = 1.0 if len(params) < 5 else 1.0 / (1.0 + math.exp(-float(params[4])))
+    return AxisWeights(q_position=qp, q_velocity=qv, q_integral=qi, q_ltr=q, setpoint_weight=b)
 
 
 def _pole_penalty(figures, wn_low: float, wn_high: float, min_damping: float) -> float:
@@ -51,7 +55,8 @@ def paper_cost(plant, log_params: np.ndarray) -> float:
         return BIG
     cost = ((f.phase_margin_deg - 27.7) / 0.3) ** 2 + ((f.gain_margin_db - 5.5) / 0.08) ** 2
     cost += ((f.t90_s - 1.0) / 0.015) ** 2 + ((f.overshoot_pct - 20.0) / 0.5) ** 2
-    return cost + _pole_penalty(f, 1.05, 31.5, 0.5)
+    tie_break = 0.1 * max(0.0, 0.65 - min(p.damping for p in f.non_delay_poles)) ** 2
+    return cost + _pole_penalty(f, 1.05, 31.5, 0.5) + tie_break
 
 
 def default_feedback_cost(plant, log_params: np.ndarray) -> float:
@@ -102,7 +107,8 @@ def tune_paper(vehicle: VehicleParams) -> dict[str, AxisWeights]:
     for family, axis in (("xy", "x"), ("z", "z")):
         plant = axis_plant(vehicle, axis, 20.0, vehicle.loop_delay_s)
         print(f"paper {family}:", flush=True)
-        x = _search(lambda p: paper_cost(plant, p), [(2, 1, 1, 2), (2, 0, 1, 0), (1.5, 0.5, 1, 1)], 800)
+        starts = [(2, 1, 2, 2, 1), (2, 0, 2, 1, 1), (1, 1, 2, 3, 1), (0, 1, 2, 2, 0.5)]
+        x = _search(lambda p: paper_cost(plant, p), starts, 1500)
         out[family] = _axis_weights(x)
     return out
 

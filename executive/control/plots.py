@@ -1,0 +1,126 @@
+"""PNG plots of a design: Nyquist and Bode of the loop at the plant input, 1 m step, closed-loop pole-zero map."""
+
+from __future__ import annotations
+
+import math
+import warnings
+from pathlib import Path
+
+import control as ct
+import numpy as np
+
+from executive.control.design import AxisDesign, frequency_grid, step_figures
+
+
+def _families(designs: dict[str, AxisDesign]) -> list[tuple[str, AxisDesign]]:
+    """x and y are the same design; plot them once, labelled together."""
+    return [("x, y", designs["x"]), ("z", designs["z"])]
+
+
+def write_plots(designs: dict[str, AxisDesign], directory: str | Path) -> list[Path]:
+    """Write nyquist.png, bode.png, step.png and pzmap.png into directory (created if needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    profile = designs["x"].profile
+    paths = []
+    families = _families(designs)
+
+    fig, ax = plt.subplots(figsize=(6.5, 6))
+    for label, d in families:
+        omega = frequency_grid(d.plant.dt_s)
+        resp = ct.frequency_response(d.loop_ss(), omega)
+        L = np.asarray(resp.magnitude) * np.exp(1j * np.asarray(resp.phase))
+        line, = ax.plot(L.real, L.imag, label=f"{label}: PM {d.figures.phase_margin_deg:.1f} deg, "
+                                               f"GM {d.figures.gain_margin_db:.2f} dB")
+        ax.plot(L.real, -L.imag, "--", color=line.get_color(), linewidth=0.8)
+    t = np.linspace(0, 2 * math.pi, 200)
+    ax.plot(np.cos(t), np.sin(t), ":", color="grey", linewidth=0.8)
+    ax.plot([-1], [0], "r+", markersize=12)
+    ax.set_xlim(-3, 1.5)
+    ax.set_ylim(-2.5, 2.5)
+    ax.set_aspect("equal")
+    ax.grid(True, alpha=0.3)
+    ax.set_xlabel("Re L")
+    ax.set_ylabel("Im L")
+    ax.set_title(f"Nyquist, loop at the plant input ({profile})")
+    ax.legend(loc="lower right", fontsize=8)
+    paths.append(_save(fig, out / "nyquist.png"))
+
+    fig, (ax_m, ax_p) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    for label, d in families:
+        omega = frequency_grid(d.plant.dt_s)
+        resp = ct.frequency_response(d.loop_ss(), omega)
+        mag_db = 20 * np.log10(np.asarray(resp.magnitude))
+        phase = np.degrees(np.unwrap(np.asarray(resp.phase)))
+        phase -= 360.0 * np.round((phase[-1] + 180.0) / 360.0)
+        ax_m.semilogx(omega, mag_db, label=label)
+        ax_p.semilogx(omega, phase, label=label)
+    ax_m.axhline(0, color="grey", linewidth=0.8)
+    ax_p.axhline(-180, color="grey", linewidth=0.8)
+    ax_m.set_ylabel("|L| dB")
+    ax_p.set_ylabel("phase deg")
+    ax_p.set_xlabel("rad/s (up to Nyquist)")
+    ax_m.set_ylim(-60, 80)
+    for a in (ax_m, ax_p):
+        a.grid(True, which="both", alpha=0.3)
+        a.legend(fontsize=8)
+    ax_m.set_title(f"Bode, loop at the plant input ({profile})")
+    paths.append(_save(fig, out / "bode.png"))
+
+    fig, (ax_y, ax_u) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    for label, d in families:
+        step = step_figures(d.closed_loop_ss(), d.plant.dt_s)
+        ax_y.step(step["t"], step["y"], where="post",
+                  label=f"{label}: T90 {d.figures.t90_s:.2f} s, overshoot {d.figures.overshoot_pct:.1f} %")
+        ax_u.step(step["t"], step["u"], where="post", label=label)
+    ax_y.axhline(0.9, color="grey", linewidth=0.8, linestyle=":")
+    ax_y.axhline(1.0, color="grey", linewidth=0.8)
+    ax_y.set_ylabel("measured position, m")
+    ax_u.set_ylabel("net force command, N")
+    ax_u.set_xlabel("s")
+    ax_u.set_xlim(0, 6)
+    for a in (ax_y, ax_u):
+        a.grid(True, alpha=0.3)
+        a.legend(fontsize=8)
+    ax_y.set_title(f"1 m reference step on the design model ({profile})")
+    paths.append(_save(fig, out / "step.png"))
+
+    fig, ax = plt.subplots(figsize=(6.5, 6))
+    ax.plot(np.cos(t), np.sin(t), color="grey", linewidth=0.8)
+    dt = designs["x"].plant.dt_s
+    for wn in (1.0, 32.0):
+        s = wn * np.exp(1j * np.linspace(math.pi / 2, 3 * math.pi / 2, 200))
+        z = np.exp(s * dt)
+        ax.plot(z.real, z.imag, ":", color="grey", linewidth=0.8)
+    for label, d in families:
+        poles = np.array([p.z for p in d.figures.poles])
+        sc = ax.plot(poles.real, poles.imag, "x", label=f"{label} poles")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            zeros = np.asarray(ct.zeros(d.closed_loop_ss()[0, 0]))
+        zeros = zeros[np.abs(zeros) < 3]
+        ax.plot(zeros.real, zeros.imag, "o", mfc="none", color=sc[0].get_color(), label=f"{label} zeros (r to y)")
+    ax.set_aspect("equal")
+    ax.grid(True, alpha=0.3)
+    ax.set_xlim(-1.2, 1.2)
+    ax.set_ylim(-1.2, 1.2)
+    ax.set_xlabel("Re z")
+    ax.set_ylabel("Im z")
+    ax.set_title(f"closed-loop poles and zeros; dotted: 1 and 32 rad/s ({profile})")
+    ax.legend(fontsize=8, loc="lower left")
+    paths.append(_save(fig, out / "pzmap.png"))
+    return paths
+
+
+def _save(fig, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

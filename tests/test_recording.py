@@ -1,0 +1,156 @@
+"""Flight recording: MCAP log round trip, deterministic replay, killed runs, rerun recording, plots, EuRoC."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from executive.flight import Outputs, run_mission
+from executive.flightlog import decode_pose, load_steps
+from executive.mission.model import load_mission
+from executive.plot import plot_log
+from executive.replay import replay
+
+REPO = Path(__file__).resolve().parents[1]
+MISSIONS = REPO / "missions"
+
+
+def short_hover(dwell_s: float = 8.0):
+    mission = load_mission(MISSIONS / "hover_60s.yaml")
+    wp = dataclasses.replace(mission.mission.waypoints[0], dwell_s=dwell_s)
+    return dataclasses.replace(mission, mission=dataclasses.replace(mission.mission, waypoints=(wp,)))
+
+
+@pytest.fixture(scope="module")
+def emav_flight(tmp_path_factory):
+    out = tmp_path_factory.mktemp("emav")
+    path = MISSIONS / "emav_window.yaml"
+    result = run_mission(load_mission(path), mission_path=path,
+                         outputs=Outputs(log_path=out / "flight.mcap", rerun_mode="save",
+                                         rerun_target=str(out / "flight.rrd")))
+    return result, out
+
+
+def test_the_log_reads_back_the_same_records(emav_flight):
+    result, out = emav_flight
+    info, steps, truth = load_steps(out / "flight.mcap")
+    records = result.recorder.records
+    assert info["mission_path"].endswith("emav_window.yaml") and info["estimator"] == "mocap"
+    assert len(steps) == len(records) == len(truth)
+    for step, record in zip(steps, records):
+        assert step["t_s"] == record.t_s and step["state"] == record.state and step["action"] == record.action
+        logged = [decode_pose(p) for p in step["poses"]]
+        assert len(logged) == len(record.poses)
+        for a, b in zip(logged, record.poses):
+            assert a.t_capture_s == b.t_capture_s and a.quality is b.quality
+            assert (a.r_I is None and b.r_I is None) or np.array_equal(a.r_I, b.r_I)
+        if record.command is not None:
+            assert step["command"] == [record.command.roll_rad, record.command.pitch_rad,
+                                       record.command.yaw_rate_rad_s, record.command.thrust_n]
+        assert len(step["batch"]["imu"]) == len(record.batch.imu)
+
+
+def test_replay_of_the_emav_flight_gives_an_identical_decision_trace(emav_flight):
+    result, out = emav_flight
+    assert result.summary["outcome"] == "landed"
+    report = replay(out / "flight.mcap")
+    assert report.identical, report.first_difference
+    assert report.steps_replayed == report.steps_logged == len(result.recorder.records)
+
+
+def test_replay_notices_a_tampered_log(emav_flight, tmp_path):
+    """The comparison is real: change one logged pose and the trace must differ."""
+    from mcap.writer import Writer
+
+    from executive.flightlog import read_log
+
+    _, out = emav_flight
+    tampered = tmp_path / "tampered.mcap"
+    with open(tampered, "wb") as f:
+        writer = Writer(f)
+        writer.start()
+        schema = writer.register_schema("executive.Object", "jsonschema", b'{"type": "object"}')
+        channels: dict[str, int] = {}
+        changed = False
+        import json
+
+        for m in read_log(out / "flight.mcap"):
+            if m.topic not in channels:
+                channels[m.topic] = writer.register_channel(m.topic, "json", schema)
+            data = m.data
+            if m.topic == "/executive/step" and not changed and data["state"] == "flight_waypoint" and data["poses"]:
+                pose = data["poses"][-1]
+                if pose["r_I"] is not None:
+                    pose["r_I"][1] += 0.5
+                    changed = True
+            writer.add_message(channels[m.topic], int(m.t_s * 1e9), json.dumps(data).encode(), int(m.t_s * 1e9))
+        writer.finish()
+    assert changed
+    report = replay(tampered)
+    assert not report.identical and report.first_difference
+
+
+def test_the_rerun_recording_reads_back_with_rerun_s_own_reader(emav_flight):
+    from rerun.chunk import RrdReader
+
+    _, out = emav_flight
+    reader = RrdReader(out / "flight.rrd")
+    assert [e.application_id for e in reader.recordings()] == ["mav_executive"]
+    summary = str(reader.store().summary())
+    for entity in ("/camera/image", "/world/estimate", "/world/truth", "/world/setpoint", "/world/walls/0",
+                   "/plots/thrust_n", "/plots/error/x_m", "/log/state", "/world/waypoints"):
+        assert entity in summary, entity
+
+
+def test_plots_are_written_and_not_empty(emav_flight, tmp_path):
+    _, out = emav_flight
+    written = plot_log(out / "flight.mcap", tmp_path)
+    assert {p.name for p in written} == {"trajectory.png", "error.png", "states.png", "thrust.png"}
+    assert all(p.stat().st_size > 15_000 for p in written)
+
+
+def test_a_killed_run_leaves_a_readable_log(tmp_path):
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "executive.cli", "run", str(MISSIONS / "hover_60s.yaml"),
+                             "--out", str(out), "--no-rerun"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    log = out / "flight.mcap"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and (not log.exists() or log.stat().st_size < 400_000):
+        time.sleep(0.1)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+    info, steps, _ = load_steps(log)
+    assert info["mission_path"].endswith("hover_60s.yaml")
+    assert len(steps) > 50
+    times = [s["t_s"] for s in steps]
+    assert times == sorted(times)
+
+
+def test_a_flight_records_a_euroc_dataset(tmp_path):
+    root = tmp_path / "euroc"
+    result = run_mission(short_hover(2.0), outputs=Outputs(dataset_dir=root))
+    assert result.summary["outcome"] == "landed"
+    mav0 = root / "mav0"
+    with open(mav0 / "cam0" / "data.csv") as f:
+        rows = list(csv.reader(f))
+    assert rows[0][0].startswith("#timestamp")
+    assert len(rows) - 1 == sum(r.frame_count for r in result.recorder.records)
+    assert all((mav0 / "cam0" / "data" / r[1]).is_file() for r in rows[1:10])
+    with open(mav0 / "imu0" / "data.csv") as f:
+        imu = list(csv.reader(f))[1:]
+    assert len(imu) == sum(r.imu_count for r in result.recorder.records)
+    gt = np.loadtxt(mav0 / "state_groundtruth_estimate0" / "data.csv", delimiter=",", comments="#")
+    assert gt.shape == (len(imu), 11) and np.allclose(np.linalg.norm(gt[:, 4:8], axis=1), 1.0)
+    import yaml
+
+    sensor = yaml.safe_load((mav0 / "cam0" / "sensor.yaml").read_text())
+    assert sensor["resolution"] == [752, 480] and sensor["distortion_model"] == "radial-tangential"
