@@ -300,3 +300,16 @@ def test_an_image_file_can_be_the_ground(tmp_path):
                      world=World(ground=GroundSpec(texture=str(tmp_path / "g.png"), resolution_m_px=0.01)))
     sim.clock().sleep_until(0.1)
     assert sim.read().frames[-1].image.std() > 20
+
+
+def test_the_watchdog_stops_applying_a_command_100_ms_after_the_last_write():
+    sim = ideal_sim()
+    sim.arm()
+    clock = sim.clock()
+    sim.write(AttitudeCommand(0.2, -0.1, 0.3, sim.vehicle.hover_thrust_n))
+    clock.sleep_until(0.09)
+    assert sim._cmd.roll_rad == 0.2
+    clock.sleep_until(0.12)
+    assert (sim._cmd.roll_rad, sim._cmd.pitch_rad, sim._cmd.yaw_rate_rad_s) == (0.0, 0.0, 0.0)
+    assert sim._cmd.thrust_n == sim.vehicle.hover_thrust_n
+    assert any(e.startswith("command watchdog") for _, e in sim.truth.events)

@@ -41,6 +41,7 @@ class SimParams:
     wind: WindParams = field(default_factory=WindParams)
     faults: tuple[FaultSpec, ...] = ()
     truth_history_s: float = 3.0  # how far back the evaluation channel can answer `at(t)`
+    command_timeout_s: float = 0.1  # vehicle watchdog: an older command is replaced by level attitude
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad field."""
@@ -49,6 +50,7 @@ class SimParams:
             "imu.attitude_rate_hz": self.imu.attitude_rate_hz, "camera.rate_hz": self.camera.rate_hz,
             "camera.width": self.camera.width, "camera.height": self.camera.height,
             "wind.gust_tau_s": self.wind.gust_tau_s, "truth_history_s": self.truth_history_s,
+            "command_timeout_s": self.command_timeout_s,
             "physics.battery_capacity_wh": self.physics.battery_capacity_wh,
             "physics.collision_radius_m": self.physics.collision_radius_m,
         }
@@ -168,6 +170,7 @@ class SimBackend(VehicleBackend):
         self.on_ground = self.body.state[2] >= -params.physics.gear_height_m
         self.crashed = False
         self._cmd = AttitudeCommand.idle()
+        self._cmd_time_s = 0.0
         self._thrust_n = 0.0
         self._impact_dv_I: tuple[float, float, float] | None = None
         self._imu_buf: list[ImuSample] = []
@@ -208,6 +211,7 @@ class SimBackend(VehicleBackend):
         if self.faults.any_active("link_drop", self.time_s):
             return  # lost on the link: the vehicle keeps the last command it received
         self._cmd = self.clamp(cmd)
+        self._cmd_time_s = self.time_s
 
     def arm(self) -> None:
         self._check_open()
@@ -284,6 +288,11 @@ class SimBackend(VehicleBackend):
             gust_std = f.gust_std_m_s
         wind = self.gusts.step(gust_std)
         cmd = self._cmd
+        if self._armed and t_next - self._cmd_time_s > p.command_timeout_s and (cmd.roll_rad or cmd.pitch_rad
+                                                                                or cmd.yaw_rate_rad_s):
+            # The onboard watchdog: a stale command is not applied; level attitude, thrust held.
+            cmd = self._cmd = AttitudeCommand(0.0, 0.0, 0.0, cmd.thrust_n)
+            self.truth.events.append((t_next, "command watchdog: stale command replaced by level attitude"))
         thrust = max(0.0, cmd.thrust_n * self.battery.thrust_gain()) if self._armed else 0.0
         if self.crashed:
             thrust = 0.0
