@@ -62,6 +62,10 @@ TRANSITIONS = [
     dict(trigger="lost", source="land", dest="blindland", after="note_degraded"),
     dict(trigger="fs_blindland", source=TRACKED + ["safethrust", "land"], dest="blindland", after="note_degraded"),
     dict(trigger="fs_disarm", source=list(AIRBORNE_STATES) + ["preflight"], dest="emergency", after="cut_motors"),
+    # operator commands (a ground station: abort lands now, pause holds position until resume)
+    dict(trigger="op_abort", source=TRACKED, dest="land", after=["note_degraded", "begin_land"]),
+    dict(trigger="op_abort", source=["takeoff", "safethrust"], dest="blindland", after="note_degraded"),
+    dict(trigger="op_pause", source="flight_waypoint", dest="flight_hover", after="hold_here"),
     # the end
     dict(trigger="touchdown", source=["land", "blindland"], dest="landed", after="cut_motors"),
 ]

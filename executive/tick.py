@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import math
+import queue
 from collections import deque
 from dataclasses import dataclass
 from typing import Callable, Protocol
@@ -156,6 +157,8 @@ class Executive:
         self._realign_result: RealignResult | None = None
         self._estimator_error: str | None = None
         self.refusal = ""
+        self.paused = False  # the operator asked to hold position
+        self._operator_inbox: queue.SimpleQueue[tuple[str, str]] = queue.SimpleQueue()
         self._preflight_imu: list[tuple[float, float, float]] = []
 
     # -- running ----------------------------------------------------------------------------------
@@ -204,6 +207,7 @@ class Executive:
         decision = self.policy.update(self.now_s, self.flags)
         self.action = decision.action
         self._apply_failsafe(decision.action, decision.reasons)
+        self._apply_operator()
         command = self._phase_step(batch)
         self._write(command)
         record = StepRecord(
@@ -264,6 +268,24 @@ class Executive:
             self.fire(trigger, reason)
         elif self.state == "safethrust" and self.pose_good():
             self.fire("recovered", "tracking is back")
+
+    def operator(self, command: str, source: str = "operator") -> None:
+        """Queue a ground-station command (abort, pause, resume); applied at the next tick. Thread-safe."""
+        if command not in ("abort", "pause", "resume"):
+            raise ValueError(f"unknown operator command {command!r} (abort, pause, resume)")
+        self._operator_inbox.put((command, source))
+
+    def _apply_operator(self) -> None:
+        while not self._operator_inbox.empty():
+            command, source = self._operator_inbox.get_nowait()
+            log.warning("t=%.2f operator command %s from %s", self.now_s, command, source)
+            if command == "abort":
+                self.fire("op_abort", f"operator abort from {source}")
+            elif command == "pause":
+                self.paused = True
+                self.fire("op_pause", f"operator pause from {source}")
+            else:
+                self.paused = False
 
     # -- guards -------------------------------------------------------------------------------------
     def preflight_ok(self) -> bool:
@@ -442,7 +464,7 @@ class Executive:
             converged = arrived and full and rms < self.params.hover.converged_rms_m
             if converged:
                 self.hover_thrusts.append(command.thrust_n)
-            if converged and self.action is Action.NONE:
+            if converged and self.action is Action.NONE and not self.paused:
                 self.fire("converged", f"hover RMS {rms:.3f} m over {len(self.errors)} errors")
         elif state == "flight_waypoint":
             target = self.waypoints[self.waypoint_index]

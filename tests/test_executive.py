@@ -330,6 +330,41 @@ def test_mission_time_limit_forces_a_blind_landing():
     assert "blindland" in entered and h.state == "landed" and h.ex.degraded
 
 
+# -- operator commands ----------------------------------------------------------------------------
+def test_operator_abort_lands_from_flight_and_lands_blind_from_safe_thrust():
+    h = Harness(wps=waypoints((2.0, 0.0, -1.0)))
+    h.put("flight_waypoint", setpoint=(2.0, 0.0, -1.0))
+    h.track(HOVER)
+    h.ex.operator("abort", "gcs")
+    h.tick()
+    assert h.state == "land" and h.ex.degraded
+    h = Harness()
+    h.put("safethrust")
+    h.lose()
+    h.ex.operator("abort")
+    h.tick()
+    assert h.state == "blindland"
+
+
+def test_operator_pause_holds_until_resume():
+    h = Harness(wps=waypoints((2.0, 0.0, -1.0), (3.0, 0.0, -1.0)))
+    h.put("flight_waypoint", setpoint=(2.0, 0.0, -1.0))
+    h.track((1.5, 0.0, -1.0))
+    h.ex.operator("pause")
+    h.tick()
+    assert h.state == "flight_hover" and np.allclose(h.ex.target_r_I, (1.5, 0.0, -1.0))
+    h.tick(60)
+    assert h.state == "flight_hover"  # converged, but paused: no mission progress
+    h.ex.operator("resume")
+    h.tick(2)
+    assert h.state == "flight_waypoint" and np.allclose(h.ex.target_r_I, (2.0, 0.0, -1.0))
+
+
+def test_unknown_operator_commands_are_refused():
+    with pytest.raises(ValueError, match="unknown operator command"):
+        Harness().ex.operator("self_destruct")
+
+
 # -- landing ------------------------------------------------------------------------------------------
 def test_land_descends_at_the_set_rate_then_touches_down_on_the_imu():
     h = Harness()
