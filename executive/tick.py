@@ -222,7 +222,9 @@ class Executive:
         self._transitions = []
         for observer in self.observers:
             observer(record)
-        self._tick_index += 1
+        # Next deadline on the dt grid; ticks missed while something blocked are skipped, not run back to back.
+        behind = math.floor((self.clock.now() - self._t0) / self.dt_s + 1e-9)
+        self._tick_index = max(self._tick_index + 1, behind + 1)
         self.clock.sleep_until(self._t0 + self._tick_index * self.dt_s)
         return record
 

@@ -63,7 +63,7 @@ class AscTecParams:
     command_rate_hz: float = 20.0  # the newest command is repeated at least this often (HL watchdog: >= 10 Hz)
     command_hold_s: float = 1.0  # with motors on, a command not renewed for this long is no longer repeated
     link_timeout_s: float = 0.25  # no valid frame for this long: link lost
-    connect_timeout_s: float = 1.0
+    connect_timeout_s: float = 1.5  # the HL sends its status every 0.5 s
     ack_timeout_s: float = 0.2  # HL: wait this long for an ACK before resending (5 tries)
     gesture_repeat_s: float = 0.2  # LL: the start/stop gesture is resent this often...
     gesture_timeout_s: float = 3.0  # ...until LL_STATUS shows the new motor state, at most this long
@@ -200,6 +200,9 @@ class _Session(ABC):
         self._last_imu_t = t_s
         return t_s
 
+    def open(self) -> None:
+        """The first bytes on a fresh link, before any poll or command."""
+
     @abstractmethod
     def on_bytes(self, data: bytes, t_s: float) -> None:
         """Decode received bytes as of time t."""
@@ -321,6 +324,10 @@ class _HlSession(_Session):
         self._imu_period_us = round(1e6 / params.poll_rate_hz / 1000.0) * 1000
         self._last_imu_stamp: int | None = None
 
+    def open(self) -> None:
+        """The autobaud character ('a': LSB 1, next bit 0) the HLP measures the baud rate on."""
+        self.transport.write(b"a")
+
     def next_flag(self) -> int:
         """An ACK-requesting flag (LSB set) unique among the recent requests."""
         self._flag = (self._flag + 1) % 128
@@ -379,8 +386,10 @@ class _HlSession(_Session):
         """Device timestamps mapped to host time with the smallest latency seen (a one-way time sync)."""
         stamp = packet.timestamp
         if self._last_imu_stamp is not None and stamp <= self._last_imu_stamp:
-            self.stats.malformed += 1
-            return
+            if self._last_imu_stamp - stamp < 1_000_000:
+                self.stats.malformed += 1  # a repeated or reordered sample
+                return
+            self._last_imu_stamp, self._clock_offset = None, math.inf  # the HLP restarted: sync again
         if self._last_imu_stamp is not None:
             gap = round((stamp - self._last_imu_stamp) / self._imu_period_us)
             self.stats.missed_replies += max(0, gap - 1)
@@ -433,6 +442,7 @@ class AscTecBackend(VehicleBackend):
                 self._clock = WallClock()
             session_cls = _LlSession if params.transport == "ll" else _HlSession
             self.session = session_cls(params, self.transport, self.stats)
+            self.session.open()
             if self._emulator is None:
                 self._thread = threading.Thread(target=self._io_loop, name="asctec-io", daemon=True)
                 self._thread.start()
@@ -662,8 +672,6 @@ class AscTecBackend(VehicleBackend):
             if not self._wait_until(lambda: s.motors_on is not None, self.params.connect_timeout_s):
                 raise HalError(f"no LL_STATUS from {self._port_name()} within {self.params.connect_timeout_s:.1f} s")
         else:
-            with self._lock:
-                self.transport.write(b"a")  # autobaud character
             for name, packet in (("BAUDRATE", hl.HliBaudrate(0, self.params.baud)), ("CONFIG", s.config()),
                                  ("SUBSCRIPTION", s.subscription())):
                 if not self._request_with_ack(packet):

@@ -14,8 +14,8 @@ The lockstep clock of the backend calls it with the host's byte count so that ev
 wrote is read first (pty delivery is asynchronous); `serve()` calls it on the wall clock instead.
 
 Modelling choices marked [assumption] are not in the protocol notes: the LL command timeout, the
-gesture hold time, the emulated R/C transmitter (a safety pilot holding the sticks neutral with the
-thrust stick slightly below hover, which lands the vehicle when the serial link loses control).
+gesture hold time, the emulated R/C transmitter (a safety pilot who holds the attitude sticks
+neutral and lands the vehicle slowly whenever the serial link is not in control).
 """
 
 from __future__ import annotations
@@ -50,6 +50,7 @@ GESTURE_YAW_MIN = 2000  # |yaw stick| at or beyond this is "full yaw" (normal co
 GESTURE_THRUST_MAX = 100  # thrust stick at the bottom
 STICK_CENTRE = 2048
 LL_CPU_LOAD = 1000  # controller cycles per second reported in LL_STATUS (the real LL runs at 1 kHz)
+TX_FIFO_BYTES = 4096  # the board's transmit buffer: frames that do not fit while the host is not reading are lost
 MAG_INCLINATION_RAD = math.radians(60.0)  # the emulated earth field dips 60 deg below the I frame's x axis
 
 
@@ -59,7 +60,7 @@ class EmulatorParams:
 
     sim: SimParams = field(default_factory=SimParams)
     serial_switch_on: bool = True  # R/C channel 5: serial interface enabled
-    rc_pilot_thrust_ratio: float = 0.97  # [assumption] thrust stick (of hover) while the serial link is not in control
+    rc_pilot_descent_m_s: float = 0.3  # [assumption] the safety pilot lands at this rate when serial is not in control
     gesture_hold_s: float = 0.5  # [assumption] how long the start/stop gesture must be held
     ll_command_timeout_s: float = 0.5  # [assumption] LL falls back to the R/C sticks without CTRL_INPUT
     hl_status_period_s: float = 0.5  # HLI_STATUS every 500 SDK loops
@@ -71,8 +72,8 @@ class EmulatorParams:
     def validate(self) -> None:
         """Raise ValueError naming the first bad field."""
         self.sim.validate()
-        if not 0.0 <= self.rc_pilot_thrust_ratio <= 1.5:
-            raise ValueError(f"rc_pilot_thrust_ratio: must be in [0, 1.5], got {self.rc_pilot_thrust_ratio}")
+        if not 0.0 < self.rc_pilot_descent_m_s < self.sim.physics.crash_speed_m_s:
+            raise ValueError(f"rc_pilot_descent_m_s: must be in (0, crash speed), got {self.rc_pilot_descent_m_s}")
         for name in ("gesture_hold_s", "ll_command_timeout_s", "hl_status_period_s", "hl_motor_sequence_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
@@ -92,21 +93,22 @@ class Sensors:
     attitude: AttitudeEstimate | None = None
     battery_v: float = 0.0
 
-    def take_imu(self, t_s: float) -> ImuSample:
-        """The mean of the samples since the previous report (the board's filtered value), or the last one."""
+    def take_imu(self, t_s: float) -> ImuSample | None:
+        """The mean of the samples since the previous report (the board's filtered value), or the last
+        one; None before the first sample."""
         if self.imu:
             n = len(self.imu)
             accel = tuple(sum(s.accel_H[i] for s in self.imu) / n for i in range(3))
             gyro = tuple(sum(s.gyro_H[i] for s in self.imu) / n for i in range(3))
             self.last_mean = ImuSample(t_s, accel, gyro)
             self.imu = []
-        if self.last_mean is None:
-            return ImuSample(t_s, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
         return self.last_mean
 
 
 class LowLevelCore:
     """The LL processor: stick inputs (serial or R/C), motor gesture, attitude/thrust to the physics."""
+
+    PILOT_GAIN_S_M = 0.5  # the emulated pilot's thrust change (of hover) per m/s of descent-rate error
 
     def __init__(self, sim: SimBackend, params: EmulatorParams, curve: ThrustCurve) -> None:
         self.sim = sim
@@ -142,9 +144,17 @@ class LowLevelCore:
             self._set_motors(False, t_s, "emergency stop")
 
     def rc_sticks(self) -> tuple[int, int, int, int]:
-        """(pitch, roll, yaw, thrust) of the emulated transmitter: neutral, thrust stick near hover."""
-        hover = self.sim.vehicle.hover_thrust_n
-        return 0, 0, 0, self.curve.counts_for(self.params.rc_pilot_thrust_ratio * hover)
+        """(pitch, roll, yaw, thrust) of the emulated transmitter, held by a safety pilot who watches the vehicle.
+
+        Attitude sticks neutral; the thrust stick is at the bottom on the ground and, in the air,
+        follows the pilot's eye for a slow descent (proportional to the vertical speed error).
+        """
+        if self.sim.on_ground or self.sim.crashed:
+            return 0, 0, 0, 0
+        v_down = self.sim.body.state[5]
+        ratio = 1.0 + self.PILOT_GAIN_S_M * (v_down - self.params.rc_pilot_descent_m_s)
+        ratio = min(1.2, max(0.7, ratio))
+        return 0, 0, 0, self.curve.counts_for(ratio * self.sim.vehicle.hover_thrust_n)
 
     def sticks(self, t_s: float) -> tuple[int, int, int, int]:
         """The inputs in force: serial axes whose ctrl bit is set (switch on, command fresh), else R/C."""
@@ -247,11 +257,14 @@ class LlDevice:
         for mask in self._polls:
             for bit, descriptor in ll.REQUEST_DESCRIPTORS:
                 if mask & bit:
-                    out.append(ll.encode_frame(descriptor, self._struct(descriptor, t_s, sensors, emulator).pack()))
+                    value = self._struct(descriptor, t_s, sensors, emulator)
+                    if value is not None:
+                        out.append(ll.encode_frame(descriptor, value.pack()))
         self._polls = []
         return out
 
     def _struct(self, descriptor: int, t_s: float, sensors: Sensors, emulator: "Emulator"):
+        """The struct answering one request bit (None for IMU_CALCDATA before the first IMU sample)."""
         core = self.core
         if descriptor == ll.PD_LLSTATUS:
             mv = scaling.to_count(sensors.battery_v * 1000.0, *scaling.INT16)
@@ -261,9 +274,10 @@ class LlDevice:
                                motors_on=int(core.motors_on), flightMode=core.flight_mode(),
                                up_time=min(32767, int(core.motor_time_s)))
         if descriptor == ll.PD_IMUCALCDATA:
-            return emulator.imu_calcdata(sensors.take_imu(t_s), sensors.attitude)
+            imu = sensors.take_imu(t_s)
+            return None if imu is None else emulator.imu_calcdata(imu, sensors.attitude)
         channels = core.rc_channels()
-        return ll.RcData(channels + channels, 1)
+        return ll.RcData(channels + channels, 1)  # the emulated receiver's raw values are the scaled ones
 
 
 class HlDevice:
@@ -338,8 +352,8 @@ class HlDevice:
         if self._motor_request is not None:
             want, since = self._motor_request
             if core.motors_on == want or t_s - since > self.params.hl_motor_sequence_s:
-                self._motor_request = None
-                core.receive(ll.CtrlInput(0, 0, 0, 0, 0), t_s)
+                self._motor_request = None  # sticks released: thrust at the bottom, yaw centred
+                core.receive(ll.CtrlInput(0, 0, 0, 0, ll.CTRL_YAW | ll.CTRL_THRUST), t_s)
             else:
                 core.receive(ll.CtrlInput(0, 0, ll.STICK_GESTURE_YAW, 0, ll.CTRL_YAW | ll.CTRL_THRUST), t_s)
         elif self.serial_in_control and self.cmd is not None:
@@ -365,7 +379,10 @@ class HlDevice:
                 continue
             self._next[name] = max(self._next[name] + period, t_s + 0.5 * period)
             if name == "imu":
-                packet = emulator.hli_imu(stamp, sensors.take_imu(t_s), sensors.attitude)
+                imu = sensors.take_imu(t_s)
+                if imu is None:
+                    continue  # no sample yet: the stream starts with the first one
+                packet = emulator.hli_imu(stamp, imu, sensors.attitude)
             elif name == "rcdata":
                 packet = hl.HliRcData(stamp, self.core.rc_channels())
             else:
@@ -415,6 +432,7 @@ class Emulator:
         self.frames_sent = 0
         self.frames_dropped = 0
         self.frames_corrupted = 0
+        self.frames_overflowed = 0
         self.killed = False
         self._corrupt_left = 0
         self._drop_left = 0
@@ -507,6 +525,9 @@ class Emulator:
                 self._corrupt_left = max(0, self._corrupt_left - 1)
                 frame = self._flip_bit(frame)
                 self.frames_corrupted += 1
+            if len(self._pending_out) + len(frame) > TX_FIFO_BYTES:
+                self.frames_overflowed += 1
+                continue
             self._pending_out += frame
             self.frames_sent += 1
         while self._pending_out:

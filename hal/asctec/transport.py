@@ -12,6 +12,8 @@ import time
 
 import serial
 
+from hal.backend import HalError
+
 SUPPORTED_BAUD = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600)
 
 
@@ -23,9 +25,12 @@ class SerialTransport:
         self.rx_bytes = 0
         self.tx_bytes = 0
         self.error: str | None = None
-        self._ser = serial.Serial(port=port, baudrate=baud, bytesize=serial.EIGHTBITS, parity=serial.PARITY_NONE,
-                                  stopbits=serial.STOPBITS_ONE, timeout=0, write_timeout=1.0,
-                                  xonxoff=False, rtscts=False, dsrdtr=False)
+        try:
+            self._ser = serial.Serial(port=port, baudrate=baud, bytesize=serial.EIGHTBITS, parity=serial.PARITY_NONE,
+                                      stopbits=serial.STOPBITS_ONE, timeout=0, write_timeout=1.0,
+                                      xonxoff=False, rtscts=False, dsrdtr=False)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise HalError(f"cannot open serial port {port}: {exc}") from None
 
     @property
     def alive(self) -> bool:
