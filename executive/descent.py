@@ -24,22 +24,25 @@ def specific_force_down(sample: ImuSample, attitude: AttitudeEstimate | None) ->
 
 
 class TouchdownDetector:
-    """On the ground the specific force stays at g although the commanded thrust is below hover thrust."""
+    """Landed: the specific force stays at g although the thrust is below hover thrust, and the vertical
+    speed integrated from the IMU (which feels the impact) is about zero. A steady descent at hover
+    thrust also reads g, but keeps its speed."""
 
-    def __init__(self, g_cal_m_s2: float, window_s: float, tol: float) -> None:
+    def __init__(self, g_cal_m_s2: float, window_s: float, tol: float, still_m_s: float = 0.1) -> None:
         self.g_cal = g_cal_m_s2
+        self.still_m_s = still_m_s
         self.window_s = window_s
         self.tol = tol
         self._samples: deque[tuple[float, float]] = deque()
         self._low_thrust_since: float | None = None
 
-    def update(self, now_s: float, imu: tuple[ImuSample, ...], thrust_ratio: float) -> bool:
-        """Feed new IMU samples and the commanded thrust over the hover thrust; True once landed."""
+    def update(self, now_s: float, imu: tuple[ImuSample, ...], thrust_ratio: float, v_down_m_s: float) -> bool:
+        """Feed new IMU samples, the commanded thrust over hover thrust and the vertical speed; True once landed."""
         for s in imu:
             self._samples.append((s.t_s, math.sqrt(s.accel_H[0] ** 2 + s.accel_H[1] ** 2 + s.accel_H[2] ** 2)))
         while self._samples and self._samples[0][0] < now_s - self.window_s:
             self._samples.popleft()
-        if thrust_ratio > 1.0 - 2.0 * self.tol:
+        if thrust_ratio > 1.0 - 2.0 * self.tol or abs(v_down_m_s) > self.still_m_s:
             self._low_thrust_since = None
             return False
         if self._low_thrust_since is None:

@@ -40,6 +40,7 @@ class HealthParams:
     battery_low_v: float = 10.8  # 3S LiPo under load
     battery_critical_v: float = 10.2
     max_tilt_rad: float = 1.0
+    battery_filter_s: float = 2.0  # time constant of the voltage low-pass the battery checks use
 
     def validate(self) -> None:
         for f in fields(self):
@@ -66,12 +67,34 @@ class Geofence:
         return self.x_m[0] <= x <= self.x_m[1] and self.y_m[0] <= y <= self.y_m[1] and -z <= self.max_height_m
 
 
+class BatteryFilter:
+    """Low-pass of the pack voltage: a thrust peak sags it for a moment, which is not an empty battery."""
+
+    def __init__(self, time_constant_s: float) -> None:
+        self.time_constant_s = time_constant_s
+        self.voltage_v: float | None = None
+        self._t: float | None = None
+
+    def update(self, t_s: float, voltage_v: float | None) -> float | None:
+        if voltage_v is None:
+            return self.voltage_v
+        if self.voltage_v is None:
+            self.voltage_v = voltage_v
+        else:
+            alpha = 1.0 - math.exp(-max(0.0, t_s - self._t) / self.time_constant_s)
+            self.voltage_v += alpha * (voltage_v - self.voltage_v)
+        self._t = t_s
+        return self.voltage_v
+
+
 def check_health(now_s: float, batch: SensorBatch, latest: PoseEstimate | None, last_good: PoseEstimate | None,
-                 estimator_failed: bool, expect_tracking: bool, params: HealthParams, fence: Geofence) -> HealthFlags:
-    """Flags from the newest inputs: `latest` estimate of any quality, `last_good` the newest with a pose."""
+                 estimator_failed: bool, expect_tracking: bool, params: HealthParams, fence: Geofence,
+                 battery_v: float | None = None) -> HealthFlags:
+    """Flags from the newest inputs: `latest` estimate of any quality, `last_good` the newest with a pose,
+    `battery_v` the filtered pack voltage (the batch's raw reading when not given)."""
     lost = expect_tracking and (latest is None or latest.quality is TrackingQuality.LOST)
     stale = expect_tracking and (last_good is None or now_s - last_good.t_capture_s > params.pose_stale_s)
-    volts = batch.battery_v
+    volts = batch.battery_v if battery_v is None else battery_v
     attitude = batch.attitude
     tilt = 0.0
     if attitude is not None:

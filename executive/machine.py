@@ -33,6 +33,7 @@ TRANSITIONS = [
     dict(trigger="start", source="preflight", dest="takeoff", conditions="preflight_ok", after="begin_takeoff"),
     dict(trigger="start", source="preflight", dest="abort", unless="preflight_ok", after="refuse_takeoff"),
     # blind takeoff and map acquire
+    dict(trigger="refused", source="takeoff", dest="abort", after="cut_motors"),
     dict(trigger="tracking", source="takeoff", dest="acquire", conditions="pose_good", after="engage_controller"),
     dict(trigger="timeout", source="takeoff", dest="blindland", after="note_degraded"),
     dict(trigger="map_ready", source="acquire", dest="flight", conditions="map_metric", after="hover_at_takeoff"),

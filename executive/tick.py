@@ -19,7 +19,7 @@ import numpy as np
 from estimators.base import Estimator, EstimatorSnapshot, PoseEstimate, RealignResult, TrackingQuality
 from executive.descent import BlindDescent, TouchdownDetector
 from executive.failsafe import Action, FailsafePolicy
-from executive.health import Geofence, HealthFlags, check_health
+from executive.health import BatteryFilter, Geofence, HealthFlags, check_health
 from executive.machine import AIRBORNE_STATES, FINAL_STATES, TRACKED, build_machine
 from executive.params import (FailsafeParams, HoverParams, LandParams, RealignParams, SafeThrustParams,
                               TakeoffParams)
@@ -123,6 +123,7 @@ class Executive:
         self.clock = backend.clock()
         self.dt_s = controller.dt_s
         self.policy = FailsafePolicy(params.failsafe.clear_s)
+        self.battery = BatteryFilter(params.failsafe.health.battery_filter_s)
         self.machine = build_machine(self)
         self.now_s = self._t0 = self.clock.now()
         self._tick_index = 0
@@ -157,6 +158,7 @@ class Executive:
         self._realign_result: RealignResult | None = None
         self._estimator_error: str | None = None
         self.refusal = ""
+        self._heights: deque[tuple[float, float]] = deque(maxlen=40)  # (t, z) of recent poses
         self.paused = False  # the operator asked to hold position
         self._operator_inbox: queue.SimpleQueue[tuple[str, str]] = queue.SimpleQueue()
         self._preflight_imu: list[tuple[float, float, float]] = []
@@ -203,7 +205,8 @@ class Executive:
         batch = self.batch = self.backend.read()
         poses = self._update_estimator(batch)
         self.flags = check_health(self.now_s, batch, self.pose, self.good_pose, self.estimator_failed,
-                                  self._expect_tracking(), self.params.failsafe.health, self.params.geofence)
+                                  self._expect_tracking(), self.params.failsafe.health, self.params.geofence,
+                                  battery_v=self.battery.update(self.now_s, batch.battery_v))
         decision = self.policy.update(self.now_s, self.flags)
         self.action = decision.action
         self._apply_failsafe(decision.action, decision.reasons)
@@ -250,6 +253,7 @@ class Executive:
                     self.distance_since_realign += float(np.linalg.norm(pose.r_I - self.good_pose.r_I))
                 self.good_pose = pose
                 self.fresh_pose = True
+                self._heights.append((pose.t_capture_s, float(pose.r_I[2])))
         return poses
 
     def _expect_tracking(self) -> bool:
@@ -302,6 +306,7 @@ class Executive:
         self.refusal = "; ".join(problems)
         return not problems
 
+
     def pose_good(self) -> bool:
         p = self.pose
         return (p is not None and p.has_pose and p.quality is TrackingQuality.GOOD
@@ -330,7 +335,11 @@ class Executive:
         """Calibrate g from the resting accelerometer (touchdown detection needs it), then arm."""
         if self._preflight_imu:
             self.g_cal = float(np.linalg.norm(np.mean(np.array(self._preflight_imu), axis=0)))
-        self.backend.arm()
+        try:
+            self.backend.arm()
+        except HalError as exc:
+            self.refusal = f"the vehicle refused to arm: {exc}"
+            log.error("t=%.2f %s", self.now_s, self.refusal)
 
     def refuse_takeoff(self) -> None:
         log.error("t=%.2f takeoff refused: %s", self.now_s, self.refusal)
@@ -433,8 +442,11 @@ class Executive:
     def _level(self, thrust_n: float) -> AttitudeCommand:
         return AttitudeCommand(0.0, 0.0, 0.0, thrust_n)
 
-    def _takeoff(self, elapsed: float) -> AttitudeCommand:
+    def _takeoff(self, elapsed: float) -> AttitudeCommand | None:
         p = self.params.takeoff
+        if self.refusal:
+            self.fire("refused", self.refusal)
+            return None
         if self.pose_good() and self.estimated_height_m() > 0.0:
             self.fire("tracking", "the estimator tracks the takeoff patch")
             return self._control()
@@ -529,18 +541,25 @@ class Executive:
         hover = self.mean_hover_thrust_n()
         if self.descent is None:
             self.descent = BlindDescent(self.g_cal, hover, rate_m_s, self.params.safe_thrust.descent_gain,
-                                        v_down_m_s=rate_m_s if self.state == "land" else 0.0,
-                                        hold_ratio=hold_ratio)
+                                        v_down_m_s=self._pose_descent_rate_m_s(), hold_ratio=hold_ratio)
             self.touchdown_detector = TouchdownDetector(self.g_cal, self.params.land.touchdown_window_s,
                                                self.params.land.touchdown_accel_tol)
         thrust = self.descent.update(batch.imu, batch.attitude)
-        if self.touchdown_detector.update(self.now_s, batch.imu, thrust / hover):
+        if self.touchdown_detector.update(self.now_s, batch.imu, thrust / hover, self.descent.v_down_m_s):
             self.fire("touchdown", "specific force at g with thrust below hover: on the ground")
             return None
         if self.now_s - self.phase_started_s > self.params.land.max_descent_s:
             self.fire("touchdown", f"descent longer than {self.params.land.max_descent_s:.0f} s: motors cut")
             return None
         return self._level(thrust)
+
+    def _pose_descent_rate_m_s(self) -> float:
+        """Downward speed from the poses of the last half second (0 without a recent pose)."""
+        recent = [(t, z) for t, z in self._heights if t >= self.now_s - 0.6]
+        if len(recent) < 2 or recent[-1][0] - recent[0][0] < 0.2:
+            return 0.0
+        (t0, z0), (t1, z1) = recent[0], recent[-1]
+        return (z1 - z0) / (t1 - t0)
 
     def _write(self, command: AttitudeCommand | None) -> None:
         self.command = command

@@ -276,8 +276,15 @@ def test_battery_low_lands_from_flight():
     h.put("flight_hover")
     h.track(HOVER)
     h.tick()
+    h.backend.battery_v = 9.5  # a thrust peak sags the pack for 0.2 s: filtered, not a low battery
+    h.run_for(0.2)
+    h.backend.battery_v = 12.0
+    h.run_for(1.0)
+    assert h.state == "flight_hover"
     h.backend.battery_v = 10.5
-    h.tick()
+    h.run_for(2.0)
+    assert h.state == "flight_hover"
+    h.run_for(2.0)  # the 2 s low-pass has come down below 10.8 V
     assert h.state == "land" and h.ex.degraded
 
 
@@ -376,10 +383,29 @@ def test_land_descends_at_the_set_rate_then_touches_down_on_the_imu():
     h.backend.specific_force_H = (0.0, 0.0, -9.81 * 0.95)  # descending on 95 % of hover thrust
     h.run_for(1.0)
     assert h.state == "land" and h.backend.armed
+    h.backend.specific_force_H = (0.0, 0.0, -9.81)  # steady descent at hover thrust also reads g...
+    h.run_for(1.0)
+    assert h.state == "land"  # ...but keeps its speed: not landed
+    speed = h.ex.descent.v_down_m_s
+    h.backend.specific_force_H = (0.0, 0.0, -9.81 - speed / 0.05)  # the impact stops it within one tick
+    h.tick()
     h.backend.specific_force_H = (0.0, 0.0, -9.81)  # the ground holds it up
-    h.run_for(1.5)
+    h.run_for(1.0)
     assert h.state == "landed" and not h.backend.armed
     assert not h.ex.degraded
+
+
+def test_a_vehicle_that_refuses_to_arm_aborts_without_a_crash():
+    from hal.backend import HalError
+
+    h = Harness()
+
+    def refuse() -> None:
+        raise HalError("motors locked by the safety switch")
+
+    h.backend.arm = refuse
+    h.run_for(0.7)
+    assert h.state == "abort" and h.ex.finished and "refused to arm" in h.ex.refusal
 
 
 def test_blind_landing_touchdown_disarms():
