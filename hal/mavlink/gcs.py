@@ -1,0 +1,283 @@
+"""Telemetry to a ground station on its own MAVLink 2 link, and the few commands it may send back, signed only.
+
+`GroundStationLink` is an executive observer (any backend, the simulator included). Each step it
+may send, rate-limited on the executive's clock: ATTITUDE (the autopilot's attitude estimate in the
+step's SensorBatch, body rates from its newest IMU sample) and LOCAL_POSITION_NED (the estimator's
+pose: r_I is z-down, so x, y, z go out unchanged; the velocity is the difference of the poses sent),
+and one STATUSTEXT per state transition ("source -> dest (trigger: reason)", split into 50-character
+chunks with a shared id when longer). A background thread sends HEARTBEAT at `heartbeat_rate_hz` on
+the wall clock and receives.
+
+Commands (COMMAND_LONG or COMMAND_INT addressed to `system_id` / `component_id` or broadcast):
+
+| MAVLink command                        | operator command | executive effect          |
+|----------------------------------------|------------------|---------------------------|
+| MAV_CMD_NAV_LAND (21)                  | "abort"          | land now                  |
+| MAV_CMD_DO_PAUSE_CONTINUE (193), p1 = 0 | "pause"          | hold position (hover)     |
+| MAV_CMD_DO_PAUSE_CONTINUE (193), p1 = 1 | "resume"         | continue the mission      |
+
+A command is accepted only if its MAVLink 2 signature verifies with the configured 32-byte key
+and its timestamp is newer than anything seen on its stream (hal.mavlink.signing); every signed
+frame that verifies, of any type, moves its stream's timestamp on, so a signed command held back
+and delivered after newer traffic counts as a replay. Then
+`on_command(command, source)` is called (wire it to `Executive.operator`) and a signed COMMAND_ACK
+ACCEPTED goes back (DENIED for a bad DO_PAUSE_CONTINUE param1, UNSUPPORTED for other commands,
+FAILED if the callback raised). An unsigned, wrongly signed, replayed or stale command is counted
+in `rejections`, logged, not acknowledged, and changes nothing.
+
+HEARTBEAT: type MAV_TYPE_QUADROTOR, autopilot MAV_AUTOPILOT_GENERIC, base_mode CUSTOM_MODE_ENABLED
+(| SAFETY_ARMED when the batch says armed), custom_mode = the state's index in `MISSION_STATES`
+(255 unknown), system_status STANDBY on the ground, ACTIVE in flight, CRITICAL in safethrust /
+blindland, EMERGENCY in emergency.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import Counter
+from typing import TYPE_CHECKING, Callable
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from hal.backend import HalError
+from hal.mavlink.signing import SignatureVerifier, check_key, frame_signature_fields, signing_timestamp
+from hal.mavlink.transport import Transport, open_transport
+
+if TYPE_CHECKING:
+    from executive.tick import StepRecord
+
+log = logging.getLogger("hal.mavlink.gcs")
+
+MAV_TYPE_QUADROTOR = 2
+MAV_AUTOPILOT_GENERIC = 0
+MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY = 3, 4, 5, 6
+MAV_CMD_NAV_LAND = 21
+MAV_CMD_DO_PAUSE_CONTINUE = 193
+STATUSTEXT_CHARS = 50
+MISSION_STATES = ("preflight", "takeoff", "acquire", "flight_hover", "flight_waypoint", "flight_realign",
+                  "safethrust", "land", "blindland", "landed", "abort", "emergency")
+GROUND_STATES = ("preflight", "landed", "abort")
+FAILSAFE_STATES = ("safethrust", "blindland")
+
+
+def command_for(command: int, param1: float) -> tuple[str | None, int]:
+    """(operator command or None, MAV_RESULT) of a MAVLink command: the table in the module docstring."""
+    if command == MAV_CMD_NAV_LAND:
+        return "abort", mavlink.MAV_RESULT_ACCEPTED
+    if command == MAV_CMD_DO_PAUSE_CONTINUE:
+        if param1 == 0.0:
+            return "pause", mavlink.MAV_RESULT_ACCEPTED
+        if param1 == 1.0:
+            return "resume", mavlink.MAV_RESULT_ACCEPTED
+        return None, mavlink.MAV_RESULT_DENIED
+    return None, mavlink.MAV_RESULT_UNSUPPORTED
+
+
+def statustext_chunks(text: str, chunk_id: int) -> list[tuple[bytes, int, int]]:
+    """(text, id, chunk_seq) for STATUSTEXT: one message with id 0 when it fits, else 50-byte chunks ending
+    with one shorter than 50 (an empty one if needed: a NUL ends the sequence)."""
+    data = text.encode("utf-8", "replace")
+    if len(data) <= STATUSTEXT_CHARS:
+        return [(data, 0, 0)]
+    chunks = [data[i:i + STATUSTEXT_CHARS] for i in range(0, len(data), STATUSTEXT_CHARS)]
+    if len(chunks[-1]) == STATUSTEXT_CHARS:
+        chunks.append(b"")
+    return [(chunk, chunk_id, seq) for seq, chunk in enumerate(chunks)]
+
+
+def transition_severity(trigger: str, dest: str) -> int:
+    if dest == "emergency":
+        return mavlink.MAV_SEVERITY_CRITICAL
+    if trigger.startswith("fs_") or trigger.startswith("op_") or dest in FAILSAFE_STATES:
+        return mavlink.MAV_SEVERITY_WARNING
+    return mavlink.MAV_SEVERITY_INFO
+
+
+class _Writer:
+    def __init__(self, transport: Transport) -> None:
+        self._transport = transport
+
+    def write(self, frame: bytes) -> None:
+        self._transport.write(frame)
+
+
+class GroundStationLink:
+    """Executive observer: telemetry out, signed abort / pause / resume in (see the module docstring)."""
+
+    def __init__(self, url: str, key: bytes, on_command: Callable[[str, str], None], *, system_id: int = 1,
+                 component_id: int = 191, link_id: int = 0, telemetry_rate_hz: float = 10.0,
+                 heartbeat_rate_hz: float = 1.0, sign_outgoing: bool = True,
+                 unix_clock: Callable[[], float] = time.time) -> None:
+        if not 1 <= system_id <= 255 or not 1 <= component_id <= 255:
+            raise ValueError("system_id: system and component ids are 1..255")
+        if not telemetry_rate_hz > 0 or not heartbeat_rate_hz > 0:
+            raise ValueError("telemetry_rate_hz: rates must be > 0")
+        self.url = url
+        self.system_id, self.component_id = system_id, component_id
+        self.on_command = on_command
+        self.telemetry_period_s = 1.0 / telemetry_rate_hz
+        self.heartbeat_period_s = 1.0 / heartbeat_rate_hz
+        self._unix_clock = unix_clock
+        self.verifier = SignatureVerifier(check_key(key), unix_clock)
+        self.transport = open_transport(url)
+        self.mav = mavlink.MAVLink(_Writer(self.transport), system_id, component_id)
+        if sign_outgoing:
+            self.mav.signing.secret_key = self.verifier.key
+            self.mav.signing.link_id = link_id
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.timestamp = signing_timestamp(unix_clock())
+        self.parser = mavlink.MAVLink(None)  # no key here: signatures are checked by `verifier`, first
+        self.parser.robust_parsing = True
+        self._lock = threading.RLock()
+        self._state = "preflight"
+        self._armed = False
+        self._next_telemetry_t = -math.inf
+        self._last_position: tuple[float, tuple[float, float, float]] | None = None
+        self._chunk_id = 0
+        self.command_rejections: Counter[str] = Counter()
+        self.accepted: list[tuple[str, str]] = []  # (operator command, source) handed to on_command
+        self.ignored = 0  # commands addressed to another system or component
+        self.rx_errors = 0  # corrupted or unknown frames from the ground station
+        self.last_gcs_heartbeat_s: float | None = None  # wall clock (time.monotonic) of the newest GCS HEARTBEAT
+        self.sent: Counter[str] = Counter()  # messages sent, by type
+        self._closed = False
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="gcs-link", daemon=True)
+        self._thread.start()
+
+    @property
+    def rejections(self) -> Counter:
+        """Commands refused by the signature check, by reason: unsigned, bad_signature, replay, stale
+        (`verifier.rejected` also counts refused signed frames of other types, which are not logged)."""
+        return self.command_rejections
+
+    # -- the executive observer -------------------------------------------------------------------------
+    def __call__(self, record: StepRecord) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._state = record.state
+            self._armed = bool(record.batch.armed)
+            for transition in record.transitions:
+                self._statustext(transition_severity(transition.trigger, transition.dest),
+                                 f"{transition.source} -> {transition.dest} ({transition.trigger}: "
+                                 f"{transition.reason})")
+            if record.t_s < self._next_telemetry_t - 1e-9:
+                return
+            self._next_telemetry_t = max(self._next_telemetry_t + self.telemetry_period_s, record.t_s)
+            ms = int(round(record.t_s * 1000.0)) & 0xFFFFFFFF
+            att = record.batch.attitude
+            if att is not None:
+                rates = record.batch.imu[-1].gyro_H if record.batch.imu else (0.0, 0.0, 0.0)
+                self._send(self.mav.attitude_encode(ms, att.roll_rad, att.pitch_rad, att.yaw_rad, *rates))
+            pose = record.pose
+            if pose is not None and pose.has_pose:
+                r = tuple(float(v) for v in pose.r_I)
+                v = (0.0, 0.0, 0.0)
+                if self._last_position is not None and pose.t_capture_s > self._last_position[0]:
+                    dt = pose.t_capture_s - self._last_position[0]
+                    v = tuple((a - b) / dt for a, b in zip(r, self._last_position[1]))
+                self._last_position = (pose.t_capture_s, r)
+                self._send(self.mav.local_position_ned_encode(ms, *r, *v))
+
+    def close(self) -> None:
+        """Stop the receiver thread and release the link. Idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.transport.close()
+
+    # -- sending ----------------------------------------------------------------------------------------------
+    def _send(self, msg: mavlink.MAVLink_message) -> None:
+        if self.mav.signing.sign_outgoing:
+            self.mav.signing.timestamp = max(self.mav.signing.timestamp, signing_timestamp(self._unix_clock()))
+        self.mav.send(msg)
+        self.sent[msg.get_type()] += 1
+
+    def _statustext(self, severity: int, text: str) -> None:
+        chunks = statustext_chunks(text, 0)
+        if len(chunks) > 1:
+            self._chunk_id = self._chunk_id % 65535 + 1
+            chunks = statustext_chunks(text, self._chunk_id)
+        for data, chunk_id, seq in chunks:
+            self._send(self.mav.statustext_encode(severity, data, chunk_id, seq))
+
+    def _heartbeat(self) -> None:
+        state = self._state
+        if state == "emergency":
+            status = MAV_STATE_EMERGENCY
+        elif state in FAILSAFE_STATES:
+            status = MAV_STATE_CRITICAL
+        elif state in GROUND_STATES:
+            status = MAV_STATE_STANDBY
+        else:
+            status = MAV_STATE_ACTIVE
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self._armed else 0)
+        code = MISSION_STATES.index(state) if state in MISSION_STATES else 255
+        self._send(self.mav.heartbeat_encode(MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_GENERIC, base, code, status))
+
+    # -- receiving --------------------------------------------------------------------------------------------
+    def _loop(self) -> None:
+        next_heartbeat = time.monotonic()
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now >= next_heartbeat:
+                next_heartbeat = now + self.heartbeat_period_s
+                with self._lock:
+                    if not self._closed:
+                        self._heartbeat()
+            if not self.transport.alive:
+                self._stop.wait(0.05)
+                continue
+            self.transport.wait_readable(min(0.05, max(0.0, next_heartbeat - time.monotonic())))
+            data = self.transport.read_available()
+            if data:
+                for msg in self.parser.parse_buffer(data) or []:
+                    self._handle(msg)
+
+    def _handle(self, msg: mavlink.MAVLink_message) -> None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA" or kind.startswith("UNKNOWN"):
+            self.rx_errors += 1
+            return
+        frame = bytes(msg.get_msgbuf())
+        if kind not in ("COMMAND_LONG", "COMMAND_INT"):
+            if kind == "HEARTBEAT":
+                self.last_gcs_heartbeat_s = time.monotonic()
+            if frame_signature_fields(frame) is not None:
+                with self._lock:
+                    self.verifier.check(frame)  # every authentic frame moves its stream's timestamp on
+            return
+        source_ids = (msg.get_srcSystem(), msg.get_srcComponent())
+        if msg.target_system not in (0, self.system_id) or msg.target_component not in (0, self.component_id):
+            self.ignored += 1
+            return
+        name = mavlink.enums["MAV_CMD"][msg.command].name if msg.command in mavlink.enums["MAV_CMD"] else \
+            f"command {msg.command}"
+        with self._lock:
+            reason = self.verifier.check(frame)
+            if reason is not None:
+                self.command_rejections[reason] += 1
+                log.warning("ground station %s from %d:%d rejected (%s, %d commands rejected so far): nothing changed",
+                            name, *source_ids, reason, sum(self.command_rejections.values()))
+                return
+            command, result = command_for(msg.command, float(msg.param1))
+            source = f"ground station {source_ids[0]}:{source_ids[1]} ({self.url})"
+            if command is not None:
+                try:
+                    self.on_command(command, source)
+                    self.accepted.append((command, source))
+                    log.warning("ground station %s accepted: %s", name, command)
+                except (ValueError, HalError, RuntimeError) as exc:
+                    result = mavlink.MAV_RESULT_FAILED
+                    log.error("ground station %s: the executive refused %s: %s", name, command, exc)
+            else:
+                log.warning("ground station %s (signed) not supported: %s", name,
+                            "DENIED" if result == mavlink.MAV_RESULT_DENIED else "UNSUPPORTED")
+            self._send(self.mav.command_ack_encode(msg.command, result, 0, 0, *source_ids))
