@@ -98,6 +98,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rerun", choices=["spawn", "serve"], help="stream to a live rerun viewer instead of a file")
     p.add_argument("--no-rerun", action="store_true", help="write no rerun recording")
     p.add_argument("--dataset", metavar="DIR", help="also record camera, IMU and truth in the EuRoC layout")
+    p.add_argument("--gcs", metavar="URL", help="MAVLink ground-station link, e.g. udpout:127.0.0.1:14550")
+    p.add_argument("--gcs-key-file", metavar="FILE",
+                   help="the vehicle's MAVLink 2 signing key: 64 hex characters, or a passphrase")
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("replay", help="re-run the decisions of a flight log and compare the traces")

@@ -70,6 +70,8 @@ class Outputs:
     rerun_mode: str | None = None  # "save", "spawn" or "serve"
     rerun_target: str | None = None  # the .rrd file for "save"
     dataset_dir: Path | None = None
+    gcs_url: str | None = None  # a MAVLink ground-station link (telemetry, signed commands)
+    gcs_key: bytes | None = None  # the vehicle's 32-byte MAVLink 2 signing key
 
 
 def _output_observers(outputs: Outputs, mission: Mission, mission_path: Path | None, backend, truth, seed: int,
@@ -117,6 +119,14 @@ def run_mission(mission: Mission, backend_name: str | None = None, estimator_nam
     executive = Executive(backend, estimator, controller, mission.vehicle, executive_params(mission),
                           waypoint_targets(mission), observers=[recorder] + list(observers or []) + closing,
                           snapshots=outputs.rerun_mode is not None)
+    if outputs.gcs_url is not None:
+        from hal.mavlink.gcs import GroundStationLink
+
+        if outputs.gcs_key is None:
+            raise ValueError("a ground-station link needs a signing key (--gcs-key-file)")
+        link = GroundStationLink(outputs.gcs_url, outputs.gcs_key, on_command=executive.operator)
+        executive.observers.append(link)
+        closing.append(link)
     wall0 = time.perf_counter()
     try:
         executive.run(mission.max_time_s)
@@ -185,6 +195,18 @@ def print_summary(s: dict, out_dir: Path, args: argparse.Namespace) -> None:
           + ("" if args.no_rerun or args.rerun else f", {args.rrd or out_dir / 'flight.rrd'}"))
 
 
+def _read_key(path: str) -> bytes:
+    """A signing key file: 64 hex characters (32 bytes), or a passphrase (hashed as MAVProxy does)."""
+    from hal.mavlink.signing import key_from_passphrase
+
+    text = Path(path).read_text().strip()
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        key = b""
+    return key if len(key) == 32 else key_from_passphrase(text)
+
+
 def fly(args: argparse.Namespace) -> int:
     mission = load_mission(args.mission)
     out_dir = Path(args.out)
@@ -200,7 +222,8 @@ def fly(args: argparse.Namespace) -> int:
             rerun_mode, rerun_target = args.rerun, None
         outputs = Outputs(log_path=out_dir / "flight.mcap", log_frames_every=args.log_frames,
                           rerun_mode=None if args.no_rerun else rerun_mode, rerun_target=rerun_target,
-                          dataset_dir=Path(args.dataset) if args.dataset else None)
+                          dataset_dir=Path(args.dataset) if args.dataset else None,
+                          gcs_url=args.gcs, gcs_key=_read_key(args.gcs_key_file) if args.gcs_key_file else None)
         result = run_mission(mission, args.backend, args.estimator, args.seed, args.realtime,
                              outputs=outputs, mission_path=Path(args.mission))
     finally:
