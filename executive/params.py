@@ -5,7 +5,7 @@ Defaults are the paper's values where it gives one (Sections 7-9).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 from executive.health import HealthParams
 

@@ -15,7 +15,6 @@ from hal.sim.ground import GroundSpec
 from hal.sim.sensors import ImuParams, WindParams
 from hal.sim.world import Opening, Wall, World
 from hal.types import AttitudeCommand
-from hal.vehicle import VehicleParams
 
 CALM = WindParams(gust_std_m_s=0.0)
 IDEAL = PhysicsParams(drag_n_s_m=0.0, tilt_trim_error_rad=(0.0, 0.0), thrust_voltage_exponent=0.0)

@@ -35,6 +35,7 @@ from hal.asctec import scaling
 from hal.asctec.emulator import Emulator, EmulatorParams
 from hal.asctec.scaling import ThrustCurve
 from hal.asctec.transport import SUPPORTED_BAUD, SerialTransport
+from hal.lockstep import LockstepClock
 from hal.backend import Clock, HalError, NotSupported, VehicleBackend, WallClock
 from hal.sim.faults import TIMED_KINDS
 from hal.sim.world import World
@@ -138,45 +139,6 @@ class LinkStats:
             self.crc_errors += 1
         else:
             self.framing_errors += 1
-
-
-class LockstepClock(Clock):
-    """The emulated vehicle's simulated time; every step moves bytes both ways through the pty.
-
-    `sleep_until(t)` advances in steps of the backend's poll period (and a last partial step to t).
-    A step is: (1) the emulator reads all `tx_bytes` the host has written, handles them at the
-    current time, integrates its physics to the step's end and writes its replies; (2) the host
-    reads all `tx_bytes` the emulator has written, decodes them stamped with the step's end time,
-    then sends what is due. Nothing else advances time.
-    """
-
-    def __init__(self, emulator: Emulator, transport: SerialTransport, service: Callable[[float], None],
-                 step_s: float, realtime: bool = False) -> None:
-        self._emu = emulator
-        self._transport = transport
-        self._service = service
-        self._rate = emulator.physics_rate_hz
-        self._steps_per_service = max(1, round(step_s * self._rate))
-        self._realtime = realtime
-        self._wall0: float | None = None
-
-    def now(self) -> float:
-        return self._emu.time_s
-
-    def sleep_until(self, t_s: float) -> None:
-        target = round(t_s * self._rate)
-        k = round(self._emu.time_s * self._rate)
-        n = self._steps_per_service
-        while k < target:
-            k = min(target, (k // n + 1) * n)
-            self._emu.step_to(k / self._rate, host_tx_bytes=self._transport.tx_bytes)
-            self._service(self._emu.time_s)
-            if self._realtime:
-                if self._wall0 is None:
-                    self._wall0 = time.monotonic() - self._emu.time_s
-                delay = self._wall0 + self._emu.time_s - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
 
 
 class _Session(ABC):
@@ -436,7 +398,8 @@ class AscTecBackend(VehicleBackend):
                                           params.thrust_curve)
                 self.transport = SerialTransport(self._emulator.port_path, params.baud)
                 self._clock: Clock = LockstepClock(self._emulator, self.transport, self._service,
-                                                   1.0 / params.poll_rate_hz, params.realtime)
+                                                   1.0 / params.poll_rate_hz, self._emulator.physics_rate_hz,
+                                                   params.realtime)
             else:
                 self.transport = SerialTransport(params.port, params.baud)
                 self._clock = WallClock()

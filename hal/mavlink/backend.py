@@ -37,6 +37,7 @@ from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from hal.lockstep import LockstepClock
 from hal.backend import Clock, HalError, NotSupported, VehicleBackend, WallClock
 from hal.mavlink import autopilot as ap
 from hal.mavlink.autopilot import AutopilotRules, rules_for
@@ -159,44 +160,6 @@ class LinkStats:
             self.malformed += 1
 
 
-class LockstepClock(Clock):
-    """The emulated vehicle's simulated time; every step moves datagrams both ways on loopback.
-
-    `sleep_until(t)` advances in steps of the service period (and a last partial step to t). A
-    step: (1) the vehicle reads all `tx_bytes` the backend has sent, handles them, integrates its
-    physics to the step's end and sends its telemetry; (2) the backend reads all `tx_bytes` the
-    vehicle sent, decodes them stamped with the step's end time, then sends what is due.
-    """
-
-    def __init__(self, peer: VehiclePeer, transport: Transport, service: Callable[[float], None], step_s: float,
-                 realtime: bool = False) -> None:
-        self._peer = peer
-        self._transport = transport
-        self._service = service
-        self._rate = peer.sim.params.physics_rate_hz
-        self._steps_per_service = max(1, round(step_s * self._rate))
-        self._realtime = realtime
-        self._wall0: float | None = None
-
-    def now(self) -> float:
-        return self._peer.time_s
-
-    def sleep_until(self, t_s: float) -> None:
-        target = round(t_s * self._rate)
-        k = round(self._peer.time_s * self._rate)
-        n = self._steps_per_service
-        while k < target:
-            k = min(target, (k // n + 1) * n)
-            self._peer.step_to(k / self._rate, host_tx_bytes=self._transport.tx_bytes)
-            self._service(self._peer.time_s)
-            if self._realtime:
-                if self._wall0 is None:
-                    self._wall0 = time.monotonic() - self._peer.time_s
-                delay = self._wall0 + self._peer.time_s - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-
-
 class _Writer:
     """The file object pymavlink writes packed frames to."""
 
@@ -259,7 +222,8 @@ class MavlinkBackend(VehicleBackend):
                 self.transport = UdpTransport(f"udpout:{LOOPBACK}:{self._peer.port}", LOOPBACK, self._peer.port,
                                               listen=False)
                 self._clock: Clock = LockstepClock(self._peer, self.transport, self._service,
-                                                   1.0 / params.service_rate_hz, params.realtime)
+                                                   1.0 / params.service_rate_hz,
+                                                   self._peer.sim.params.physics_rate_hz, params.realtime)
             else:
                 self.transport = open_transport(params.url)
                 self._clock = WallClock()

@@ -9,12 +9,12 @@ for a seed and go much faster than real time (optional real-time pacing).
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from hal.backend import Clock, HalError, VehicleBackend
+from hal.lockstep import RealtimePacer
 from hal.sim.camera import CameraParams, CameraRenderer, Exposure, R_HC_DOWN
 from hal.sim.dynamics import Battery, PhysicsParams, PointMassVehicle
 from hal.sim.faults import TIMED_KINDS, FaultSchedule, FaultSpec
@@ -77,19 +77,15 @@ class SimClock(Clock):
 
     def __init__(self, sim: "SimBackend") -> None:
         self._sim = sim
-        self._wall0: float | None = None
+        self._pacer = RealtimePacer() if sim.params.realtime else None
 
     def now(self) -> float:
         return self._sim.time_s
 
     def sleep_until(self, t_s: float) -> None:
         self._sim.advance_to(t_s)
-        if self._sim.params.realtime:
-            if self._wall0 is None:
-                self._wall0 = time.monotonic() - self._sim.time_s
-            delay = self._wall0 + self._sim.time_s - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
+        if self._pacer is not None:
+            self._pacer.pace(self._sim.time_s)
 
 
 class SimTruth:
