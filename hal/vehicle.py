@@ -16,7 +16,7 @@ class VehicleParams:
     attitude_omega_rad_s: float = 15.92  # natural frequency of roll/pitch loop, Eq. (3)
     attitude_damping: float = 1.22  # damping of roll/pitch loop, Eq. (3)
     loop_delay_s: float = 0.0806  # pose-to-command delay, mostly SLAM
-    max_tilt_rad: float = math.radians(30.0)
+    max_tilt_rad: float = math.radians(45.0)  # the Pelican LL accepts up to 51.2 deg
     max_yaw_rate_rad_s: float = math.radians(200.0)
     max_thrust_n: float = 30.0
     g_m_s2: float = GRAVITY_M_S2

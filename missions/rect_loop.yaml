@@ -19,7 +19,7 @@ geofence: {x_m: [-1.0, 4.5], y_m: [-1.0, 3.0], max_height_m: 2.5}
 
 mission:
   takeoff_height_m: 0.8
-  cruise_speed_m_s: 0.4
+  cruise_speed_m_s: 0.15
   waypoints:
     - {xy_m: [1.0, 0.0], height_m: 0.8}
     - {xy_m: [2.0, 0.0], height_m: 1.0}

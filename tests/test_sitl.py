@@ -51,6 +51,24 @@ def test_hover_60s_holds_the_papers_rms_or_better():
             assert hover[axis] <= paper, (key, axis, hover[axis])
 
 
+def test_rect_loop_completes_within_the_papers_rms():
+    result = fly("rect_loop.yaml")
+    s = result.summary
+    assert s["outcome"] == "landed", s["transitions"]
+    flown = [p for p in ("flight_waypoint", "flight_realign", "flight_hover") if p in s["phases"]]
+    errors = [s["phases"][p] for p in flown]
+    for axis, paper in zip(("x_rms_m", "y_rms_m", "z_rms_m"), PAPER_LOOP_RMS_M):
+        n = sum(e["samples"] for e in errors)
+        rms = np.sqrt(sum(e[axis] ** 2 * e["samples"] for e in errors) / n)
+        assert rms <= paper, (axis, rms)
+    truth = np.array([t.r_I for t in result.recorder.truth_at_pose])
+    path = float(np.sum(np.linalg.norm(np.diff(truth, axis=0), axis=1)))
+    assert path > 10.0
+    extent = truth.max(axis=0) - truth.min(axis=0)
+    assert extent[0] < 3.9 and extent[1] < 2.4
+    assert s["realign_count"] >= 8
+
+
 def test_a_tracking_loss_goes_through_safe_thrust_and_recovers():
     s = fly("hover_60s.yaml", estimator_params={"outages_s": ((25.0, 1.5),)}).summary
     states = entered(s)
@@ -65,3 +83,32 @@ def test_a_long_tracking_loss_ends_in_a_blind_landing_not_a_crash():
     assert states[-3:] == ["safethrust", "blindland", "landed"]
     assert s["outcome"] == "safe_landed"
     assert not any(e.startswith("crash") for _, e in s["events"])
+
+
+def test_a_1_m_step_in_closed_loop_matches_the_design_within_15_percent():
+    """Sim backend + mocap estimator (delay, jitter, noise; gusts off): a 1 m step in x from hover."""
+    from executive.control.design import design_all
+
+    mission = load_mission(MISSIONS / "hover_60s.yaml")
+    calm = dataclasses.replace(mission.backend.params, wind=dataclasses.replace(mission.backend.params.wind,
+                                                                                 gust_std_m_s=0.0))
+    hover = mission.mission.waypoints[0]
+    step = dataclasses.replace(hover, xy_m=(1.0, 0.0), dwell_s=6.0, acceptance_rms_m=0.03)
+    start = dataclasses.replace(hover, dwell_s=2.0, acceptance_rms_m=0.02)
+    mission = dataclasses.replace(
+        mission, backend=dataclasses.replace(mission.backend, params=calm),
+        realign=dataclasses.replace(mission.realign, enabled=False),
+        mission=dataclasses.replace(mission.mission, waypoints=(start, step), cruise_speed_m_s=0.0))
+    result = run_mission(mission)
+    records = result.recorder.records
+    t_step = next(t.t_s for r in records for t in r.transitions
+                  if t.dest == "flight_waypoint" and t.trigger == "reached")
+    rows = [(r.t_s, x[0]) for r, x in zip(records, result.recorder.truth_at_step) if r.t_s >= t_step]
+    t = np.array([a for a, _ in rows]) - t_step
+    x = np.array([b for _, b in rows])
+    x0 = x[0]
+    t90 = float(t[np.argmax(x - x0 >= 0.9)])
+    overshoot_pct = float((x.max() - x0 - 1.0) * 100.0)
+    design = design_all(mission.vehicle, "default")["x"].figures
+    assert t90 == pytest.approx(design.t90_s, rel=0.15)
+    assert overshoot_pct <= design.overshoot_pct * 1.15 + 1.5  # 15 % of the prediction, plus gust-free noise

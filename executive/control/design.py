@@ -195,6 +195,9 @@ class AxisFigures:
     settling_5pct_s: float
     peak_command_n: float  # max |u| during the 1 m step
     steady_state_gain: float
+    disturbance_peak_m_per_n: float  # largest position deviation after a 1 N force step at the plant input
+    noise_gain_n_per_m: float  # max over frequency of |K_y S|: closed-loop gain from pose noise to force command
+    noise_gain_rad_s: float
 
     @property
     def non_delay_poles(self) -> tuple[Pole, ...]:
@@ -209,7 +212,8 @@ class AxisFigures:
             "phase_margin_deg", "gain_crossover_rad_s", "gain_margin_db", "phase_crossover_rad_s",
             "gain_margin_upper_db", "gain_margin_lower_db", "modulus_margin", "modulus_margin_rad_s",
             "disk_margin", "disk_gain_margin_db", "disk_phase_margin_deg", "t90_s", "overshoot_pct",
-            "settling_5pct_s", "peak_command_n", "steady_state_gain")}
+            "settling_5pct_s", "peak_command_n", "steady_state_gain", "disturbance_peak_m_per_n",
+            "noise_gain_n_per_m", "noise_gain_rad_s")}
         out["poles"] = [p.to_dict() for p in self.poles]
         return out
 
@@ -245,7 +249,7 @@ class AxisDesign:
         return _loop(self.plant, self.A_c, self.B_c, self.C_c, self.D_c)
 
     def closed_loop_ss(self) -> ct.StateSpace:
-        """Closed loop from r to [y, u] on the design plant."""
+        """Closed loop from [r, d] (d = force disturbance at the plant input) to [y, u] on the design plant."""
         return _closed_loop(self.plant, self.A_c, self.B_c, self.C_c, self.D_c)
 
     def runtime_gains(self) -> AxisGains:
@@ -288,6 +292,25 @@ def _finite(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
+def solve_dlqr(F: np.ndarray, G: np.ndarray, Q: np.ndarray, R: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """python-control's dlqr (u = -K x minimising sum x'Qx + u'Ru) with failures as ControlDesignError."""
+    try:
+        K, S, poles = ct.dlqr(np.atleast_2d(F), np.atleast_2d(G), np.atleast_2d(Q), np.atleast_2d(R))
+    except Exception as exc:  # python-control raises several types for failed Riccati solutions
+        raise ControlDesignError(f"{what} LQR design failed: {exc}") from None
+    return np.asarray(K, dtype=float), np.asarray(S, dtype=float), np.asarray(poles)
+
+
+def solve_dlqe(F: np.ndarray, C: np.ndarray, W: np.ndarray, V: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """python-control's dlqe with process noise W on every state (predictor gain L, covariance P, poles)."""
+    F = np.atleast_2d(F)
+    try:
+        L, P, poles = ct.dlqe(F, np.eye(F.shape[0]), np.atleast_2d(C), np.atleast_2d(W), np.atleast_2d(V))
+    except Exception as exc:
+        raise ControlDesignError(f"{what} Kalman observer design failed: {exc}") from None
+    return np.asarray(L, dtype=float), np.asarray(P, dtype=float), np.asarray(poles)
+
+
 def lqr_gains(plant: AxisPlant, weights: AxisWeights) -> tuple[np.ndarray, float, np.ndarray]:
     """LQR on the plant augmented with xi[k+1] = xi[k] + dt y[k]; returns (K_x, K_i, regulator poles)."""
     n = plant.n
@@ -310,11 +333,7 @@ def lqr_gains(plant: AxisPlant, weights: AxisWeights) -> tuple[np.ndarray, float
     if unpenalised:
         raise ControlDesignError(
             f"{plant.axis} axis LQR weights leave modes z = {unpenalised} unpenalised (unstable design); raise q_integral/q_position")
-    try:
-        K, _, poles = ct.dlqr(F_i, G_i, Q, np.array([[weights.r_force]]))
-    except Exception as exc:  # python-control raises several types for failed Riccati solutions
-        raise ControlDesignError(f"{plant.axis} axis LQR design failed: {exc}") from None
-    K = np.asarray(K, dtype=float)
+    K, _, poles = solve_dlqr(F_i, G_i, Q, np.array([[weights.r_force]]), f"{plant.axis} axis")
     return K[0, :n].copy(), float(K[0, n]), np.asarray(poles)
 
 
@@ -335,13 +354,9 @@ def kalman_gains(plant: AxisPlant, q_ltr: float, w_position: float = 0.0) -> tup
     W = q_ltr ** 2 * (G @ G.T)
     W[0, 0] += w_position ** 2
     W = 0.5 * (W + W.T)
-    try:
-        L, P, poles = ct.dlqe(F, np.eye(plant.n), C, W, np.eye(1))
-    except Exception as exc:
-        raise ControlDesignError(f"{plant.axis} axis Kalman observer design failed: {exc}") from None
-    P = np.asarray(P)
+    L, P, poles = solve_dlqe(F, C, W, np.eye(1), f"{plant.axis} axis")
     M = (P @ C.T) / ((C @ P @ C.T)[0, 0] + 1.0)
-    return np.asarray(L)[:, 0].copy(), M[:, 0].copy(), np.asarray(poles)
+    return L[:, 0].copy(), M[:, 0].copy(), poles
 
 
 def reference_gains(plant: AxisPlant, shaping: ReferenceShaping) -> tuple[np.ndarray, np.ndarray]:
@@ -358,11 +373,8 @@ def reference_gains(plant: AxisPlant, shaping: ReferenceShaping) -> tuple[np.nda
         raise ControlDesignError("reference shaping weights must be non-negative (r_force_rate positive)")
     if shaping.q_position <= 0:
         raise ControlDesignError("reference shaping needs q_position > 0, or the model never reaches the reference")
-    try:
-        K, _, poles = ct.dlqr(F_r, G_r, Q, np.array([[shaping.r_force_rate]]))
-    except Exception as exc:
-        raise ControlDesignError(f"{plant.axis} axis reference-model design failed: {exc}") from None
-    return np.asarray(K, dtype=float)[0].copy(), np.asarray(poles)
+    K, _, poles = solve_dlqr(F_r, G_r, Q, np.array([[shaping.r_force_rate]]), f"{plant.axis} axis reference-model")
+    return K[0].copy(), poles
 
 
 def _controller_matrices(plant: AxisPlant, K_x: np.ndarray, K_i: float, L: np.ndarray, M: np.ndarray,
@@ -420,14 +432,15 @@ def _loop(plant: AxisPlant, A_c, B_c, C_c, D_c) -> ct.StateSpace:
 
 
 def _closed_loop(plant: AxisPlant, A_c, B_c, C_c, D_c) -> ct.StateSpace:
-    """Closed loop r -> [y, u]."""
+    """Closed loop from [r, d] to [y, u]; d is a force disturbance added at the plant input."""
     F, G, C = plant.F, plant.G, plant.C
     B_y, B_r, D_y, D_r = B_c[:, :1], B_c[:, 1:], D_c[:, :1], D_c[:, 1:]
+    n_c = A_c.shape[0]
     A_cl = np.block([[F + G @ D_y @ C, G @ C_c], [B_y @ C, A_c]])
-    B_cl = np.vstack([G @ D_r, B_r])
-    C_cl = np.vstack([np.hstack([C, np.zeros((1, A_c.shape[0]))]), np.hstack([D_y @ C, C_c])])
-    D_cl = np.vstack([np.zeros((1, 1)), D_r])
-    return ct.ss(A_cl, B_cl, C_cl, D_cl, plant.dt_s, inputs=["r"], outputs=["y", "u"])
+    B_cl = np.block([[G @ D_r, G], [B_r, np.zeros((n_c, 1))]])
+    C_cl = np.vstack([np.hstack([C, np.zeros((1, n_c))]), np.hstack([D_y @ C, C_c])])
+    D_cl = np.block([[np.zeros((1, 2))], [D_r, np.zeros((1, 1))]])
+    return ct.ss(A_cl, B_cl, C_cl, D_cl, plant.dt_s, inputs=["r", "d"], outputs=["y", "u"])
 
 
 def frequency_grid(dt_s: float, points: int = FREQUENCY_POINTS) -> np.ndarray:
@@ -453,15 +466,19 @@ def _label_poles(poles: np.ndarray, source: str, n_delay: int, dt: float) -> lis
 
 
 def step_figures(closed_loop: ct.StateSpace, dt_s: float) -> dict:
-    """T90 (interpolated), overshoot, 5 % settling time and peak command for a 1 m reference step."""
+    """T90 (interpolated), overshoot, 5 % settling time and peak command for a 1 m reference step, and the
+    peak position deviation for a 1 N force step disturbance at the plant input."""
     t = np.arange(0.0, STEP_HORIZON_S + 0.5 * dt_s, dt_s)
-    resp = ct.forced_response(closed_loop, t, STEP_SIZE_M * np.ones_like(t))
+    ones = np.ones_like(t)
+    resp = ct.forced_response(closed_loop, t, np.vstack([STEP_SIZE_M * ones, 0.0 * ones]))
     y = np.asarray(resp.outputs[0]) / STEP_SIZE_M
     u = np.asarray(resp.outputs[1])
     final = float(np.real(np.asarray(ct.dcgain(closed_loop[0, 0])).item()))
     info = ct.step_info(y, t, final_output=final, SettlingTimeThreshold=SETTLING_BAND, RiseTimeLimits=(0.0, 0.9))
+    dist = ct.forced_response(closed_loop, t, np.vstack([0.0 * ones, ones]))
     return {"t90_s": t90(t, y, final), "overshoot_pct": info["Overshoot"], "settling_5pct_s": info["SettlingTime"],
-            "peak_command_n": float(np.max(np.abs(u))), "steady_state_gain": final, "t": t, "y": y, "u": u}
+            "peak_command_n": float(np.max(np.abs(u))), "steady_state_gain": final,
+            "disturbance_peak_m_per_n": float(np.max(np.abs(np.asarray(dist.outputs[0])))), "t": t, "y": y, "u": u}
 
 
 def t90(t: np.ndarray, y: np.ndarray, final: float = 1.0) -> float:
@@ -514,6 +531,20 @@ def loop_margins(loop: ct.StateSpace, dt_s: float, points: int = FREQUENCY_POINT
             "disk_margin": float(dm), "disk_gain_margin_db": float(dgm), "disk_phase_margin_deg": float(dpm)}
 
 
+def noise_gain(plant: AxisPlant, A_c: np.ndarray, B_c: np.ndarray, C_c: np.ndarray, D_c: np.ndarray,
+               points: int = FREQUENCY_POINTS) -> tuple[float, float]:
+    """Peak over the grid of |K_y S| = |K_y / (1 + L)| (N of force per m of pose noise) and where it occurs."""
+    K_y = ct.ss(A_c, B_c[:, :1], C_c, D_c[:, :1], plant.dt_s)
+    omega = frequency_grid(plant.dt_s, points)
+    k = ct.frequency_response(K_y, omega)
+    p = ct.frequency_response(plant.ss(), omega)
+    k_jw = np.asarray(k.magnitude).ravel() * np.exp(1j * np.asarray(k.phase).ravel())
+    p_jw = np.asarray(p.magnitude).ravel() * np.exp(1j * np.asarray(p.phase).ravel())
+    mag = np.abs(k_jw / (1.0 - k_jw * p_jw))
+    i = int(np.argmax(mag))
+    return float(mag[i]), float(omega[i])
+
+
 def synthesize(plant: AxisPlant, weights: AxisWeights, observer_form: str = "predictor",
                reference: ReferenceShaping | None = None, u_ref_limits: tuple[float, float] | None = None,
                profile_name: str = "custom", frequency_points: int = FREQUENCY_POINTS,
@@ -521,8 +552,8 @@ def synthesize(plant: AxisPlant, weights: AxisWeights, observer_form: str = "pre
     """LQG/LTR design of one axis on a given plant, with its figures; ControlDesignError if it fails."""
     if observer_form not in ("predictor", "filter"):
         raise ControlDesignError(f"observer form must be 'predictor' or 'filter', got {observer_form!r}")
-    K_x, K_i, reg_poles = lqr_gains(plant, weights)
     L, M, obs_poles = kalman_gains(plant, weights.q_ltr, weights.w_position)
+    K_x, K_i, reg_poles = lqr_gains(plant, weights)
     K_ref, ref_poles = (None, np.array([])) if reference is None else reference_gains(plant, reference)
     b = weights.setpoint_weight
     if not (math.isfinite(b) and 0.0 <= b <= 1.0):
@@ -538,7 +569,8 @@ def synthesize(plant: AxisPlant, weights: AxisWeights, observer_form: str = "pre
         raise ControlDesignError(f"{plant.axis} axis closed loop is unstable: poles z = {unstable}")
     margins = loop_margins(_loop(plant, A_c, B_c, C_c, D_c), dt, frequency_points, disk)
     step = step_figures(_closed_loop(plant, A_c, B_c, C_c, D_c), dt)
-    figures = AxisFigures(poles=tuple(poles), **margins,
+    noise, noise_w = noise_gain(plant, A_c, B_c, C_c, D_c, frequency_points)
+    figures = AxisFigures(poles=tuple(poles), **margins, noise_gain_n_per_m=noise, noise_gain_rad_s=noise_w,
                           **{k: v for k, v in step.items() if k not in ("t", "y", "u")})
     return AxisDesign(axis=plant.axis, profile=profile_name, plant=plant, weights=weights, reference=reference,
                       observer_form=observer_form, K_x=K_x, K_i=K_i, L=L, M=M, K_ref=K_ref,
@@ -568,9 +600,12 @@ def design_axis(vehicle: VehicleParams, axis: str, profile: str = "default", rat
 
 
 @functools.lru_cache(maxsize=32)
+def _design_xyz(vehicle: VehicleParams, profile: str, rate_hz: float, delay_s: float | None) -> tuple[AxisDesign, ...]:
+    x = design_axis(vehicle, "x", profile, rate_hz, delay_s)
+    return x, replace(x, axis="y", plant=replace(x.plant, axis="y")), design_axis(vehicle, "z", profile, rate_hz, delay_s)
+
+
 def design_all(vehicle: VehicleParams, profile: str = "default", rate_hz: float = 20.0,
                delay_s: float | None = None) -> dict[str, AxisDesign]:
-    """Designs for x, y, z; y is the x design relabelled since the model is symmetric in x and y."""
-    x = design_axis(vehicle, "x", profile, rate_hz, delay_s)
-    return {"x": x, "y": replace(x, axis="y", plant=replace(x.plant, axis="y")),
-            "z": design_axis(vehicle, "z", profile, rate_hz, delay_s)}
+    """Designs for x, y, z (cached); y is the x design relabelled since the model is symmetric in x and y."""
+    return dict(zip(AXES, _design_xyz(vehicle, profile, rate_hz, delay_s)))

@@ -71,18 +71,23 @@ PAPER = Profile(
     name="paper",
     description="reproduces Weiss et al. 2011 Figs. 7-8: PM 27.7 deg, GM 5.5 dB, T90 1 s, 20 % overshoot",
     observer_form="predictor",
-    xy=AxisWeights(q_position=100.0, q_velocity=10.0, q_integral=10.0, q_ltr=100.0),
-    z=AxisWeights(q_position=100.0, q_velocity=10.0, q_integral=10.0, q_ltr=100.0),
+    # `python -m executive.control.tune paper`: multi-start Nelder-Mead, 2-sample delay at 20 Hz, 1.2 kg Pelican
+    xy=AxisWeights(q_position=70.5603, q_velocity=2.83300, q_integral=76.0244, q_ltr=1207.98, setpoint_weight=0.754324),
+    z=AxisWeights(q_position=23.6654, q_velocity=13.0179, q_integral=58.2079, q_ltr=47.1400, setpoint_weight=0.792144),
 )
 
 DEFAULT = Profile(
     name="default",
     description="robust loop (PM >= 45 deg, GM >= 6 dB) with a reference model for fast, low-overshoot steps",
     observer_form="filter",
+    # z: `python -m executive.control.tune default` (feedback weights maximising the gain crossover under
+    # the margin constraints with a bounded noise gain; reference weights minimising the 1 m step's peak
+    # force for T90 <= 0.95 s). x, y: set by hand for a higher crossover (3.56 rad/s, PM 46.5 deg, GM 6.1 dB)
+    # than the tuner's low-noise optimum (2.74 rad/s), which missed the paper's 60 s hover RMS under gusts.
     xy=AxisWeights(q_position=1.0, q_velocity=100.0, q_integral=10.0, q_ltr=1000.0),
-    z=AxisWeights(q_position=1.0, q_velocity=100.0, q_integral=10.0, q_ltr=1000.0),
-    reference_xy=ReferenceShaping(q_position=10.0, q_velocity=1.0, q_force=0.0, r_force_rate=0.01),
-    reference_z=ReferenceShaping(q_position=10.0, q_velocity=1.0, q_force=0.0, r_force_rate=0.01),
+    z=AxisWeights(q_position=3.30444, q_velocity=148.644, q_integral=9.27520, q_ltr=162.965),
+    reference_xy=ReferenceShaping(q_position=176.001, q_velocity=3.62886, q_force=0.0, r_force_rate=0.00637330),
+    reference_z=ReferenceShaping(q_position=501.323, q_velocity=10.7977, q_force=0.0, r_force_rate=0.0641897),
 )
 
 PROFILES: dict[str, Profile] = {p.name: p for p in (PAPER, DEFAULT)}

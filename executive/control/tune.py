@@ -4,9 +4,11 @@
 penalties keeping the non-delay closed-loop poles within 1-32 rad/s and damped >= 0.5 (Figure 7), over
 log10 of (q_position, q_velocity, q_integral, q_ltr) and the logit of the set-point weight b. With b = 1
 the LQR alone cannot give 20 % overshoot at T90 = 1 s without a regulator pole below 1 rad/s.
-`default`: the feedback loop maximises its gain crossover subject to PM >= 50 deg, |GM| >= 7.5 dB both ways and
-q <= 1e4 (headroom over the 45 deg / 6 dB requirement); the reference model separately minimises T90 subject to
-overshoot <= 5 % and a 1 m step staying within 90 % of its force clip.
+`default`: the feedback loop minimises the peak position deviation after a 1 N force step at the plant input
+subject to PM >= 50 deg, |GM| >= 7.5 dB both ways (headroom over the 45 deg / 6 dB requirement), a noise gain
+max |K_y S| <= 100 N/m (1 cm of pose noise moves the force by at most 1 N), poles >= 0.5 rad/s damped >= 0.5,
+weights within [1e-2, 1e5] and q <= 1e4; the reference model separately
+minimises the peak force of a 1 m step subject to T90 <= 0.95 s and overshoot <= 5 % on the design model.
 """
 
 from __future__ import annotations
@@ -60,8 +62,8 @@ def paper_cost(plant, log_params: np.ndarray) -> float:
 
 
 def default_feedback_cost(plant, log_params: np.ndarray) -> float:
-    """Negative gain crossover plus penalties for PM < 50 deg, |GM| < 7.5 dB, q > 1e4, slow or poorly damped poles."""
-    if log_params[3] > 4.0 or np.any(np.abs(log_params) > 6.0):
+    """Disturbance peak (m per N) plus penalties for PM < 50 deg, |GM| < 7.5 dB, noise gain > 100 N/m, slow poles."""
+    if log_params[3] > 4.0 or np.any(np.asarray(log_params) < -2.0) or np.any(np.asarray(log_params) > 5.0):
         return BIG
     try:
         d = synthesize(plant, _axis_weights(log_params), "filter", frequency_points=SEARCH_POINTS, disk=False)
@@ -70,12 +72,12 @@ def default_feedback_cost(plant, log_params: np.ndarray) -> float:
     f = d.figures
     pen = (max(0.0, 50.0 - f.phase_margin_deg)) ** 2
     pen += (10.0 * max(0.0, 7.5 - f.gain_margin_upper_db)) ** 2 + (10.0 * max(0.0, 7.5 + f.gain_margin_lower_db)) ** 2
-    pen += _pole_penalty(f, 0.5, math.inf, 0.5)
-    return -f.gain_crossover_rad_s + pen
+    pen += _pole_penalty(f, 0.5, math.inf, 0.5) + (max(0.0, f.noise_gain_n_per_m - 100.0) / 5.0) ** 2
+    return f.disturbance_peak_m_per_n + pen
 
 
 def default_reference_cost(plant, feedback: AxisWeights, limits: tuple[float, float], log_params: np.ndarray) -> float:
-    """T90 of the shaped 1 m step plus penalties for overshoot > 5 % and peak force > 90 % of the clip."""
+    """Peak force of the shaped 1 m step (relative to the clip) plus penalties for T90 > 0.95 s, overshoot > 5 %."""
     qp, qv, r = (10.0 ** np.asarray(log_params)).tolist()
     shaping = ReferenceShaping(q_position=qp, q_velocity=qv, q_force=0.0, r_force_rate=r)
     try:
@@ -85,8 +87,8 @@ def default_reference_cost(plant, feedback: AxisWeights, limits: tuple[float, fl
     f = d.figures
     if not math.isfinite(f.t90_s):
         return BIG
-    pen = (max(0.0, f.overshoot_pct - 5.0)) ** 2 + (10.0 * max(0.0, f.peak_command_n - 0.9 * limits[1])) ** 2
-    return f.t90_s + pen
+    pen = (max(0.0, f.overshoot_pct - 5.0)) ** 2 + (max(0.0, f.t90_s - 0.95) / 0.005) ** 2
+    return f.peak_command_n / limits[1] + pen
 
 
 def _search(cost: Callable[[np.ndarray], float], starts: list[tuple[float, ...]], iterations: int) -> np.ndarray:
@@ -113,19 +115,29 @@ def tune_paper(vehicle: VehicleParams) -> dict[str, AxisWeights]:
     return out
 
 
-def tune_default(vehicle: VehicleParams) -> tuple[dict[str, AxisWeights], dict[str, ReferenceShaping]]:
-    """Feedback weights and reference shaping for the default profile, per axis family."""
+def tune_default(vehicle: VehicleParams, part: str = "all") -> tuple[dict[str, AxisWeights], dict[str, ReferenceShaping]]:
+    """Feedback weights and reference shaping for the default profile, per axis family.
+
+    part "feedback" or "reference" searches only that half and keeps the stored other half (the nominal
+    step response of model following does not depend on the feedback, nor the margins on the reference).
+    """
     weights, shaping = {}, {}
     for family, axis in (("xy", "x"), ("z", "z")):
         plant = axis_plant(vehicle, axis, 20.0, vehicle.loop_delay_s)
-        print(f"default {family} feedback:", flush=True)
-        x = _search(lambda p: default_feedback_cost(plant, p), [(0, 2, 1, 3), (1, 1, 1, 3), (0, 1, 0, 2)], 800)
-        weights[family] = _axis_weights(x)
         template = DEFAULT.reference_xy if family == "xy" else DEFAULT.reference_z
+        if part == "reference":
+            weights[family] = DEFAULT.weights(axis)
+        else:
+            print(f"default {family} feedback:", flush=True)
+            x = _search(lambda p: default_feedback_cost(plant, p), [(0, 1, 0, 2), (-1, 1, -1, 2), (0.5, 2, 1, 2)], 800)
+            weights[family] = _axis_weights(x)
+        if part == "feedback":
+            shaping[family] = template
+            continue
         limits = reference_force_limits(vehicle, axis, template)
         print(f"default {family} reference:", flush=True)
         xr = _search(lambda p: default_reference_cost(plant, weights[family], limits, p),
-                     [(1, 0, -2), (2, 1, -1), (0, -1, -3)], 600)
+                     [(1.5, 0, -2), (2.5, 1, -1), (2, 0.5, -1.5)], 600)
         qp, qv, r = (10.0 ** xr).tolist()
         shaping[family] = replace(template, q_position=qp, q_velocity=qv, q_force=0.0, r_force_rate=r)
     return weights, shaping
@@ -134,6 +146,8 @@ def tune_default(vehicle: VehicleParams) -> tuple[dict[str, AxisWeights], dict[s
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("profile", choices=["paper", "default"])
+    parser.add_argument("--part", choices=["all", "feedback", "reference"], default="all",
+                        help="default profile only: search just the feedback or the reference half")
     args = parser.parse_args(argv)
     vehicle = VehicleParams()
     if args.profile == "paper":
@@ -141,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
         for family, w in found.items():
             print(f"{family} = {w!r}")
     else:
-        weights, shaping = tune_default(vehicle)
+        weights, shaping = tune_default(vehicle, args.part)
         for family in weights:
             print(f"{family} = {weights[family]!r}")
             print(f"reference_{family} = {shaping[family]!r}")
