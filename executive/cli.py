@@ -117,9 +117,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--png", help="also draw it to this PNG file")
     p.set_defaults(func=_cmd_graph)
 
+    from estimators.ptam.cli import add_parsers
     from executive.control import cli_design
 
     cli_design.add_parser(sub)
+    add_parsers(sub)
     return parser
 
 

@@ -16,6 +16,7 @@ import pycolmap
 
 from estimators.ptam.camera import CameraModel, to_colmap
 from estimators.ptam.colmap import from_rigid, to_rigid
+from estimators.ptam.frames import Pose
 from estimators.ptam.mapdata import Map
 from estimators.ptam.triangulation import reprojection_errors
 
@@ -28,6 +29,7 @@ class BaOptions:
     function_tolerance: float = 1e-6
     loss_scale_px: float = 1.0
     outlier_px: float = 3.0
+    constant_rotations: bool = False  # keyframe rotations held (they come from the inertial attitude)
 
 
 @dataclass(frozen=True)
@@ -49,6 +51,7 @@ def _solver_options(options: BaOptions) -> pycolmap.BundleAdjustmentOptions:
     opt.refine_principal_point = False
     opt.refine_extra_params = False
     opt.print_summary = False
+    opt.constant_rig_from_world_rotation = options.constant_rotations
     opt.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
     opt.ceres.loss_function_scale = options.loss_scale_px
     solver = opt.ceres.solver_options
@@ -58,31 +61,114 @@ def _solver_options(options: BaOptions) -> pycolmap.BundleAdjustmentOptions:
     return opt
 
 
-def build_reconstruction(the_map: Map, camera: CameraModel, keyframe_ids: Iterable[int],
-                         point_ids: Iterable[int]) -> pycolmap.Reconstruction:
-    """A Reconstruction of the given keyframes (image id = keyframe id) and points (same ids).
+@dataclass(frozen=True)
+class BaProblem:
+    """One adjustment as plain arrays (picklable, so a solver process can take it).
 
-    Each image gets only the keypoints observing the chosen points, in keypoint order.
+    Images are keyframes (image id = keyframe id) with the keypoints in play; each observation
+    (track element) names a point row, an image id and a keypoint slot of that image.
     """
-    rec = pycolmap.Reconstruction()
-    rec.add_camera_with_trivial_rig(camera.pycolmap_camera(1))
+
+    camera: CameraModel
+    image_ids: np.ndarray  # (K,)
+    R: np.ndarray  # (K, 3, 3) cam_from_world rotations
+    t: np.ndarray  # (K, 3)
+    keypoints: tuple[np.ndarray, ...]  # (M_k, 2) OpenCV pixels per image
+    point_ids: np.ndarray  # (P,)
+    xyz: np.ndarray  # (P, 3)
+    track_point: np.ndarray  # (E,) row into point_ids
+    track_image: np.ndarray  # (E,) image id
+    track_slot: np.ndarray  # (E,) keypoint slot in that image
+    variable_ids: np.ndarray  # images whose poses are refined; the others are constant
+    options: BaOptions
+
+
+@dataclass(frozen=True)
+class BaSolution:
+    """What the solver changed: refined poses of the variable images and the points."""
+
+    usable: bool
+    iterations: int
+    image_ids: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    point_ids: np.ndarray
+    xyz: np.ndarray
+    observations: int
+
+
+def pack_problem(the_map: Map, camera: CameraModel, keyframe_ids: Iterable[int], point_ids: Iterable[int],
+                 variable_ids: Iterable[int], options: BaOptions, all_keypoints: bool = False) -> BaProblem:
+    """The adjustment of the given points over the given keyframes (each image gets the keypoints observing
+    those points, or with `all_keypoints` every keypoint, so slots equal keypoint indices)."""
     kf_ids = sorted(set(keyframe_ids))
-    chosen = set(point_ids)
-    slots: dict[int, dict[int, int]] = {}
+    chosen = np.array(sorted(set(point_ids)), np.int64)
+    keypoints, slot_of = [], {}
     for kf_id in kf_ids:
         kf = the_map.keyframes[kf_id]
-        idx = np.flatnonzero(np.isin(kf.point_ids, list(chosen))) if chosen else np.zeros(0, int)
-        image = pycolmap.Image(name=f"kf{kf_id:06d}.png", keypoints=to_colmap(kf.uv[idx]).reshape(-1, 2),
-                               camera_id=1, image_id=kf_id)
-        rec.add_image_with_trivial_frame(image, to_rigid(kf.pose))
-        slots[kf_id] = {int(k): j for j, k in enumerate(idx)}
-    for pid in sorted(chosen):
-        point = the_map.points[pid]
-        elements = [pycolmap.TrackElement(kf_id, slots[kf_id][idx]) for kf_id, idx in point.observations.items()
-                    if kf_id in slots and idx in slots[kf_id]]
-        if len(elements) >= 2:
-            rec.add_point3D_with_id(pid, point.xyz, pycolmap.Track(elements))
+        idx = np.arange(len(kf.uv)) if all_keypoints else np.flatnonzero(np.isin(kf.point_ids, chosen))
+        slots = np.full(len(kf.uv), -1, np.int64)
+        slots[idx] = np.arange(len(idx))
+        slot_of[kf_id] = slots
+        keypoints.append(np.asarray(kf.uv[idx], float).reshape(-1, 2))
+    rows, images, slots_used = [], [], []
+    for row, pid in enumerate(chosen):
+        for kf_id, idx in the_map.points[int(pid)].observations.items():
+            slots = slot_of.get(kf_id)
+            if slots is not None and slots[idx] >= 0:
+                rows.append(row)
+                images.append(kf_id)
+                slots_used.append(int(slots[idx]))
+    poses = [the_map.keyframes[k].pose for k in kf_ids]
+    return BaProblem(camera, np.array(kf_ids, np.int64), np.array([p.R for p in poses]).reshape(-1, 3, 3),
+                     np.array([p.t for p in poses]).reshape(-1, 3), tuple(keypoints), chosen,
+                     np.array([the_map.points[int(p)].xyz for p in chosen]).reshape(-1, 3),
+                     np.array(rows, np.int64), np.array(images, np.int64), np.array(slots_used, np.int64),
+                     np.array(sorted(set(variable_ids)), np.int64), options)
+
+
+def reconstruction_from(problem: BaProblem, min_track: int = 2) -> pycolmap.Reconstruction:
+    """The pycolmap Reconstruction of a problem (points with fewer than min_track observations left out)."""
+    rec = pycolmap.Reconstruction()
+    rec.add_camera_with_trivial_rig(problem.camera.pycolmap_camera(1))
+    for image_id, R, t, uv in zip(problem.image_ids, problem.R, problem.t, problem.keypoints):
+        image = pycolmap.Image(name=f"kf{int(image_id):06d}.png", keypoints=to_colmap(uv).reshape(-1, 2),
+                               camera_id=1, image_id=int(image_id))
+        rec.add_image_with_trivial_frame(image, to_rigid(Pose(R, t)))
+    order = np.argsort(problem.track_point, kind="stable")
+    starts = np.searchsorted(problem.track_point[order], np.arange(len(problem.point_ids) + 1))
+    for row, pid in enumerate(problem.point_ids):
+        members = order[starts[row]:starts[row + 1]]
+        if len(members) < min_track:
+            continue
+        track = pycolmap.Track([pycolmap.TrackElement(int(problem.track_image[e]), int(problem.track_slot[e]))
+                                for e in members])
+        rec.add_point3D_with_id(int(pid), pycolmap.Point3D(xyz=problem.xyz[row], track=track))
     return rec
+
+
+def solve_problem(problem: BaProblem) -> BaSolution:
+    """Build and solve with Ceres (in this process or a solver process)."""
+    rec = reconstruction_from(problem)
+    variable = [int(i) for i in problem.variable_ids]
+    constant = [int(i) for i in problem.image_ids if int(i) not in set(variable)]
+    observations = int(sum(p.track.length() for p in rec.points3D.values()))
+    empty = np.zeros(0, np.int64)
+    if rec.num_points3D() == 0:
+        return BaSolution(False, 0, empty, np.zeros((0, 3, 3)), np.zeros((0, 3)), empty, np.zeros((0, 3)), 0)
+    iterations = _solve(rec, variable, constant, problem.options)
+    poses = [from_rigid(rec.images[i].cam_from_world()) for i in variable]
+    ids = np.array(sorted(rec.points3D), np.int64)
+    return BaSolution(iterations >= 0, max(iterations, 0), np.array(variable, np.int64),
+                      np.array([p.R for p in poses]).reshape(-1, 3, 3), np.array([p.t for p in poses]).reshape(-1, 3),
+                      ids, np.array([rec.points3D[int(i)].xyz for i in ids]).reshape(-1, 3), observations)
+
+
+def build_reconstruction(the_map: Map, camera: CameraModel, keyframe_ids: Iterable[int],
+                         point_ids: Iterable[int], all_keypoints: bool = False) -> pycolmap.Reconstruction:
+    """A Reconstruction of the given keyframes and points (image id = keyframe id, point id = map point id)."""
+    problem = pack_problem(the_map, camera, keyframe_ids, point_ids, (), BaOptions(), all_keypoints)
+    return reconstruction_from(problem, min_track=1 if all_keypoints else 2)
 
 
 def _solve(rec: pycolmap.Reconstruction, variable_kfs: list[int], constant_kfs: list[int],
@@ -104,32 +190,56 @@ def _solve(rec: pycolmap.Reconstruction, variable_kfs: list[int], constant_kfs: 
     return int(ceres.num_successful_steps + ceres.num_unsuccessful_steps)
 
 
+class Solver:
+    """Runs solve_problem here (deterministic mode, tools)."""
+
+    def solve(self, problem: BaProblem) -> BaSolution:
+        return solve_problem(problem)
+
+    def close(self) -> None:
+        """Nothing to stop."""
+
+
+class ProcessSolver(Solver):
+    """Runs solve_problem in a child process: pycolmap's adjuster holds the GIL for the whole solve,
+    which in a mapping thread would stall tracking for hundreds of milliseconds."""
+
+    def __init__(self) -> None:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+
+    def solve(self, problem: BaProblem) -> BaSolution:
+        return self._pool.submit(solve_problem, problem).result()
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
 def adjust(the_map: Map, camera: CameraModel, variable_kfs: Iterable[int], fixed_kfs: Iterable[int],
-           options: BaOptions) -> BaReport:
-    """Bundle-adjust the points seen by `variable_kfs`, with `fixed_kfs` held constant; write back.
+           options: BaOptions, points_of: Iterable[int] | None = None, solver: Solver | None = None) -> BaReport:
+    """Bundle-adjust the points seen by `variable_kfs` (or `points_of`), `fixed_kfs` constant; write back.
 
     Keyframes that observe those points but are in neither set also enter as constant residuals
     (local BA); passing every keyframe makes it a global BA.
     """
     variable = sorted(set(variable_kfs))
     fixed = sorted(set(fixed_kfs) - set(variable))
-    point_ids = {int(p) for kf_id in variable for p in the_map.keyframes[kf_id].point_ids if p >= 0}
+    owners = variable if points_of is None else sorted(set(points_of))
+    point_ids = {int(p) for kf_id in owners for p in the_map.keyframes[kf_id].point_ids if p >= 0}
     observers = {kf_id for pid in point_ids for kf_id in the_map.points[pid].observations}
     others = sorted(observers - set(variable) - set(fixed))
-    rec = build_reconstruction(the_map, camera, variable + fixed + others, point_ids)
-    observations = int(sum(p.track.length() for p in rec.points3D.values()))
-    if rec.num_points3D() == 0:
-        return BaReport(len(variable), 0, 0, 0, 0, 0, False)
-    iterations = _solve(rec, variable, fixed + others, options)
-    usable = iterations >= 0
-    if usable:
-        for kf_id in variable:
-            the_map.set_keyframe_pose(kf_id, from_rigid(rec.images[kf_id].cam_from_world()))
-        for pid, point in rec.points3D.items():
-            the_map.points[pid].xyz = np.array(point.xyz, float)
+    problem = pack_problem(the_map, camera, variable + fixed + others, point_ids, variable, options)
+    solution = (solver or Solver()).solve(problem)
+    if solution.usable:
+        for kf_id, R, t in zip(solution.image_ids, solution.R, solution.t):
+            the_map.set_keyframe_pose(int(kf_id), Pose(R, t))
+        for pid, xyz in zip(solution.point_ids, solution.xyz):
+            the_map.points[int(pid)].xyz = np.array(xyz, float)
     removed_obs, removed_points = cull_observations(the_map, camera, point_ids, options.outlier_px)
-    return BaReport(len(variable), rec.num_points3D(), observations, max(iterations, 0), removed_obs,
-                    removed_points, usable)
+    return BaReport(len(variable), len(solution.point_ids), solution.observations, solution.iterations,
+                    removed_obs, removed_points, solution.usable)
 
 
 def cull_observations(the_map: Map, camera: CameraModel, point_ids: Iterable[int], max_error_px: float

@@ -93,14 +93,6 @@ class CameraModel:
         return pycolmap.Camera(model="PINHOLE", width=self.width, height=self.height,
                                params=[self.fx, self.fy, cx, cy], camera_id=camera_id)
 
-    @staticmethod
-    def from_pycolmap(camera: pycolmap.Camera) -> "CameraModel":
-        """Inverse of `pycolmap_camera` (PINHOLE or OPENCV models)."""
-        p = [float(v) for v in camera.params]
-        distortion = tuple(p[4:8]) if len(p) >= 8 else (0.0, 0.0, 0.0, 0.0)
-        return CameraModel(int(camera.width), int(camera.height), p[0], p[1], p[2] - COLMAP_PIXEL_SHIFT,
-                           p[3] - COLMAP_PIXEL_SHIFT, distortion)
-
 
 def to_colmap(uv: np.ndarray) -> np.ndarray:
     """OpenCV pixel coordinates to COLMAP's (pixel centres at +0.5), float64."""

@@ -86,7 +86,7 @@ def refine_pose(camera: pycolmap.Camera, prior: Pose, uv: np.ndarray, xyz: np.nd
         return None
     options = pycolmap.AbsolutePoseRefinementOptions()
     options.loss_function_scale = loss_scale_px
-    options.max_num_iterations = 20
+    options.max_num_iterations = 10
     result = pycolmap.refine_absolute_pose(to_rigid(prior), to_colmap(uv), np.asarray(xyz, np.float64),
                                            np.ones(len(uv), bool), camera, options)
     if result is None:

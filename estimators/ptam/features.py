@@ -71,10 +71,24 @@ def distinctive(image: np.ndarray, uv: np.ndarray, patch_px: int = 7, search_px:
 
 
 _ORB = None
+_RADIUS = 15
+_YY, _XX = np.mgrid[-_RADIUS:_RADIUS + 1, -_RADIUS:_RADIUS + 1]
+_DISC = (_XX ** 2 + _YY ** 2) <= _RADIUS ** 2
+
+
+def ic_angles_deg(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """ORB's intensity-centroid orientation of each point, degrees (0 where the disc leaves the image)."""
+    h, w = image.shape
+    angles = np.zeros(len(uv))
+    for i, (u, v) in enumerate(np.round(uv).astype(int)):
+        if _RADIUS <= u < w - _RADIUS and _RADIUS <= v < h - _RADIUS:
+            patch = image[v - _RADIUS:v + _RADIUS + 1, u - _RADIUS:u + _RADIUS + 1].astype(np.float32) * _DISC
+            angles[i] = np.degrees(np.arctan2(float((patch * _YY).sum()), float((patch * _XX).sum()))) % 360.0
+    return angles
 
 
 def orb_descriptors(image: np.ndarray, uv: np.ndarray, size_px: float = 31.0) -> tuple[np.ndarray, np.ndarray]:
-    """ORB descriptors (N, 32) at given pixels and a mask of those OpenCV could describe."""
+    """Oriented ORB descriptors (N, 32) at given pixels and a mask of those OpenCV could describe."""
     global _ORB
     if _ORB is None:
         _ORB = cv2.ORB_create(edgeThreshold=16, patchSize=31)
@@ -82,24 +96,15 @@ def orb_descriptors(image: np.ndarray, uv: np.ndarray, size_px: float = 31.0) ->
     valid = np.zeros(len(uv), bool)
     if len(uv) == 0:
         return descriptors, valid
-    keypoints = [cv2.KeyPoint(float(u), float(v), size_px, -1.0, 0.0, 0, i) for i, (u, v) in enumerate(uv)]
+    angles = ic_angles_deg(image, uv)
+    keypoints = [cv2.KeyPoint(float(u), float(v), size_px, float(a), 0.0, 0, i)
+                 for i, ((u, v), a) in enumerate(zip(uv, angles))]
     keypoints, desc = _ORB.compute(image, keypoints)
     if desc is not None:
         idx = np.array([k.class_id for k in keypoints], int)
         descriptors[idx] = desc
         valid[idx] = True
     return descriptors, valid
-
-
-def orb_features(image: np.ndarray, n_features: int, mask: np.ndarray | None = None
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """ORB keypoints (N, 2) and descriptors (N, 32) detected on a pyramid (relocalisation)."""
-    orb = cv2.ORB_create(nfeatures=n_features, scaleFactor=1.3, nlevels=5, edgeThreshold=16, patchSize=31,
-                         fastThreshold=10)
-    keypoints, desc = orb.detectAndCompute(image, mask)
-    if desc is None or not keypoints:
-        return np.zeros((0, 2)), np.zeros((0, 32), np.uint8)
-    return cv2.KeyPoint_convert(keypoints).astype(np.float64), desc
 
 
 def thumbnail(image: np.ndarray) -> np.ndarray:

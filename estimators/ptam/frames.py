@@ -68,11 +68,6 @@ def orthonormalize(R: np.ndarray) -> np.ndarray:
     return U @ D @ Vt
 
 
-def yaw_of(R_IH: np.ndarray) -> float:
-    """ZYX yaw of a body rotation."""
-    return math.atan2(R_IH[1, 0], R_IH[0, 0])
-
-
 def R_z(yaw: float) -> np.ndarray:
     c, s = math.cos(yaw), math.sin(yaw)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -159,8 +154,3 @@ class MapAlignment:
     def rotated_about(self, R_corr: np.ndarray, pivot_I: np.ndarray) -> "MapAlignment":
         """The alignment after rotating the map's image in I by R_corr about pivot_I (pivot stays put)."""
         return MapAlignment(self.scale, R_corr @ self.R_IM, R_corr @ (self.t_IM - pivot_I) + pivot_I)
-
-    def rescaled_about(self, scale: float, pivot_I: np.ndarray) -> "MapAlignment":
-        """The alignment with a new scale, keeping pivot_I (a point in I) fixed."""
-        ratio = scale / self.scale
-        return MapAlignment(scale, self.R_IM, ratio * (self.t_IM - pivot_I) + pivot_I)

@@ -1,4 +1,4 @@
-"""IMU bookkeeping: a short sample history, gyro integration between frames, rest detection, strapdown.
+"""Inertial dead reckoning before the map exists: rest detection, levelling from gravity, strapdown.
 
 Specific force is in the body frame H (it reads (0, 0, -g) at rest); the inertial frame I has
 z pointing down, so the body acceleration is a_I = R_IH f_H + g e_z.
@@ -8,77 +8,20 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
 
 import numpy as np
 
-from estimators.ptam.frames import R_z, orthonormalize, so3_exp
+from estimators.ptam.frames import R_z, orthonormalize, rotation_between, so3_exp
 from hal.types import ImuSample
 
 E_Z = np.array([0.0, 0.0, 1.0])
 
 
-@dataclass(frozen=True)
-class ImuArrays:
-    """Samples as arrays: times (N,), specific force (N, 3), rates (N, 3)."""
-
-    t_s: np.ndarray
-    accel_H: np.ndarray
-    gyro_H: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.t_s)
-
-
-class ImuHistory:
-    """The last few seconds of IMU samples, queried by time interval."""
-
-    def __init__(self, keep_s: float = 5.0) -> None:
-        self._samples: deque[ImuSample] = deque()
-        self._keep_s = keep_s
-
-    def extend(self, samples: tuple[ImuSample, ...]) -> None:
-        self._samples.extend(samples)
-        if self._samples:
-            horizon = self._samples[-1].t_s - self._keep_s
-            while self._samples and self._samples[0].t_s < horizon:
-                self._samples.popleft()
-
-    @property
-    def latest_t_s(self) -> float | None:
-        return self._samples[-1].t_s if self._samples else None
-
-    def between(self, t0_s: float, t1_s: float) -> ImuArrays:
-        """Samples with t0 < t <= t1."""
-        chosen = [s for s in self._samples if t0_s < s.t_s <= t1_s]
-        if not chosen:
-            return ImuArrays(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)))
-        return ImuArrays(np.array([s.t_s for s in chosen]), np.array([s.accel_H for s in chosen]),
-                         np.array([s.gyro_H for s in chosen]))
-
-
-def integrate_gyro(imu: ImuArrays, t0_s: float, t1_s: float, bias_rad_s: np.ndarray | None = None) -> np.ndarray:
-    """R_H0H1: the body attitude at t1 relative to t0 from the rates in (t0, t1] (zero-order hold)."""
-    R = np.eye(3)
-    t_prev = t0_s
-    for t, w in zip(imu.t_s, imu.gyro_H):
-        dt = min(t, t1_s) - t_prev
-        if dt > 0:
-            rate = w - bias_rad_s if bias_rad_s is not None else w
-            R = R @ so3_exp(rate * dt)
-        t_prev = t
-    return orthonormalize(R)
-
-
 def attitude_from_gravity(mean_accel_H: np.ndarray, yaw_rad: float) -> np.ndarray:
-    """R_IH with roll and pitch from the specific force at rest, and a given yaw."""
-    f = mean_accel_H
-    roll = math.atan2(-f[1], -f[2])
-    pitch = math.atan2(f[0], math.hypot(f[1], f[2]))
-    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
-    R_y = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
-    R_x = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
-    return R_z(yaw_rad) @ R_y @ R_x
+    """R_IH levelled by the specific force at rest (it must map onto -g e_z), with the given yaw."""
+    R_level = rotation_between(np.asarray(mean_accel_H, float), -E_Z)
+    current_yaw = math.atan2(R_level[1, 0], R_level[0, 0])
+    return R_z(yaw_rad - current_yaw) @ R_level
 
 
 class RestDetector:

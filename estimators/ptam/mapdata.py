@@ -27,6 +27,7 @@ class Keyframe:
     point_ids: np.ndarray  # (N,) int64, NO_POINT where a keypoint has no map point
     descriptors: np.ndarray | None = None  # (N, 32) uint8 ORB at uv (relocalisation)
     thumbnail: np.ndarray | None = None  # small zero-mean image (relocalisation ranking)
+    median_depth: float | None = None  # of its map points along the optical axis (set by the mapper)
 
     @property
     def center(self) -> np.ndarray:
@@ -41,8 +42,6 @@ class MapPoint:
     xyz: np.ndarray
     observations: dict[int, int] = field(default_factory=dict)
     created_kf: int = 0
-    searched: int = 0  # times the tracker looked for it
-    found: int = 0  # times it was found
 
 
 @dataclass(frozen=True)
@@ -54,6 +53,8 @@ class MapSnapshot:
     point_ids: np.ndarray  # (P,) int64
     points_xyz: np.ndarray  # (P, 3)
     id_order: np.ndarray | None = None  # argsort of point_ids (for `rows`)
+    centers: np.ndarray | None = None  # (N, 3) keyframe camera centres, in keyframe order
+    thumbnails: np.ndarray | None = None  # (N, T) flattened relocalisation thumbnails (zeros if missing)
 
     @property
     def num_keyframes(self) -> int:
@@ -74,11 +75,12 @@ class MapSnapshot:
         found = sorted_ids[pos] == ids
         return np.where(found, order[pos], -1)
 
-    def keyframe(self, kf_id: int) -> Keyframe | None:
-        for kf in self.keyframes:
-            if kf.id == kf_id:
-                return kf
-        return None
+    def nearest_keyframes(self, center: np.ndarray, count: int) -> list[Keyframe]:
+        """The `count` keyframes whose camera centres are closest to `center` (vectorised)."""
+        if not self.keyframes:
+            return []
+        distance = np.linalg.norm(self.centers - center, axis=1)
+        return [self.keyframes[i] for i in np.argsort(distance, kind="stable")[:count]]
 
 
 EMPTY_SNAPSHOT = MapSnapshot(0, (), np.zeros(0, np.int64), np.zeros((0, 3)))
@@ -160,7 +162,11 @@ class Map:
         ids = np.fromiter(self.points.keys(), np.int64, len(self.points))
         xyz = np.array([p.xyz for p in self.points.values()]).reshape(-1, 3)
         kfs = tuple(self.keyframes[k] for k in sorted(self.keyframes))
-        return MapSnapshot(self.version, kfs, ids, xyz, np.argsort(ids))
+        centers = np.array([kf.center for kf in kfs]).reshape(-1, 3)
+        size = next((kf.thumbnail.size for kf in kfs if kf.thumbnail is not None), 1)
+        thumbs = np.array([kf.thumbnail.ravel() if kf.thumbnail is not None else np.zeros(size, np.float32)
+                           for kf in kfs]).reshape(len(kfs), size)
+        return MapSnapshot(self.version, kfs, ids, xyz, np.argsort(ids), centers, thumbs)
 
     def clear(self) -> None:
         self.keyframes.clear()

@@ -67,6 +67,11 @@ class QualityMonitor:
             self.quality = TrackingQuality.POOR
         return self.quality
 
+    @property
+    def on_probation(self) -> bool:
+        """Still proving a recovery (after a loss, until the first GOOD)."""
+        return self._after_loss
+
     def trust(self) -> None:
         """A validated new map (bootstrap or stored map): the short run is enough for GOOD."""
         self._after_loss = False

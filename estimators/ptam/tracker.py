@@ -28,11 +28,11 @@ class TrackerParams:
     """How many points to track, how to search for them and when a correspondence is an inlier."""
 
     max_points: int = 200  # paper Section 4.3: reduced from 1000 to 200
-    klt: klt.KltOptions = field(default_factory=lambda: klt.KltOptions(window_px=15, levels=2, iterations=15))
+    klt: klt.KltOptions = field(default_factory=lambda: klt.KltOptions(window_px=13, levels=2, iterations=10))
     acquire_klt: klt.KltOptions = field(default_factory=lambda: klt.KltOptions(window_px=15, levels=2,
                                                                                iterations=20, max_error=25.0))
     inlier_px: float = 2.5
-    acquire_every_frames: int = 2
+    acquire_every_frames: int = 3
     max_acquire: int = 120
     reanchor_age_frames: int = 20
     margin_px: int = 12
@@ -48,6 +48,7 @@ class TrackResult:
     candidates: int
     used_ransac: bool
     anchor_kf: int | None  # keyframe used for (re)acquisition in this frame
+    visual_R: np.ndarray | None = None  # R_CM of the freely refined pose (the vision's own rotation)
 
     @property
     def ratio(self) -> float:
@@ -66,22 +67,77 @@ def apply_homography(H: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return p[:, :2] / p[:, 2:3]
 
 
-def keyframe_plane(kf: Keyframe, snapshot: MapSnapshot) -> tuple[np.ndarray, float] | None:
-    """The dominant plane (n, d) of a keyframe's map points in its camera frame (least squares)."""
-    rows = snapshot.rows(kf.point_ids[kf.point_ids >= 0])
-    rows = rows[rows >= 0]
-    if len(rows) < 8:
+def dominant_plane(X_C: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """Plane (n, d), n.X = d with n towards the scene, through camera-frame points (least squares).
+
+    Falls back to the fronto-parallel plane at the median depth when the fit is implausible.
+    """
+    if len(X_C) < 8:
         return None
-    X = kf.pose.apply(snapshot.points_xyz[rows])
-    centroid = np.median(X, axis=0)
-    _, _, Vt = np.linalg.svd(X - centroid, full_matrices=False)
-    n = Vt[2]
-    if n[2] < 0:
-        n = -n
+    centroid = np.median(X_C, axis=0)
+    _, _, Vt = np.linalg.svd(X_C - centroid, full_matrices=False)
+    n = Vt[2] if Vt[2][2] >= 0 else -Vt[2]
     d = float(n @ centroid)
     if d <= 1e-6 or n[2] < 0.3:
-        return np.array([0.0, 0.0, 1.0]), float(np.median(X[:, 2]))
+        return np.array([0.0, 0.0, 1.0]), max(float(np.median(X_C[:, 2])), 1e-3)
     return n, d
+
+
+def keyframe_plane(kf: Keyframe, snapshot: MapSnapshot) -> tuple[np.ndarray, float] | None:
+    """The dominant plane of a keyframe's map points in its camera frame."""
+    rows = snapshot.rows(kf.point_ids[kf.point_ids >= 0])
+    rows = rows[rows >= 0]
+    return dominant_plane(kf.pose.apply(snapshot.points_xyz[rows]))
+
+
+def search_in_keyframe(camera: CameraModel, image: np.ndarray, pose: Pose, kf: Keyframe,
+                       plane: tuple[np.ndarray, float], uv_kf: np.ndarray, uv_guess: np.ndarray,
+                       options: klt.KltOptions) -> tuple[np.ndarray, np.ndarray]:
+    """Find keyframe keypoints in the image: warp the keyframe into the view of `pose`, then KLT."""
+    cur_from_kf = pose.compose(kf.pose.inverse())
+    H = plane_homography(camera, cur_from_kf, plane[0], plane[1])
+    warped = cv2.warpPerspective(kf.image, H, (camera.width, camera.height), flags=cv2.INTER_LINEAR,
+                                 borderMode=cv2.BORDER_REPLICATE)
+    return klt.track(warped, image, apply_homography(H, uv_kf), uv_guess, options)
+
+
+def refine_translation(camera: CameraModel, prior: Pose, uv: np.ndarray, xyz: np.ndarray,
+                       loss_px: float = 1.5, iterations: int = 6) -> Pose | None:
+    """cam_from_world with the rotation held at the prior's, translation by robust Gauss-Newton.
+
+    The inertial attitude fixes the rotation; three unknowns are well conditioned even where the
+    full pose is not (the tilt-translation ambiguity over a planar, centred set of points).
+    """
+    if len(uv) < 4:
+        return None
+    xy = camera.normalized(uv)
+    f = 0.5 * (camera.fx + camera.fy)
+    X_r = xyz @ prior.R.T
+    t = prior.t.astype(float).copy()
+    for _ in range(iterations):
+        X_c = X_r + t
+        z = X_c[:, 2]
+        if np.any(z <= 1e-6):
+            return None
+        inv_z = 1.0 / z
+        a, b = X_c[:, 0] * inv_z, X_c[:, 1] * inv_z
+        ru, rv = f * (a - xy[:, 0]), f * (b - xy[:, 1])
+        w = 1.0 / (1.0 + (ru * ru + rv * rv) / (loss_px * loss_px))
+        # Jacobian rows: d(ru)/dt = f/z (1, 0, -a), d(rv)/dt = f/z (0, 1, -b).
+        g = w * (f * inv_z) ** 2
+        A = np.array([[g.sum(), 0.0, -(g * a).sum()],
+                      [0.0, g.sum(), -(g * b).sum()],
+                      [-(g * a).sum(), -(g * b).sum(), (g * (a * a + b * b)).sum()]])
+        h = w * f * inv_z
+        rhs = np.array([(h * ru).sum(), (h * rv).sum(), -(h * (a * ru + b * rv)).sum()])
+        try:
+            step = np.linalg.solve(A + 1e-9 * np.eye(3), -rhs)
+        except np.linalg.LinAlgError:
+            return None
+        t += step
+        if float(step @ step) < 1e-14:
+            break
+    return Pose(prior.R, t)
 
 
 def grid_cells(uv: np.ndarray, camera: CameraModel, grid: tuple[int, int]) -> np.ndarray:
@@ -105,6 +161,15 @@ def spread_selection(uv: np.ndarray, camera: CameraModel, grid: tuple[int, int],
     rank = np.arange(n) - first
     chosen = order[np.lexsort((sorted_cells, rank))][:limit]
     return np.sort(chosen)
+
+
+def _positions(haystack: np.ndarray, needles: np.ndarray) -> np.ndarray:
+    """Index of each needle in haystack (unique ids), -1 where absent."""
+    if len(haystack) == 0:
+        return np.full(len(needles), -1, np.int64)
+    order = np.argsort(haystack)
+    pos = np.clip(np.searchsorted(haystack[order], needles), 0, len(haystack) - 1)
+    return np.where(haystack[order][pos] == needles, order[pos], -1)
 
 
 class Tracker:
@@ -136,8 +201,13 @@ class Tracker:
     def num_tracked(self) -> int:
         return len(self.ids)
 
-    def track(self, image: np.ndarray, predicted: Pose, snapshot: MapSnapshot) -> TrackResult:
-        """Track one frame from the predicted pose; updates the tracked set."""
+    def track(self, image: np.ndarray, predicted: Pose, snapshot: MapSnapshot,
+              hold_rotation: bool = False) -> TrackResult:
+        """Track one frame from the predicted pose; updates the tracked set.
+
+        With hold_rotation the reported pose keeps the predicted (inertial) rotation and only its
+        translation is refined; the freely refined rotation is still reported as `visual_R`.
+        """
         self.frame_count += 1
         uv_cur, xyz, ids, age = self._follow(image, predicted, snapshot)
         pose, inliers, used_ransac = self._estimate(predicted, uv_cur, xyz)
@@ -155,17 +225,26 @@ class Tracker:
                 ids, uv_cur, age, added = self._acquire(image, pose, snapshot, anchor_kf, ids, uv_cur, age)
                 candidates += added
         rows = snapshot.rows(ids)
-        final = refine_pose(self.colmap_camera, pose, uv_cur, snapshot.points_xyz[rows]) if len(ids) >= 6 else None
-        if final is not None:
-            err = reprojection_errors(self.camera, final, snapshot.points_xyz[rows], uv_cur)
-            keep = err < self.params.inlier_px
-            if keep.sum() >= 6:
-                pose = final
-                ids, uv_cur, age = ids[keep], uv_cur[keep], age[keep]
+        xyz = snapshot.points_xyz[rows]
+        if hold_rotation:
+            # The inertial rotation stays; vision's own rotation is the one refined above.
+            visual = pose
+            final = refine_translation(self.camera, Pose.from_center(predicted.R, pose.center), uv_cur, xyz)
+        else:
+            visual = refine_pose(self.colmap_camera, pose, uv_cur, xyz) if len(ids) >= 6 else None
+            visual = final = visual or pose
+        if final is None:
+            self.reset(image, np.zeros(0, np.int64), np.zeros((0, 2)))
+            return TrackResult(None, 0, candidates, used_ransac, anchor)
+        keep = reprojection_errors(self.camera, final, xyz, uv_cur) < self.params.inlier_px
+        if keep.sum() < 6:
+            self.reset(image, np.zeros(0, np.int64), np.zeros((0, 2)))
+            return TrackResult(None, int(keep.sum()), candidates, used_ransac, anchor)
+        ids, uv_cur, age = ids[keep], uv_cur[keep], age[keep]
         keep = spread_selection(uv_cur, self.camera, self.params.grid, self.params.max_points, priority=age)
         self.ids, self.uv, self.age = ids[keep], uv_cur[keep], age[keep] + 1
         self.prev_image = image
-        return TrackResult(pose, len(self.ids), max(candidates, len(self.ids)), used_ransac, anchor)
+        return TrackResult(final, len(self.ids), max(candidates, len(self.ids)), used_ransac, anchor, visual.R)
 
     def _follow(self, image: np.ndarray, predicted: Pose, snapshot: MapSnapshot):
         """KLT of the tracked points from the previous frame, started at their predicted projections."""
@@ -198,20 +277,22 @@ class Tracker:
         return pose, inliers, True
 
     def nearest_keyframe(self, snapshot: MapSnapshot, pose: Pose, tracked_ids: np.ndarray) -> Keyframe | None:
-        """The keyframe whose viewpoint is closest to the current one (position over depth, rotation)."""
+        """The keyframe whose viewpoint is closest to the current one (position over depth, rotation),
+        among the nearest few by position: the cost does not grow with the map."""
         rows = snapshot.rows(tracked_ids)
         rows = rows[rows >= 0]
         depth = float(np.median(pose.apply(snapshot.points_xyz[rows])[:, 2])) if len(rows) else 1.0
         depth = max(depth, 1e-3)
         best, best_score = None, np.inf
-        for kf in snapshot.keyframes:
+        for kf in snapshot.nearest_keyframes(pose.center, 8):
             offset = np.linalg.norm(kf.center - pose.center) / depth
             score = offset + 2.0 * rotation_angle(kf.pose.R @ pose.R.T)
             if score < best_score:
                 best, best_score = kf, score
         return best
 
-    def _plane(self, kf: Keyframe, snapshot: MapSnapshot) -> tuple[np.ndarray, float] | None:
+    def plane(self, kf: Keyframe, snapshot: MapSnapshot) -> tuple[np.ndarray, float] | None:
+        """The keyframe's dominant plane, cached per map version."""
         key = (kf.id, snapshot.version)
         if key not in self._plane_cache:
             if len(self._plane_cache) > 64:
@@ -223,7 +304,7 @@ class Tracker:
                  uv: np.ndarray, age: np.ndarray):
         """Find the keyframe's map points in the image (new ones, and old tracks to re-anchor)."""
         p = self.params
-        plane = self._plane(kf, snapshot)
+        plane = self.plane(kf, snapshot)
         if plane is None:
             return ids, uv, age, 0
         has_point = kf.point_ids >= 0
@@ -235,10 +316,9 @@ class Tracker:
         xyz = snapshot.points_xyz[rows]
         proj, front = self.camera.project(pose.apply(xyz))
         visible = front & self.camera.inside(proj, p.margin_px)
-        tracked_pos = {int(i): k for k, i in enumerate(ids)}
-        is_tracked = np.array([int(i) in tracked_pos for i in kf_ids], bool)
-        old = np.array([age[tracked_pos[int(i)]] >= p.reanchor_age_frames if int(i) in tracked_pos else False
-                        for i in kf_ids], bool)
+        tracked_at = _positions(ids, kf_ids)
+        is_tracked = tracked_at >= 0
+        old = is_tracked & (age[np.maximum(tracked_at, 0)] >= p.reanchor_age_frames)
         new = visible & ~is_tracked
         reanchor = visible & old
         room = max(0, p.max_points - len(ids))
@@ -250,26 +330,18 @@ class Tracker:
         chosen = np.concatenate((new_idx, np.flatnonzero(reanchor)[:p.max_acquire]))
         if len(chosen) == 0:
             return ids, uv, age, 0
-        cur_from_kf = pose.compose(kf.pose.inverse())
-        H = plane_homography(self.camera, cur_from_kf, plane[0], plane[1])
-        warped = cv2.warpPerspective(kf.image, H, (self.camera.width, self.camera.height), flags=cv2.INTER_LINEAR,
-                                     borderMode=cv2.BORDER_REPLICATE)
-        start = apply_homography(H, kf_uv[chosen])
-        found_uv, ok = klt.track(warped, image, start, proj[chosen], p.acquire_klt)
+        found_uv, ok = search_in_keyframe(self.camera, image, pose, kf, plane, kf_uv[chosen], proj[chosen],
+                                          p.acquire_klt)
         err = reprojection_errors(self.camera, pose, xyz[chosen], found_uv)
         ok &= err < p.inlier_px
-        ids, uv, age = ids.copy(), uv.copy(), age.copy()
-        added = 0
         n_new = len(new_idx)
-        for j in np.flatnonzero(ok):
-            pid = int(kf_ids[chosen[j]])
-            if j < n_new:
-                ids = np.append(ids, pid)
-                uv = np.vstack((uv, found_uv[j]))
-                age = np.append(age, 0)
-                added += 1
-            else:
-                k = tracked_pos[pid]
-                uv[k] = found_uv[j]
-                age[k] = 0
-        return ids, uv, age, added
+        got_new = ok[:n_new]
+        got_old = ok[n_new:]
+        uv, age = uv.copy(), age.copy()
+        slots = tracked_at[chosen[n_new:][got_old]]
+        uv[slots] = found_uv[n_new:][got_old]
+        age[slots] = 0
+        ids = np.concatenate((ids, kf_ids[new_idx[got_new]]))
+        uv = np.vstack((uv, found_uv[:n_new][got_new]))
+        age = np.concatenate((age, np.zeros(int(got_new.sum()), np.int64)))
+        return ids, uv, age, int(got_new.sum())

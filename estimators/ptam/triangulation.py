@@ -55,5 +55,6 @@ def triangulate(camera: CameraModel, pose1: Pose, pose2: Pose, uv1: np.ndarray, 
     ok &= reprojection_errors(camera, pose1, xyz, uv1) <= checks.max_reprojection_px
     ok &= reprojection_errors(camera, pose2, xyz, uv2) <= checks.max_reprojection_px
     if reference_depth is not None:
-        ok &= (depth1 >= checks.min_depth_ratio * reference_depth) & (depth1 <= checks.max_depth_ratio * reference_depth)
+        ratio = depth1 / reference_depth
+        ok &= (ratio >= checks.min_depth_ratio) & (ratio <= checks.max_depth_ratio)
     return xyz, ok

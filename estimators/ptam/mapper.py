@@ -1,0 +1,212 @@
+"""The mapping thread's work: insert keyframes, triangulate new map points, bundle-adjust, cull.
+
+New corners of a keyframe (where it has no observation yet, distinctive only) are searched in
+its neighbour keyframes: the neighbour image is warped into the new view by the plane homography
+of the new keyframe's points, KLT finds each corner there, and the pair is triangulated with the
+parallax, reprojection and depth checks. Then a local BA over the new keyframe and its covisible
+neighbours, and every few keyframes a global BA. The gauge (and the metric scale) is held by the
+two oldest keyframes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import cv2
+import numpy as np
+
+from estimators.ptam import klt
+from estimators.ptam.ba import BaOptions, BaReport, Solver, adjust
+from estimators.ptam.camera import CameraModel
+from estimators.ptam.features import detect_corners, distinctive, occupancy_mask, orb_descriptors, thumbnail
+from estimators.ptam.frames import Pose
+from estimators.ptam.mapdata import Keyframe, Map, MapSnapshot
+from estimators.ptam.tracker import apply_homography, dominant_plane, plane_homography
+from estimators.ptam.triangulation import TriangulationChecks, triangulate
+
+
+@dataclass(frozen=True)
+class MapperParams:
+    """New points per keyframe, neighbour search, bundle adjustment windows and solver."""
+
+    new_corners: int = 160
+    corner_min_distance_px: float = 16.0
+    corner_min_eigen: float = 0.0003
+    occupied_radius_px: int = 14
+    neighbours: int = 3
+    triangulation: TriangulationChecks = field(default_factory=lambda: TriangulationChecks(
+        min_parallax_deg=2.0, max_reprojection_px=2.0, min_depth_ratio=0.5, max_depth_ratio=2.0))
+    local_window: int = 5
+    global_every: int = 4  # keyframes between global bundle adjustments
+    max_global_keyframes: int = 120  # above this, only local BA (the paper's computational limit)
+    local_ba: BaOptions = field(default_factory=lambda: BaOptions(max_iterations=10))
+    global_ba: BaOptions = field(default_factory=lambda: BaOptions(max_iterations=15))
+
+
+@dataclass(frozen=True)
+class KeyframeRequest:
+    """Tracker to mapper: a new keyframe with the map points tracked in it (inliers)."""
+
+    t_s: float
+    image: np.ndarray
+    pose: Pose
+    point_ids: np.ndarray
+    uv: np.ndarray
+
+
+@dataclass(frozen=True)
+class MapperReport:
+    """What one mapping job did (for logs and benchmarks)."""
+
+    keyframe_id: int | None
+    new_points: int
+    local_ba: BaReport | None
+    global_ba: BaReport | None
+
+
+def keyframe_median_depth(kf: Keyframe, the_map: Map) -> float | None:
+    ids = [int(p) for p in kf.point_ids if p >= 0 and int(p) in the_map.points]
+    if not ids:
+        return None
+    X = kf.pose.apply(np.array([the_map.points[p].xyz for p in ids]))
+    return float(np.median(X[:, 2]))
+
+
+class MapperCore:
+    """Owns the map; every method mutates it and returns a fresh snapshot for the tracker."""
+
+    def __init__(self, camera: CameraModel, params: MapperParams, solver: Solver | None = None) -> None:
+        self.camera = camera
+        self.params = params
+        self.solver = solver or Solver()
+        self.map = Map()
+        self._since_global = 0
+        self.reports: list[MapperReport] = []
+
+    def install(self, the_map: Map) -> MapSnapshot:
+        """Take over a map (bootstrap result or a stored map), completing its relocalisation data."""
+        self.map = the_map
+        for kf_id in list(the_map.keyframes):
+            self._describe(kf_id, keep_descriptors=True)
+        self._since_global = 0
+        return self.map.snapshot()
+
+    def reset(self) -> MapSnapshot:
+        self.map = Map()
+        return self.map.snapshot()
+
+    def add_keyframe(self, request: KeyframeRequest) -> MapSnapshot:
+        """Insert a keyframe, triangulate new points with its neighbours, then local (and global) BA."""
+        the_map = self.map
+        known = np.array([int(p) in the_map.points for p in request.point_ids], bool)
+        kf_id = the_map.new_keyframe_id()
+        kf = Keyframe(kf_id, request.t_s, request.image, request.pose, np.asarray(request.uv[known], float),
+                      np.asarray(request.point_ids[known], np.int64))
+        the_map.add_keyframe(kf)
+        new_points, touched = self._triangulate_new(kf_id)
+        for touched_id in [kf_id] + touched:
+            self._describe(touched_id)
+        local = self._local_ba(kf_id)
+        self._since_global += 1
+        glob = None
+        p = self.params
+        if self._since_global >= p.global_every and len(the_map.keyframes) <= p.max_global_keyframes:
+            glob = self.global_ba()
+        self.reports.append(MapperReport(kf_id, new_points, local, glob))
+        return the_map.snapshot()
+
+    def global_ba(self) -> BaReport | None:
+        """Adjust every keyframe and point; the two oldest keyframes hold the gauge."""
+        ids = sorted(self.map.keyframes)
+        if len(ids) < 3:
+            return None
+        self._since_global = 0
+        return adjust(self.map, self.camera, ids[2:], ids[:2], self.params.global_ba, solver=self.solver)
+
+    # -- internals --------------------------------------------------------------------------------
+    def _neighbours(self, kf_id: int) -> list[int]:
+        """Keyframes sharing the most points with kf_id, then the nearest ones by position."""
+        the_map = self.map
+        kf = the_map.keyframes[kf_id]
+        shared: dict[int, int] = {}
+        for pid in kf.point_ids[kf.point_ids >= 0]:
+            for other in the_map.points[int(pid)].observations:
+                if other != kf_id:
+                    shared[other] = shared.get(other, 0) + 1
+        ranked = sorted(shared, key=lambda k: -shared[k])
+        by_distance = sorted((k for k in the_map.keyframes if k != kf_id and k not in shared),
+                             key=lambda k: np.linalg.norm(the_map.keyframes[k].center - kf.center))
+        return (ranked + by_distance)[:self.params.neighbours]
+
+    def _plane_of(self, kf: Keyframe) -> tuple[np.ndarray, float] | None:
+        ids = [int(p) for p in kf.point_ids if p >= 0 and int(p) in self.map.points]
+        if not ids:
+            return None
+        return dominant_plane(kf.pose.apply(np.array([self.map.points[p].xyz for p in ids])))
+
+    def _triangulate_new(self, kf_id: int) -> tuple[int, list[int]]:
+        """Corners of the new keyframe, matched in its neighbours and triangulated; (count, neighbours used)."""
+        p = self.params
+        the_map = self.map
+        kf = the_map.keyframes[kf_id]
+        plane = self._plane_of(kf)
+        if plane is None:
+            return 0, []
+        mask = occupancy_mask(kf.image.shape, kf.uv, p.occupied_radius_px)
+        corners = detect_corners(kf.image, p.new_corners, p.corner_min_distance_px, p.corner_min_eigen, mask=mask)
+        if len(corners) == 0:
+            return 0, []
+        corners = corners[distinctive(kf.image, corners)]
+        depth = plane[1] / max(plane[0][2], 1e-3)
+        added = 0
+        touched: list[int] = []
+        for nb_id in self._neighbours(kf_id):
+            if len(corners) == 0:
+                break
+            nb = the_map.keyframes[nb_id]
+            kf_from_nb = kf.pose.compose(nb.pose.inverse())
+            nb_from_kf = kf_from_nb.inverse()
+            # Warp the neighbour into the new keyframe's view through the new keyframe's plane.
+            H_nb_from_kf = plane_homography(self.camera, nb_from_kf, plane[0], plane[1])
+            H_kf_from_nb = np.linalg.inv(H_nb_from_kf)
+            warped = cv2.warpPerspective(nb.image, H_kf_from_nb, (self.camera.width, self.camera.height),
+                                         flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            uv_w, ok = klt.track(kf.image, warped, corners, corners,
+                                 klt.KltOptions(window_px=15, levels=2, iterations=20, max_error=20.0,
+                                                backward_tol_px=0.75))
+            uv_nb = apply_homography(H_nb_from_kf, uv_w)
+            ok &= self.camera.inside(uv_nb, 8.0)
+            if not ok.any():
+                continue
+            idx = np.flatnonzero(ok)
+            xyz, good = triangulate(self.camera, kf.pose, nb.pose, corners[idx], uv_nb[idx], p.triangulation,
+                                    reference_depth=depth)
+            idx, xyz = idx[good], xyz[good]
+            if len(idx) == 0:
+                continue
+            kf_slots = the_map.append_keypoints(kf_id, corners[idx])
+            nb_slots = the_map.append_keypoints(nb_id, uv_nb[idx])
+            for j in range(len(idx)):
+                the_map.add_point(xyz[j], {kf_id: int(kf_slots[j]), nb_id: int(nb_slots[j])})
+            added += len(idx)
+            touched.append(nb_id)
+            kf = the_map.keyframes[kf_id]
+            corners = np.delete(corners, idx, axis=0)
+        return added, touched
+
+    def _local_ba(self, kf_id: int) -> BaReport | None:
+        ids = sorted(self.map.keyframes)
+        if len(ids) < 3:
+            return None
+        window = [kf_id] + [k for k in self._neighbours(kf_id) if k not in ids[:2]][:self.params.local_window - 1]
+        return adjust(self.map, self.camera, window, ids[:2], self.params.local_ba, solver=self.solver)
+
+    def _describe(self, kf_id: int, keep_descriptors: bool = False) -> None:
+        """What the tracker reads of a keyframe besides its points: ORB descriptors at its keypoints and a
+        thumbnail (relocalisation), its median scene depth (keyframe selection)."""
+        kf = self.map.keyframes[kf_id]
+        descriptors = kf.descriptors
+        if descriptors is None or len(descriptors) != len(kf.uv) or not keep_descriptors:
+            descriptors, _ = orb_descriptors(kf.image, kf.uv)
+        self.map.set_keyframe(replace(kf, descriptors=descriptors, thumbnail=thumbnail(kf.image),
+                                      median_depth=keyframe_median_depth(kf, self.map)))

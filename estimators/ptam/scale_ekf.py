@@ -1,0 +1,147 @@
+"""The scale EKF (after Nuetzi, Weiss, Scaramuzza, Siegwart 2010): IMU acceleration fused with the
+visual position to estimate the metric scale of the map and keep it consistent.
+
+State in I (z down): body position p (m), velocity v (m/s), accelerometer bias b_H (m/s^2, body
+frame) and the scale lambda (metres per map unit). Prediction integrates a_I = R_IH (f_H - b_H) + g e_z;
+the measurement is the visual camera position z = (p + R_IH t_H_cam - t_IM) / lambda (map units,
+rotated into I). The lever arm matters: the camera swings with the tilt that makes the
+accelerations, so ignoring it biases the scale by about |t_H_cam| w^2 / g (percent-level here).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+E_Z = np.array([0.0, 0.0, 1.0])
+P, V, B, L = slice(0, 3), slice(3, 6), slice(6, 9), 9
+CHI2_3DOF_999 = 16.27
+
+
+@dataclass(frozen=True)
+class ScaleEkfParams:
+    """Noise densities (continuous time) and the initial uncertainty of the scale."""
+
+    accel_noise_m_s2_sqrt_hz: float = 0.02
+    accel_bias_walk_m_s3_sqrt_hz: float = 0.002
+    scale_walk_per_sqrt_s: float = 0.0005
+    vision_noise_m: float = 0.003  # map units (~ metres)
+    initial_velocity_std_m_s: float = 0.1
+    initial_bias_std_m_s2: float = 0.05
+
+
+class ScaleEkf:
+    """Ten-state EKF; `scale` and its standard deviation are what the estimator reads."""
+
+    def __init__(self, params: ScaleEkfParams, g_m_s2: float) -> None:
+        self.params = params
+        self.g = g_m_s2
+        self.x = np.zeros(10)
+        self.x[L] = 1.0
+        self.P = np.eye(10)
+        self.t_s: float | None = None
+        self.initialized = False
+        self.rejected_in_row = 0
+
+    def initialize(self, t_s: float, p_I: np.ndarray, v_I: np.ndarray, scale: float, scale_std: float,
+                   t_IM: np.ndarray | None = None) -> None:
+        """Start at a metric body position p_I (~ scale z + t_IM); its uncertainty carries the scale's."""
+        pr = self.params
+        self.x = np.concatenate((p_I, v_I, np.zeros(3), [scale]))
+        self.P = np.diag([pr.vision_noise_m ** 2] * 3 + [pr.initial_velocity_std_m_s ** 2] * 3
+                         + [pr.initial_bias_std_m_s2 ** 2] * 3 + [scale_std ** 2])
+        z = (np.asarray(p_I, float) - (np.zeros(3) if t_IM is None else t_IM)) / scale
+        self.P[P, P] += scale_std ** 2 * np.outer(z, z)
+        self.P[P, L] = self.P[L, P] = scale_std ** 2 * z
+        self.t_s = t_s
+        self.initialized = True
+        self.rejected_in_row = 0
+
+    @property
+    def scale(self) -> float:
+        return float(self.x[L])
+
+    @property
+    def scale_std(self) -> float:
+        return math.sqrt(max(float(self.P[L, L]), 0.0))
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.x[P].copy()
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return self.x[V].copy()
+
+    def predict(self, t_s: float, accel_H: np.ndarray, R_IH: np.ndarray) -> None:
+        """Propagate to t_s with the specific force measured over the step."""
+        if not self.initialized or self.t_s is None:
+            return
+        dt = t_s - self.t_s
+        if dt <= 0:
+            return
+        self.t_s = t_s
+        pr = self.params
+        a = R_IH @ (np.asarray(accel_H) - self.x[B]) + self.g * E_Z
+        self.x[P] += self.x[V] * dt + 0.5 * a * dt * dt
+        self.x[V] += a * dt
+        F = np.eye(10)
+        F[P, V] = np.eye(3) * dt
+        F[P, B] = -0.5 * R_IH * dt * dt
+        F[V, B] = -R_IH * dt
+        Q = np.zeros((10, 10))
+        qa = pr.accel_noise_m_s2_sqrt_hz ** 2 * dt
+        Q[V, V] = np.eye(3) * qa
+        Q[P, P] = np.eye(3) * qa * dt * dt / 3.0
+        Q[B, B] = np.eye(3) * pr.accel_bias_walk_m_s3_sqrt_hz ** 2 * dt
+        Q[L, L] = pr.scale_walk_per_sqrt_s ** 2 * dt
+        self.P = F @ self.P @ F.T + Q
+
+    def update(self, z_map: np.ndarray, t_IM: np.ndarray, lever_I: np.ndarray, noise_m: float | None = None) -> bool:
+        """Fuse a visual camera position (map units in I axes) with the camera's lever arm R_IH t_H_cam;
+        False when the innovation is rejected."""
+        if not self.initialized:
+            return False
+        lam = self.x[L]
+        rel = self.x[P] + np.asarray(lever_I) - t_IM
+        h = rel / lam
+        H = np.zeros((3, 10))
+        H[:, P] = np.eye(3) / lam
+        H[:, L] = -rel / (lam * lam)
+        sigma = self.params.vision_noise_m if noise_m is None else noise_m
+        S = H @ self.P @ H.T + np.eye(3) * sigma ** 2
+        y = np.asarray(z_map) - h
+        if float(y @ np.linalg.solve(S, y)) > CHI2_3DOF_999:
+            self.rejected_in_row += 1
+            return False
+        self.rejected_in_row = 0
+        K = self.P @ H.T @ np.linalg.inv(S)
+        self.x = self.x + K @ y
+        I_KH = np.eye(10) - K @ H
+        self.P = I_KH @ self.P @ I_KH.T + K @ (np.eye(3) * sigma ** 2) @ K.T
+        self.x[L] = max(self.x[L], 1e-3)
+        return True
+
+    def reset_motion(self, p_I: np.ndarray, v_I: np.ndarray) -> None:
+        """Re-seat position and velocity (after a relocalisation or many rejections), keep scale and bias."""
+        pr = self.params
+        self.x[P] = p_I
+        self.x[V] = v_I
+        self.P[P, :] = 0.0
+        self.P[:, P] = 0.0
+        self.P[V, :] = 0.0
+        self.P[:, V] = 0.0
+        self.P[P, P] = np.eye(3) * pr.vision_noise_m ** 2
+        self.P[V, V] = np.eye(3) * pr.initial_velocity_std_m_s ** 2
+        self.rejected_in_row = 0
+
+    def rotate_about(self, R_corr: np.ndarray, pivot_I: np.ndarray) -> None:
+        """Apply a realign's rotation to the state (position about the pivot, velocity)."""
+        self.x[P] = R_corr @ (self.x[P] - pivot_I) + pivot_I
+        self.x[V] = R_corr @ self.x[V]
+        T = np.eye(10)
+        T[P, P] = R_corr
+        T[V, V] = R_corr
+        self.P = T @ self.P @ T.T

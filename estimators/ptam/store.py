@@ -1,0 +1,141 @@
+"""Stored maps: a COLMAP model plus the keyframe images and a small sidecar, written atomically.
+
+Layout of a map directory:
+  sparse/       COLMAP binary model (pycolmap Reconstruction.write): cameras, rigs, frames, images
+                with every keypoint, points3D with their tracks; image id = keyframe id, point id = map point id
+  images/       the keyframe images (PNG), which the tracker searches and relocalises against
+  map.json      format, camera, map-to-inertial alignment (scale, R_IM, t_IM), metric flag, keyframe times
+  features.npz  ORB descriptors of every keyframe keypoint (relocalisation)
+The directory is written next to the target and renamed into place, so a reader never sees half a map.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pycolmap
+
+from estimators.ptam.ba import build_reconstruction
+from estimators.ptam.camera import CameraModel, from_colmap
+from estimators.ptam.colmap import from_rigid
+from estimators.ptam.frames import MapAlignment
+from estimators.ptam.mapdata import NO_POINT, Keyframe, Map
+
+FORMAT = "ptam-map/1"
+SIDECAR = "map.json"
+
+
+class MapStoreError(ValueError):
+    """A stored map that cannot be read (one-line reason naming the file)."""
+
+
+@dataclass(frozen=True)
+class StoredMap:
+    the_map: Map
+    camera: CameraModel
+    alignment: MapAlignment
+    metric: bool
+
+
+def map_directory(path: str | Path) -> Path:
+    """The map directory for a path naming either the directory or its map.json."""
+    p = Path(path)
+    return p.parent if p.name == SIDECAR else p
+
+
+def save_map(path: str | Path, the_map: Map, camera: CameraModel, alignment: MapAlignment, metric: bool) -> Path:
+    """Write the map to `path` (a directory), replacing any map there atomically; returns the directory."""
+    target = map_directory(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    staging = target.parent / f".{target.name}.writing-{os.getpid()}"
+    if staging.exists():
+        shutil.rmtree(staging)
+    (staging / "sparse").mkdir(parents=True)
+    (staging / "images").mkdir()
+    kf_ids = sorted(the_map.keyframes)
+    rec = build_reconstruction(the_map, camera, kf_ids, the_map.points.keys(), all_keypoints=True)
+    rec.write(str(staging / "sparse"))
+    descriptors = {}
+    for kf_id in kf_ids:
+        kf = the_map.keyframes[kf_id]
+        if not cv2.imwrite(str(staging / "images" / f"kf{kf_id:06d}.png"), kf.image):
+            raise OSError(f"could not write keyframe image {kf_id} under {staging}")
+        if kf.descriptors is not None:
+            descriptors[f"kf{kf_id}"] = kf.descriptors
+    np.savez_compressed(staging / "features.npz", **descriptors)
+    sidecar = {
+        "format": FORMAT,
+        "camera": {"width": camera.width, "height": camera.height, "fx": camera.fx, "fy": camera.fy,
+                   "cx": camera.cx, "cy": camera.cy, "distortion": list(camera.distortion)},
+        "alignment": {"scale": alignment.scale, "R_IM": alignment.R_IM.tolist(), "t_IM": alignment.t_IM.tolist()},
+        "metric": bool(metric),
+        "keyframes": [{"id": k, "t_s": the_map.keyframes[k].t_s} for k in kf_ids],
+        "points": len(the_map.points),
+    }
+    (staging / SIDECAR).write_text(json.dumps(sidecar, indent=1) + "\n")
+    _fsync_tree(staging)
+    retired = target.parent / f".{target.name}.old-{os.getpid()}"
+    if target.exists():
+        os.replace(target, retired)
+    os.replace(staging, target)
+    if retired.exists():
+        shutil.rmtree(retired)
+    return target
+
+
+def load_map(path: str | Path) -> StoredMap:
+    """Read a stored map; MapStoreError with a one-line reason when it is missing or broken."""
+    directory = map_directory(path)
+    sidecar_path = directory / SIDECAR
+    if not sidecar_path.is_file():
+        raise MapStoreError(f"{sidecar_path}: no stored map here (missing {SIDECAR})")
+    try:
+        sidecar = json.loads(sidecar_path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise MapStoreError(f"{sidecar_path}: unreadable sidecar: {exc}") from None
+    if sidecar.get("format") != FORMAT:
+        raise MapStoreError(f"{sidecar_path}: format {sidecar.get('format')!r}, expected {FORMAT!r}")
+    try:
+        rec = pycolmap.Reconstruction(str(directory / "sparse"))
+    except Exception as exc:
+        raise MapStoreError(f"{directory / 'sparse'}: unreadable COLMAP model: {exc}") from None
+    try:
+        features = dict(np.load(directory / "features.npz"))
+    except (OSError, ValueError) as exc:
+        raise MapStoreError(f"{directory / 'features.npz'}: unreadable: {exc}") from None
+    cam = sidecar["camera"]
+    camera = CameraModel(cam["width"], cam["height"], cam["fx"], cam["fy"], cam["cx"], cam["cy"],
+                         tuple(cam["distortion"]))
+    times = {kf["id"]: kf["t_s"] for kf in sidecar["keyframes"]}
+    the_map = Map()
+    for image_id in sorted(rec.images):
+        image = rec.images[image_id]
+        picture = cv2.imread(str(directory / "images" / f"kf{image_id:06d}.png"), cv2.IMREAD_GRAYSCALE)
+        if picture is None:
+            raise MapStoreError(f"{directory / 'images'}: keyframe image {image_id} missing or unreadable")
+        uv = from_colmap(np.array([p.xy for p in image.points2D], float).reshape(-1, 2))
+        ids = np.array([p.point3D_id if p.has_point3D() else NO_POINT for p in image.points2D], np.int64)
+        kf = Keyframe(int(image_id), float(times.get(image_id, 0.0)), picture, from_rigid(image.cam_from_world()),
+                      uv, np.full(len(uv), NO_POINT), features.get(f"kf{image_id}"))
+        the_map.add_keyframe(kf)
+        the_map.set_keyframe(replace(kf, point_ids=ids))
+    for pid in sorted(rec.points3D):
+        point = rec.points3D[pid]
+        observations = {int(e.image_id): int(e.point2D_idx) for e in point.track.elements}
+        the_map.add_point(np.array(point.xyz, float), observations, point_id=int(pid))
+    a = sidecar["alignment"]
+    alignment = MapAlignment(float(a["scale"]), np.array(a["R_IM"], float), np.array(a["t_IM"], float))
+    return StoredMap(the_map, camera, alignment, bool(sidecar["metric"]))
+
+
+def _fsync_tree(root: Path) -> None:
+    for dirpath, _, filenames in os.walk(root):
+        for name in filenames:
+            with open(os.path.join(dirpath, name), "rb") as handle:
+                os.fsync(handle.fileno())

@@ -1,0 +1,574 @@
+"""The PTAM estimator: frames, bootstrap, map store, scale EKF, realign, quality, failure modes, CLI.
+
+Short flights use a test harness that flies the simulated vehicle with a PD loop on the simulator's
+own state (the estimator under test never sees it); the estimator gets only camera frames, IMU
+samples and the calibration. Whole missions through the executive are marked sitl.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from estimators.base import EstimatorContext, TrackingQuality
+from estimators.ptam.bootstrap import Bootstrapper, BootstrapParams, CameraInI
+from estimators.ptam.camera import CameraModel, to_colmap
+from estimators.ptam.features import detect_corners, distinctive
+from estimators.ptam.frames import MapAlignment, Mount, so3_exp, so3_log
+from estimators.ptam.estimator import PtamEstimator
+from estimators.ptam.params import PtamParams
+from estimators.ptam.quality import QualityMonitor, QualityParams
+from estimators.ptam.realign import gravity_correction
+from estimators.ptam.scale_ekf import ScaleEkf, ScaleEkfParams
+from estimators.ptam.store import MapStoreError, load_map, save_map
+from hal.sim.backend import SimBackend, SimParams
+from hal.sim.camera import CameraRenderer, Exposure, R_HC_DOWN
+from hal.sim.faults import FaultSpec
+from hal.sim.sensors import R_IH as euler_to_R
+from hal.types import AttitudeCommand
+
+SIM_CAL = SimParams().camera.calibration()
+
+
+# -- harness ------------------------------------------------------------------------------------------
+class Flight:
+    """Blind takeoff (thrust ramp until the estimator tracks, as the executive does), then a PD loop on
+    the simulator's state through a list of (setpoint, duration) legs. Records every estimate."""
+
+    def __init__(self, seed: int = 3, faults: tuple = (), params: PtamParams | None = None,
+                 sim_params: SimParams | None = None, scramble_truth: bool = False) -> None:
+        self.sim = SimBackend(sim_params or SimParams(faults=faults), seed=seed)
+        if scramble_truth:
+            _scramble_evaluation_channel(self.sim)
+        context = EstimatorContext(vehicle=self.sim.vehicle, seed=seed, calibration=self.sim.camera_calibration())
+        self.estimator = PtamEstimator(params or PtamParams(), context)
+        self.scramble = scramble_truth
+        self.poses: list = []
+        self.truth: list = []
+        self.k = 0
+
+    def _command(self, target: np.ndarray) -> AttitudeCommand:
+        s = self.sim.body.state
+        m, g = self.sim.vehicle.mass_kg, self.sim.vehicle.g_m_s2
+        a = np.clip(2.0 * (target - np.array(s[0:3])) - 2.5 * np.array(s[3:6]), -3.0, 3.0)
+        force = m * (a - np.array([0.0, 0.0, g]))
+        thrust = float(np.linalg.norm(force))
+        z_b = -force / thrust
+        yaw = s[10]
+        y_b = np.cross(z_b, [math.cos(yaw), math.sin(yaw), 0.0])
+        y_b /= np.linalg.norm(y_b)
+        R = np.column_stack((np.cross(y_b, z_b), y_b, z_b))
+        return AttitudeCommand(math.atan2(R[2, 1], R[2, 2]), math.asin(-R[2, 0]), -yaw, thrust)
+
+    def _step(self, command: AttitudeCommand | None) -> None:
+        self.k += 1
+        if command is not None:
+            self.sim.write(command)
+        self.sim.clock().sleep_until(self.k * 0.05)
+        for pose in self.estimator.update(self.sim.read()):
+            self.poses.append(pose)
+            self.truth.append(None if self.scramble else self.sim.truth.at(pose.t_capture_s))
+
+    def takeoff(self, timeout_s: float = 6.0) -> None:
+        self.sim.arm()
+        for _ in range(10):
+            self._step(AttitudeCommand.idle())
+        t0 = self.k * 0.05
+        while self.k * 0.05 - t0 < timeout_s:
+            ratio = min(1.25, 0.6 + 0.25 * (self.k * 0.05 - t0))
+            self._step(AttitudeCommand(0.0, 0.0, 0.0, ratio * self.sim.vehicle.hover_thrust_n))
+            if self.poses and self.poses[-1].quality is TrackingQuality.GOOD:
+                return
+        raise AssertionError("the estimator never tracked during the blind takeoff")
+
+    def legs(self, plan: list[tuple[tuple[float, float, float], float]]) -> "Flight":
+        for target, duration in plan:
+            for _ in range(int(round(duration / 0.05))):
+                self._step(self._command(np.array(target, float)))
+        return self
+
+    def errors(self, qualities=(TrackingQuality.GOOD,)) -> np.ndarray:
+        return np.array([np.linalg.norm(p.r_I - t.r_I) for p, t in zip(self.poses, self.truth)
+                         if p.has_pose and p.quality in qualities])
+
+    def close(self) -> None:
+        self.estimator.close()
+
+
+def _scramble_evaluation_channel(sim: SimBackend) -> None:
+    """Ground truth on the evaluation channel becomes noise (the simulator still records its own)."""
+    from hal.types import TruthState
+
+    rng = np.random.default_rng(99)
+    real = sim.truth
+
+    class Scrambled:
+        events = real.events
+
+        def record(self, k, entry):
+            real.record(k, entry)
+
+        def at(self, t_s):
+            return TruthState(t_s, rng.normal(size=3), rng.normal(size=3), rng.normal(size=3), 0.0, False, False)
+
+        def latest(self):
+            return self.at(sim.time_s)
+
+    sim.truth = Scrambled()
+    sim.evaluation_channel = lambda: sim.truth
+
+
+HOVER_PLAN = [((0.0, 0.0, -1.0), 3.0), ((0.8, 0.0, -1.0), 4.0)]
+
+
+@pytest.fixture(scope="module")
+def hover_flight():
+    flight = Flight(seed=3)
+    flight.takeoff()
+    flight.legs(HOVER_PLAN)
+    yield flight
+    flight.close()
+
+
+# -- frames and camera -------------------------------------------------------------------------------------
+def test_projection_and_undistortion_are_inverse_and_match_pycolmap():
+    camera = CameraModel(640, 480, 400.0, 402.0, 319.5, 241.0, (-0.28, 0.07, 2e-4, -1e-4))
+    X = np.array([[0.3, -0.2, 2.0], [-0.5, 0.4, 1.5], [0.0, 0.0, 1.0]])
+    uv, front = camera.project(X)
+    assert front.all()
+    assert np.allclose(camera.normalized(uv), X[:, :2] / X[:, 2:], atol=1e-6)
+    colmap_uv = camera.pycolmap_camera().img_from_cam(X)
+    assert np.allclose(colmap_uv, to_colmap(uv), atol=1e-6)
+
+
+def test_the_sim_camera_looks_down_and_the_body_pose_comes_back_from_the_camera_pose():
+    mount = Mount(np.array(SIM_CAL.R_HC), np.array(SIM_CAL.t_H_cam_m))
+    R_IH = euler_to_R(0.05, -0.03, 0.7)
+    r_I = np.array([1.0, 2.0, -1.2])
+    R_IC, p_C = mount.camera_from_body(r_I, R_IH)
+    assert R_IC[:, 2] @ np.array([0.0, 0.0, 1.0]) > 0.99  # the optical axis points down (+z_I)
+    assert p_C[2] == pytest.approx(r_I[2] + 0.05, abs=3e-3)  # 5 cm below the body origin
+    r_back, R_back = mount.body_from_camera(R_IC, p_C)
+    assert np.allclose(r_back, r_I) and np.allclose(R_back, R_IH)
+    alignment = MapAlignment(1.3, so3_exp(np.array([0.01, -0.02, 0.3])), np.array([0.5, -1.0, 0.2]))
+    R_again, p_again = alignment.camera_in_I(alignment.camera_in_M(R_IC, p_C))
+    assert np.allclose(R_again, R_IC) and np.allclose(p_again, p_C)
+
+
+def test_a_rotation_about_a_pivot_keeps_the_pivot_in_place():
+    alignment = MapAlignment(1.0, np.eye(3), np.zeros(3))
+    pivot = np.array([2.0, 1.0, -1.0])
+    rotated = alignment.rotated_about(so3_exp(np.array([0.02, -0.01, 0.0])), pivot)
+    x_M = alignment.camera_in_M(np.eye(3), pivot).center
+    assert np.allclose(rotated.point_to_I(x_M), pivot)
+
+
+# -- quality, realign, scale EKF ---------------------------------------------------------------------------
+def test_quality_needs_a_run_of_strong_frames_and_a_failure_is_lost_at_once():
+    q = QualityMonitor(QualityParams(good_after_frames=3, probation_frames=5))
+    assert [q.update(True, 150, 0.9) for _ in range(5)][-1] is TrackingQuality.GOOD  # probation at start
+    assert q.update(True, 150, 0.9) is TrackingQuality.GOOD
+    assert q.update(True, 30, 0.9) is TrackingQuality.GOOD  # one weak frame is tolerated
+    assert q.update(True, 30, 0.9) is TrackingQuality.POOR
+    assert [q.update(True, 150, 0.9) for _ in range(3)] == [TrackingQuality.POOR] * 2 + [TrackingQuality.GOOD]
+    assert q.update(False, 0, 0.0) is TrackingQuality.LOST
+    assert [q.update(True, 150, 0.9) for _ in range(5)] == [TrackingQuality.POOR] * 4 + [TrackingQuality.GOOD]
+    assert q.update(True, 10, 0.9) is TrackingQuality.LOST  # too few inliers to trust at all
+
+
+def test_realign_recovers_a_known_tilt_from_the_accelerometer():
+    tilt = so3_exp(np.array([0.015, -0.02, 0.0]))  # the estimate is tilted against gravity by this
+    true_R = euler_to_R(0.01, 0.0, 0.4)
+    f_H = true_R.T @ np.array([0.0, 0.0, -9.81])
+    rng = np.random.default_rng(1)
+    accel = f_H + rng.normal(0.0, 0.04, (300, 3))
+    estimated = np.repeat((tilt @ true_R)[None], 300, axis=0)
+    correction = gravity_correction(accel, estimated, np.zeros(3), np.zeros(3), 1.5)
+    assert so3_log(correction.R_corr @ tilt) == pytest.approx(np.zeros(3), abs=5e-4)
+    assert abs(so3_log(correction.R_corr)[2]) < 1e-9  # never touches yaw
+
+
+@pytest.mark.parametrize("true_scale", [1.0, 1.25])
+def test_the_scale_ekf_converges_on_a_synthetic_trajectory(true_scale):
+    """Visual positions are metric ones divided by the map scale; the EKF must find it from the IMU."""
+    w, A, offset = np.array([0.7, 0.9, 0.5]), np.array([1.0, 0.8, 0.2]), np.array([2.0, 0.0, -1.0])
+    lever = np.array([0.0, 0.0, 0.05])
+
+    def state(t):
+        return offset + A * np.sin(w * t), A * w * np.cos(w * t), -A * w * w * np.sin(w * t)
+
+    ekf = ScaleEkf(ScaleEkfParams(), 9.81)
+    p, v, _ = state(0.0)
+    ekf.initialize(0.0, (p + lever) / true_scale - lever, v, 1.0, 0.2)
+    rng = np.random.default_rng(0)
+    R = so3_exp(np.array([0.02, -0.01, 0.5]))
+    for k in range(1, 200 * 30 + 1):
+        t = k / 200.0
+        p, v, a = state(t)
+        ekf.predict(t, R.T @ (a - np.array([0.0, 0.0, 9.81])), R)
+        if k % 7 == 0:
+            ekf.update((p + R @ lever) / true_scale + rng.normal(0.0, 0.002, 3), np.zeros(3), R @ lever)
+    assert ekf.scale == pytest.approx(true_scale, rel=0.01)
+    assert ekf.scale_std < 0.02
+
+
+# -- features, bootstrap -------------------------------------------------------------------------------------
+def _renderer(faults=()):
+    sim = SimBackend(SimParams(faults=faults), seed=0)
+    return CameraRenderer(sim.params.camera, sim.ground(), 0), sim
+
+
+def _render(renderer, sim, r_I, euler=(0.0, 0.0, 0.0)):
+    R_IC, p_C = sim.camera_pose(np.array(euler), np.array(r_I, float))
+    return renderer.render(R_IC.T.copy(), p_C, Exposure(1.0, 0.0, False, 3, 5)), R_IC, p_C
+
+
+def test_checkerboard_corners_are_not_distinctive_real_textures_are():
+    renderer, sim = _renderer((FaultSpec(kind="checker_region", region_m=(2.0, -2.0, 4.0, 2.0)),))
+    checker, _, _ = _render(renderer, sim, (3.0, 0.0, -1.0))
+    texture, _, _ = _render(renderer, sim, (0.0, 0.3, -1.0))
+    c_checker = detect_corners(checker, 200, 12, 0.002)
+    c_texture = detect_corners(texture, 200, 12, 0.002)
+    assert len(c_checker) > 100 and distinctive(checker, c_checker).mean() < 0.05
+    assert distinctive(texture, c_texture).mean() > 0.7
+
+
+def test_bootstrap_from_a_rendered_climb_is_metric_and_on_the_ground():
+    renderer, sim = _renderer()
+    camera = CameraModel.from_calibration(sim.camera_calibration())
+    boot = Bootstrapper(camera, BootstrapParams(), seed=1)
+    result = None
+    for h in np.linspace(0.3, 0.5, 9):
+        image, R_IC, p_C = _render(renderer, sim, (0.02 * h, -0.01, -h - 0.05), (0.01, -0.005, 0.1))
+        result = boot.feed(image, float(h), CameraInI(R_IC, p_C)) or result
+        if result:
+            break
+    assert result is not None, boot.last_failure
+    assert result.metric and len(result.the_map.points) >= 60
+    z = np.array([p.xyz[2] for p in result.the_map.points.values()])
+    assert abs(np.median(z)) < 0.01 and np.percentile(np.abs(z), 90) < 0.03
+
+
+def test_bootstrap_gives_up_after_its_attempts_on_a_blank_ground():
+    renderer, sim = _renderer((FaultSpec(kind="textureless_region", region_m=(-2.0, -2.0, 2.0, 2.0)),))
+    camera = CameraModel.from_calibration(sim.camera_calibration())
+    boot = Bootstrapper(camera, BootstrapParams(max_attempts=2), seed=1)
+    for h in np.linspace(0.3, 0.9, 20):
+        image, R_IC, p_C = _render(renderer, sim, (0.0, 0.0, -h))
+        assert boot.feed(image, float(h), CameraInI(R_IC, p_C)) is None
+    assert "corners" in boot.last_failure
+
+
+# -- flights ---------------------------------------------------------------------------------------------------
+def test_takeoff_hover_and_a_leg_track_within_centimetres(hover_flight):
+    f = hover_flight
+    good = f.errors()
+    assert len(good) > 150
+    assert np.sqrt(np.mean(good ** 2)) < 0.02 and good.max() < 0.05
+    last = f.poses[-1]
+    assert last.quality is TrackingQuality.GOOD and "no_metric_scale" not in last.flags
+    assert last.keyframes >= 5 and last.points > 300 and last.scale == pytest.approx(1.0, abs=0.03)
+    assert f.estimator.tracker.num_tracked <= 200
+    first = next(p for p in f.poses if p.has_pose)
+    assert "bootstrap_done" in first.flags and -first.r_I[2] > 0.15
+    assert all(p.t_available_s >= p.t_capture_s for p in f.poses)
+
+
+def test_the_estimate_is_unchanged_when_the_evaluation_channel_is_scrambled(hover_flight):
+    blind = Flight(seed=3, scramble_truth=True)
+    blind.takeoff()
+    blind.legs(HOVER_PLAN)
+    blind.close()
+    assert len(blind.poses) == len(hover_flight.poses)
+    for a, b in zip(hover_flight.poses, blind.poses):
+        assert a.quality is b.quality and a.t_capture_s == b.t_capture_s
+        assert (a.r_I is None and b.r_I is None) or np.array_equal(a.r_I, b.r_I)
+
+
+def test_the_map_round_trip_keeps_every_keyframe_point_and_observation(hover_flight, tmp_path):
+    est = hover_flight.estimator
+    the_map = est.core.map
+    saved = save_map(tmp_path / "patch", the_map, est.camera, est.alignment, est.metric)
+    save_map(saved, the_map, est.camera, est.alignment, est.metric)  # replacing a map is atomic too
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["patch"]
+    stored = load_map(saved / "map.json")
+    loaded = stored.the_map
+    assert sorted(loaded.keyframes) == sorted(the_map.keyframes)
+    assert sorted(loaded.points) == sorted(the_map.points)
+    for kf_id, kf in the_map.keyframes.items():
+        other = loaded.keyframes[kf_id]
+        assert np.allclose(other.uv, kf.uv) and np.array_equal(other.point_ids, kf.point_ids)
+        assert np.allclose(other.pose.R, kf.pose.R) and np.allclose(other.pose.t, kf.pose.t)
+        assert np.array_equal(other.image, kf.image) and np.array_equal(other.descriptors, kf.descriptors)
+    for pid, point in the_map.points.items():
+        assert loaded.points[pid].observations == point.observations
+        assert np.allclose(loaded.points[pid].xyz, point.xyz)
+    assert stored.metric and stored.alignment.scale == pytest.approx(est.alignment.scale)
+
+
+def test_a_missing_map_is_a_one_line_error(tmp_path):
+    with pytest.raises(MapStoreError, match="no stored map"):
+        load_map(tmp_path / "nothing")
+
+
+def test_a_takeoff_from_a_stored_map_needs_no_bootstrap(hover_flight, tmp_path):
+    est = hover_flight.estimator
+    saved = save_map(tmp_path / "patch", est.core.map, est.camera, est.alignment, est.metric)
+    flight = Flight(seed=8, params=PtamParams(map_path=str(saved)))
+    flight.takeoff()
+    flight.legs([((0.0, 0.0, -1.0), 2.0)])
+    flight.close()
+    first = next(p for p in flight.poses if p.has_pose)
+    assert {"relocalised", "stored_map"} <= first.flags
+    assert not any("bootstrap_done" in p.flags for p in flight.poses)
+    assert first.keyframes >= len(est.core.map.keyframes)
+    good = flight.errors()
+    assert len(good) > 40 and good.max() < 0.04
+
+
+def test_the_same_seed_flies_the_same_estimates():
+    a, b = Flight(seed=5), Flight(seed=5)
+    for f in (a, b):
+        f.takeoff()
+        f.legs([((0.0, 0.0, -0.9), 1.5)])
+        f.close()
+    assert [(p.quality, None if p.r_I is None else tuple(p.r_I)) for p in a.poses] == \
+           [(p.quality, None if p.r_I is None else tuple(p.r_I)) for p in b.poses]
+
+
+def test_a_two_second_blackout_is_lost_then_relocalised():
+    flight = Flight(seed=4, faults=(FaultSpec(kind="camera_blackout", start_s=7.0, duration_s=2.0),))
+    flight.takeoff()
+    flight.legs([((0.0, 0.0, -1.0), 8.0)])
+    flight.close()
+    during = [p for p in flight.poses if 7.05 <= p.t_capture_s < 8.95]
+    assert during and all(p.quality is TrackingQuality.LOST and p.r_I is None for p in during)
+    after = [p for p in flight.poses if p.t_capture_s >= 9.0 - 1e-6]
+    assert any("relocalised" in p.flags for p in after)
+    assert after[-1].quality is TrackingQuality.GOOD
+    assert after[-1].keyframes >= during[0].keyframes  # the map survived
+    assert flight.errors().max() < 0.04  # never a confident wrong pose
+
+
+@pytest.mark.parametrize("kind", ["textureless_region", "checker_region"])
+def test_flying_over_a_bad_ground_region_goes_lost_never_wrong_and_recovers(kind):
+    """Over the region (texture-less, or a repetitive checkerboard) tracking must end in LOST, not in a
+    confident wrong pose; back over the mapped ground, it relocalises."""
+    region = (1.0, -3.0, 4.0, 3.0)
+    flight = Flight(seed=6, faults=(FaultSpec(kind=kind, region_m=region),))
+    flight.takeoff()
+    flight.legs([((0.0, 0.0, -0.8), 2.0), ((2.3, 0.0, -0.8), 5.0), ((0.0, 0.0, -0.8), 6.0)])
+    flight.close()
+    over = [p for p, t in zip(flight.poses, flight.truth) if t.r_I[0] > 2.1]
+    assert over and all(p.quality is TrackingQuality.LOST for p in over[len(over) // 2:])
+    errors = flight.errors((TrackingQuality.GOOD, TrackingQuality.POOR))
+    assert errors.max() < 0.05
+    assert any("relocalised" in p.flags for p in flight.poses)
+    assert flight.poses[-1].quality is TrackingQuality.GOOD
+
+
+def test_threaded_mapping_tracks_and_adds_keyframes():
+    flight = Flight(seed=3, params=PtamParams(mapping_mode="threaded"))
+    flight.takeoff()
+    flight.legs([((0.0, 0.0, -1.0), 2.0), ((0.6, 0.0, -1.0), 2.0)])
+    flight.close()
+    assert flight.poses[-1].keyframes >= 4
+    assert np.sqrt(np.mean(flight.errors() ** 2)) < 0.03
+
+
+def test_relocalisation_by_appearance_without_an_inertial_hint(hover_flight):
+    est = hover_flight.estimator
+    kf = est.snapshot.keyframes[len(est.snapshot.keyframes) // 2]
+    shifted = cv2.warpAffine(kf.image, np.float32([[1, 0, 6], [0, 1, -4]]), kf.image.shape[::-1],
+                             borderMode=cv2.BORDER_REPLICATE)
+    recovery = est.relocaliser.relocalise(shifted, est.snapshot, None)
+    assert recovery is not None and recovery.source == "appearance"
+    assert np.linalg.norm(recovery.pose.center - kf.center) < 0.05
+
+
+def test_bad_parameters_are_refused():
+    with pytest.raises(ValueError, match="mapping_mode"):
+        PtamParams(mapping_mode="sometimes").validate()
+    with pytest.raises(ValueError, match="keyframe_depth_ratio"):
+        PtamParams(keyframe_depth_ratio=0.9).validate()
+
+
+# -- offline datasets and the CLI ---------------------------------------------------------------------------------
+def _write_euroc(root: Path, seconds: float, distortion: tuple[float, float, float, float]) -> list:
+    """A synthetic EuRoC/ASL sequence from the simulator, lens distortion applied: at rest (hovering in calm
+    air with an ideal trim, as a hand-held start would be) for 1.5 s, then a slow swing forward and back."""
+    import yaml
+
+    from hal.sim.dynamics import PhysicsParams
+
+    calm = dataclasses.replace(SimParams().wind, gust_std_m_s=0.0)
+    ideal = PhysicsParams(drag_n_s_m=0.0, tilt_trim_error_rad=(0.0, 0.0), thrust_voltage_exponent=0.0)
+    sim = SimBackend(SimParams(start_height_m=1.0, wind=calm, physics=ideal), seed=2)
+    cal = sim.camera_calibration()
+    K = cal.K
+    cam_dir, imu_dir = root / "mav0" / "cam0", root / "mav0" / "imu0"
+    (cam_dir / "data").mkdir(parents=True)
+    imu_dir.mkdir(parents=True)
+    T_BS = np.eye(4)
+    T_BS[:3, :3], T_BS[:3, 3] = R_HC_DOWN, cal.t_H_cam_m
+    (cam_dir / "sensor.yaml").write_text(yaml.safe_dump({
+        "sensor_type": "camera", "T_BS": {"cols": 4, "rows": 4, "data": T_BS.ravel().tolist()},
+        "rate_hz": 30, "resolution": [cal.width, cal.height], "camera_model": "pinhole",
+        "intrinsics": [cal.fx, cal.fy, cal.cx, cal.cy], "distortion_model": "radial-tangential",
+        "distortion_coefficients": list(distortion)}))
+    identity = ", ".join(str(v) for v in np.eye(4, dtype=int).ravel())
+    (imu_dir / "sensor.yaml").write_text(f"%YAML:1.0\nT_BS:\n  rows: 4\n  cols: 4\n  data: [{identity}]\n")
+    # Where a distorted pixel comes from in the ideal image: undistort the pixel grid.
+    grid = np.stack(np.meshgrid(np.arange(cal.width), np.arange(cal.height)), -1).reshape(-1, 1, 2).astype(np.float64)
+    ideal = cv2.undistortPoints(grid, K, np.array(distortion), P=K).reshape(cal.height, cal.width, 2).astype(np.float32)
+    sim.arm()
+    truth, images, imu_rows = [], [], []
+    hover = sim.vehicle.hover_thrust_n
+    for k in range(1, int(seconds * 20) + 1):
+        pitch = 0.0 if k <= 30 else -0.04 if k <= 50 else 0.04 if k <= 90 else -0.04 if k <= 110 else 0.0
+        sim.write(AttitudeCommand(0.0, pitch, 0.0, hover / math.cos(pitch)))
+        sim.clock().sleep_until(k * 0.05)
+        batch = sim.read()
+        for s in batch.imu:
+            imu_rows.append(f"{int(round(s.t_s * 1e9))},{s.gyro_H[0]},{s.gyro_H[1]},{s.gyro_H[2]},"
+                            f"{s.accel_H[0]},{s.accel_H[1]},{s.accel_H[2]}")
+        for frame in batch.frames:
+            name = f"{int(round(frame.t_capture_s * 1e9))}.png"
+            cv2.imwrite(str(cam_dir / "data" / name), cv2.remap(frame.image, ideal[..., 0], ideal[..., 1],
+                                                                 cv2.INTER_LINEAR))
+            images.append(f"{int(round(frame.t_capture_s * 1e9))},{name}")
+            truth.append((frame.t_capture_s, sim.truth.at(frame.t_capture_s).r_I))
+    (cam_dir / "data.csv").write_text("#timestamp [ns],filename\n" + "\n".join(images) + "\n")
+    (imu_dir / "data.csv").write_text("#timestamp [ns],w_x,w_y,w_z,a_x,a_y,a_z\n" + "\n".join(imu_rows) + "\n")
+    return truth
+
+
+def _parse(argv):
+    import argparse
+
+    from estimators.ptam.cli import add_parsers
+
+    parser = argparse.ArgumentParser()
+    add_parsers(parser.add_subparsers(dest="command", required=True))
+    return parser.parse_args(argv)
+
+
+def test_estimate_runs_offline_on_a_distorted_euroc_sequence_and_writes_tum(tmp_path, capsys):
+    truth = _write_euroc(tmp_path / "seq", 6.0, (-0.12, 0.03, 1e-4, -2e-4))
+    out = tmp_path / "est.tum"
+    args = _parse(["estimate", "--dataset", str(tmp_path / "seq"), "--out", str(out)])
+    assert args.func(args) == 0
+    assert "poses" in capsys.readouterr().out
+    rows = np.loadtxt(out, ndmin=2)
+    assert len(rows) > 60 and rows.shape[1] == 8
+    truth_at = dict((round(t, 6), r) for t, r in truth)
+    est = np.array([row[1:4] for row in rows])
+    ref = np.array([truth_at[round(row[0], 6)] for row in rows])
+    offset = (ref - est).mean(axis=0)  # the offline frame starts at an assumed rest height, not the true one
+    assert np.sqrt(np.mean(np.sum((est + offset - ref) ** 2, axis=1))) < 0.03
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["estimate", "--dataset", "/nonexistent/seq", "--out", "/tmp/x.tum"], "data.csv"),
+    (["map", "/nonexistent/mission.yaml", "--out", "/tmp/map"], "file not found"),
+])
+def test_cli_errors_are_one_line(argv, message, capsys):
+    args = _parse(argv)
+    assert args.func(args) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err and "Traceback" not in err
+
+
+# -- whole missions (simulation in the loop) ------------------------------------------------------------------------
+MISSIONS = Path(__file__).resolve().parents[1] / "missions"
+
+
+def _evo_rmse(result, align_scale: bool) -> float:
+    evo_sync = pytest.importorskip("evo.core.sync")
+    from evo.core import metrics
+    from evo.core.trajectory import PoseTrajectory3D
+    from executive.summary import estimate_rows, truth_rows
+    from scipy.spatial.transform import Rotation
+
+    def trajectory(rows):
+        t = np.array([r[0] for r in rows])
+        xyz = np.array([r[1] for r in rows])
+        q = np.array([Rotation.from_matrix(r[2]).as_quat(scalar_first=True) for r in rows])
+        return PoseTrajectory3D(positions_xyz=xyz, orientations_quat_wxyz=q, timestamps=t)
+
+    ref, est = evo_sync.associate_trajectories(trajectory(truth_rows(result.recorder)),
+                                               trajectory(estimate_rows(result.recorder)))
+    est.align(ref, correct_scale=align_scale)
+    ape = metrics.APE(metrics.PoseRelation.translation_part)
+    ape.process_data((ref, est))
+    return float(ape.get_statistic(metrics.StatisticsType.rmse))
+
+
+def _fly_mission(name: str, **estimator_params):
+    from executive.flight import run_mission
+    from executive.mission.model import load_mission
+    from executive.mission.schema import PluginSection
+
+    mission = load_mission(MISSIONS / name)
+    mission = dataclasses.replace(mission, estimator=PluginSection("ptam", PtamParams(**estimator_params)))
+    return run_mission(mission)
+
+
+@pytest.mark.sitl
+def test_emav_with_ptam_passes_the_window_within_the_evo_targets():
+    result = _fly_mission("emav_window.yaml")
+    s = result.summary
+    assert s["outcome"] == "landed" and s["window_passed"] is True, s["transitions"]
+    sim3, se3 = _evo_rmse(result, True), _evo_rmse(result, False)
+    print(f"EMAV evo APE RMSE: Sim(3) {sim3 * 100:.2f} cm, SE(3) {se3 * 100:.2f} cm")
+    assert sim3 <= 0.03 and se3 <= 0.05
+
+
+@pytest.mark.sitl
+@pytest.mark.parametrize("name", ["hover_60s.yaml", "rect_loop.yaml"])
+def test_paper_missions_fly_with_ptam(name):
+    result = _fly_mission(name)
+    s = result.summary
+    assert s["outcome"] == "landed", s["transitions"]
+    assert s["estimate_error"]["abs_rms_m"] < 0.05
+    assert _evo_rmse(result, False) <= 0.05
+
+
+@pytest.mark.sitl
+def test_a_blackout_in_a_mission_goes_to_safe_thrust_and_recovers():
+    from executive.flight import run_mission
+    from executive.mission.model import load_mission
+    from executive.mission.schema import PluginSection
+
+    mission = load_mission(MISSIONS / "hover_60s.yaml")
+    backend = dataclasses.replace(mission.backend, params=dataclasses.replace(
+        mission.backend.params, faults=(FaultSpec(kind="camera_blackout", start_s=20.0, duration_s=2.0),)))
+    mission = dataclasses.replace(mission, backend=backend, estimator=PluginSection("ptam", PtamParams()))
+    result = run_mission(mission)
+    states = [state for _, state in result.summary["states"]]
+    i = states.index("safethrust")
+    assert states[i + 1] == "flight_hover" and result.summary["outcome"] == "landed"
+    truth = {round(t.t_s, 6): t.r_I for t in result.recorder.truth_at_pose}
+    worst = max(np.linalg.norm(p.r_I - truth[round(p.t_capture_s, 6)]) for rec in result.recorder.records
+                for p in rec.poses if p.quality is TrackingQuality.GOOD)
+    assert worst < 0.05
+
+
+@pytest.mark.sitl
+def test_a_surveyed_map_lets_the_emav_mission_take_off_without_bootstrap(tmp_path):
+    from executive.mission.model import load_mission
+    from estimators.ptam.survey import fly_survey
+
+    survey = fly_survey(load_mission(MISSIONS / "emav_window.yaml"), tmp_path / "patch", 1.0, 0.6)
+    assert survey.keyframes >= 10
+    result = _fly_mission("emav_window.yaml", map_path=str(tmp_path / "patch" / "map.json"))
+    s = result.summary
+    assert s["outcome"] == "landed" and s["window_passed"] is True
+    poses = [p for rec in result.recorder.records for p in rec.poses]
+    assert not any("bootstrap_done" in p.flags for p in poses)
+    assert "relocalised" in next(p for p in poses if p.has_pose).flags
