@@ -111,4 +111,4 @@ def test_a_1_m_step_in_closed_loop_matches_the_design_within_15_percent():
     overshoot_pct = float((x.max() - x0 - 1.0) * 100.0)
     design = design_all(mission.vehicle, "default")["x"].figures
     assert t90 == pytest.approx(design.t90_s, rel=0.15)
-    assert overshoot_pct <= design.overshoot_pct * 1.15 + 1.5  # 15 % of the prediction, plus gust-free noise
+    assert overshoot_pct == pytest.approx(design.overshoot_pct, rel=0.15)
