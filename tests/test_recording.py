@@ -154,3 +154,19 @@ def test_a_flight_records_a_euroc_dataset(tmp_path):
 
     sensor = yaml.safe_load((mav0 / "cam0" / "sensor.yaml").read_text())
     assert sensor["resolution"] == [752, 480] and sensor["distortion_model"] == "radial-tangential"
+
+
+@pytest.mark.sitl
+def test_replay_re_runs_the_estimator_on_logged_frames(tmp_path):
+    """The ptam estimator, re-run on the logged camera frames and IMU, reproduces the decision trace."""
+    path = tmp_path / "mission.yaml"
+    path.write_text("name: hover_short\nseed: 3\nestimator: {name: ptam}\nmission:\n  takeoff_height_m: 1.0\n"
+                    "  waypoints:\n    - {xy_m: [0.0, 0.0], height_m: 1.0, dwell_s: 3.0}\n")
+    mission = load_mission(path)
+    log = tmp_path / "flight.mcap"
+    result = run_mission(mission, mission_path=path, outputs=Outputs(log_path=log, log_frames_every=1))
+    assert result.summary["outcome"] == "landed"
+    report = replay(log, estimator_name="ptam")
+    assert report.identical, report.first_difference
+    with pytest.raises(ValueError, match="ground truth"):
+        replay(log, estimator_name="mocap")
