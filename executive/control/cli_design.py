@@ -71,6 +71,8 @@ def format_report(report: dict) -> str:
                      f"+-{_fmt(f['disk_phase_margin_deg'], '.1f')} deg)")
         lines.append(f"  1 m step: T90 {_fmt(f['t90_s'], '.3f')} s, overshoot {_fmt(f['overshoot_pct'], '.1f')} %, "
                      f"5 % settling {_fmt(f['settling_5pct_s'], '.2f')} s, peak command {_fmt(f['peak_command_n'], '.2f')} N")
+        lines.append(f"  1 N force step disturbance: peak deviation {_fmt(f['disturbance_peak_m_per_n'], '.3f')} m; "
+                     f"noise gain max |K S| {_fmt(f['noise_gain_n_per_m'], '.0f')} N/m at {_fmt(f['noise_gain_rad_s'], '.1f')} rad/s")
         delay_poles = [p for p in f["poles"] if p["delay"]]
         others = sorted((p for p in f["poles"] if not p["delay"]), key=lambda p: (p["wn_rad_s"] or math.inf))
         seen = set()
@@ -80,7 +82,7 @@ def format_report(report: dict) -> str:
             if key in seen:
                 continue
             seen.add(key)
-            pair = " (pair)" if abs(p["z_im"]) > 1e-9 else ""
+            pair = " (pair)" if abs(p["z_im"]) > 1e-6 else ""
             parts.append(f"{p['source'][:3]} {_fmt(p['wn_rad_s'], '.2f')}/{_fmt(p['damping'], '.2f')}{pair}")
         max_z = max((math.hypot(p["z_re"], p["z_im"]) for p in delay_poles), default=0.0)
         lines.append("  closed-loop poles, wn rad/s / damping: " + ", ".join(parts))

@@ -57,7 +57,8 @@ def write_plots(designs: dict[str, AxisDesign], directory: str | Path) -> list[P
         resp = ct.frequency_response(d.loop_ss(), omega)
         mag_db = 20 * np.log10(np.asarray(resp.magnitude))
         phase = np.degrees(np.unwrap(np.asarray(resp.phase)))
-        phase -= 360.0 * np.round((phase[-1] + 180.0) / 360.0)
+        i_c = int(np.argmin(np.abs(np.log(omega / d.figures.gain_crossover_rad_s))))
+        phase -= 360.0 * math.ceil(phase[i_c] / 360.0)  # phase at the gain crossover in (-360, 0]
         ax_m.semilogx(omega, mag_db, label=label)
         ax_p.semilogx(omega, phase, label=label)
     ax_m.axhline(0, color="grey", linewidth=0.8)

@@ -5,9 +5,10 @@ penalties keeping the non-delay closed-loop poles within 1-32 rad/s and damped >
 log10 of (q_position, q_velocity, q_integral, q_ltr) and the logit of the set-point weight b. With b = 1
 the LQR alone cannot give 20 % overshoot at T90 = 1 s without a regulator pole below 1 rad/s.
 `default`: the feedback loop minimises the peak position deviation after a 1 N force step at the plant input
-subject to PM >= 50 deg, |GM| >= 7.5 dB both ways (headroom over the 45 deg / 6 dB requirement), a noise gain
-max |K_y S| <= 100 N/m (1 cm of pose noise moves the force by at most 1 N), poles >= 0.5 rad/s damped >= 0.5,
-weights within [1e-2, 1e5] and q <= 1e4; the reference model separately
+subject to PM >= 47 deg, |GM| >= 7 dB both ways (headroom over the 45 deg / 6 dB requirement), a noise gain
+max |K_y S| <= 150 N/m (1 cm of pose noise moves the force by at most 1.5 N), poles >= 0.5 rad/s damped >= 0.5,
+weights within [1e-2, 1e5] and q <= 1e4 (tighter margins or noise cost disturbance rejection: 50 deg, 7.5 dB and
+100 N/m give 0.56 instead of 0.37 m/N on x); the reference model separately
 minimises the peak force of a 1 m step subject to T90 <= 0.95 s and overshoot <= 5 % on the design model.
 """
 
@@ -62,7 +63,7 @@ def paper_cost(plant, log_params: np.ndarray) -> float:
 
 
 def default_feedback_cost(plant, log_params: np.ndarray) -> float:
-    """Disturbance peak (m per N) plus penalties for PM < 50 deg, |GM| < 7.5 dB, noise gain > 100 N/m, slow poles."""
+    """Disturbance peak (m per N) plus penalties for PM < 47 deg, |GM| < 7 dB, noise gain > 150 N/m, slow poles."""
     if log_params[3] > 4.0 or np.any(np.asarray(log_params) < -2.0) or np.any(np.asarray(log_params) > 5.0):
         return BIG
     try:
@@ -70,9 +71,9 @@ def default_feedback_cost(plant, log_params: np.ndarray) -> float:
     except ControlDesignError:
         return BIG
     f = d.figures
-    pen = (max(0.0, 50.0 - f.phase_margin_deg)) ** 2
-    pen += (10.0 * max(0.0, 7.5 - f.gain_margin_upper_db)) ** 2 + (10.0 * max(0.0, 7.5 + f.gain_margin_lower_db)) ** 2
-    pen += _pole_penalty(f, 0.5, math.inf, 0.5) + (max(0.0, f.noise_gain_n_per_m - 100.0) / 5.0) ** 2
+    pen = (max(0.0, 47.0 - f.phase_margin_deg)) ** 2
+    pen += (10.0 * max(0.0, 7.0 - f.gain_margin_upper_db)) ** 2 + (10.0 * max(0.0, 7.0 + f.gain_margin_lower_db)) ** 2
+    pen += _pole_penalty(f, 0.5, math.inf, 0.5) + (max(0.0, f.noise_gain_n_per_m - 150.0) / 5.0) ** 2
     return f.disturbance_peak_m_per_n + pen
 
 
@@ -129,7 +130,7 @@ def tune_default(vehicle: VehicleParams, part: str = "all") -> tuple[dict[str, A
             weights[family] = DEFAULT.weights(axis)
         else:
             print(f"default {family} feedback:", flush=True)
-            x = _search(lambda p: default_feedback_cost(plant, p), [(0, 1, 0, 2), (-1, 1, -1, 2), (0.5, 2, 1, 2)], 800)
+            x = _search(lambda p: default_feedback_cost(plant, p), [(0, 1, 0, 2), (2, 1, 2, 2), (1, 2, 1, 3)], 800)
             weights[family] = _axis_weights(x)
         if part == "feedback":
             shaping[family] = template
