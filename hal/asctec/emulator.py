@@ -39,8 +39,8 @@ from hal.asctec import codec_ll as ll
 from hal.asctec import scaling
 from hal.asctec.scaling import ThrustCurve
 from hal.backend import HalError
+from hal.linkfaults import LinkFaultInjection
 from hal.sim.backend import SimBackend, SimParams
-from hal.sim.faults import FaultSpec
 from hal.sim.sensors import R_IH
 from hal.sim.world import World
 from hal.types import AttitudeCommand, AttitudeEstimate, CameraFrame, ImuSample
@@ -405,7 +405,7 @@ class HlDevice:
                             rx_packets_good=self.rx_packets_good, have_SSDK_parameters=0, timesync_offset=0)
 
 
-class Emulator:
+class Emulator(LinkFaultInjection):
     """The vehicle at the other end of a pty: firmware (LL or HL), physics, and injectable link faults."""
 
     def __init__(self, transport: str, params: EmulatorParams, vehicle: VehicleParams | None,
@@ -538,29 +538,7 @@ class Emulator:
             self.tx_bytes += n
             del self._pending_out[:n]
 
-    def _flip_bit(self, data: bytes) -> bytes:
-        out = bytearray(data)
-        index = int(self._rng.integers(0, len(out)))
-        out[index] ^= 1 << int(self._rng.integers(0, 8))
-        return bytes(out)
-
     # -- faults ---------------------------------------------------------------------------------------------
-    def corrupt_next(self, frames: int) -> None:
-        """Flip one bit in each of the next `frames` reply frames."""
-        self._corrupt_left += frames
-
-    def drop_next(self, frames: int) -> None:
-        """Never send the next `frames` reply frames."""
-        self._drop_left += frames
-
-    def corrupt_uplink(self, chunks: int) -> None:
-        """Flip one bit in each of the next `chunks` reads of host bytes (corrupted commands)."""
-        self._corrupt_uplink_left += chunks
-
-    def dead_link(self, duration_s: float) -> None:
-        """Silence the link both ways from now on for `duration_s` (the radio is out of range)."""
-        self._link_drops.append(FaultSpec("link_drop", start_s=self.time_s, duration_s=duration_s))
-
     def set_serial_switch(self, on: bool) -> None:
         """Flip the R/C transmitter's serial-interface switch."""
         self.core.serial_switch_on = on

@@ -39,12 +39,12 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from hal.backend import HalError
+from hal.linkfaults import LinkFaultInjection
 from hal.mavlink import autopilot as ap
 from hal.mavlink.convert import (euler_from_quaternion, m_s2_to_milli_g, normalised_to_thrust, quaternion_norm,
                                  rad_s_to_mrad_s, wrap_angle)
 from hal.mavlink.transport import UdpTransport
 from hal.sim.backend import SimBackend, SimParams
-from hal.sim.faults import FaultSpec
 from hal.sim.world import World
 from hal.types import AttitudeCommand, AttitudeEstimate, CameraFrame, ImuSample
 from hal.vehicle import VehicleParams
@@ -126,7 +126,7 @@ class _Writer:
         self._peer.transmit(frame)
 
 
-class VehiclePeer:
+class VehiclePeer(LinkFaultInjection):
     """The vehicle end of the link: autopilot rules, physics, telemetry, injectable link faults."""
 
     def __init__(self, autopilot: str, params: VehicleSimParams | None = None, vehicle: VehicleParams | None = None,
@@ -506,32 +506,10 @@ class VehiclePeer:
         if self.transport.write(frame):
             self.frames_sent += 1
 
-    def _flip_bit(self, data: bytes) -> bytes:
-        out = bytearray(data)
-        index = int(self._rng.integers(0, len(out)))
-        out[index] ^= 1 << int(self._rng.integers(0, 8))
-        return bytes(out)
-
     # -- faults ---------------------------------------------------------------------------------------------
-    def corrupt_next(self, frames: int) -> None:
-        """Flip one bit in each of the next `frames` sent frames."""
-        self._corrupt_left += frames
-
-    def drop_next(self, frames: int) -> None:
-        """Never send the next `frames` frames."""
-        self._drop_left += frames
-
     def unknown_next(self, frames: int) -> None:
         """Send `frames` well-formed frames of a message id no dialect knows, at the next step."""
         self._unknown_left += frames
-
-    def corrupt_uplink(self, reads: int) -> None:
-        """Flip one bit in each of the next `reads` reads of host bytes."""
-        self._corrupt_uplink_left += reads
-
-    def dead_link(self, duration_s: float) -> None:
-        """Silence the link both ways from now on for `duration_s` (the radio is out of range)."""
-        self._link_drops.append(FaultSpec("link_drop", start_s=self.time_s, duration_s=duration_s))
 
     def kill(self) -> None:
         """The link end dies (socket closed); the vehicle flies on under its own failsafe."""
