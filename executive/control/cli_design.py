@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from executive.control.errors import ControlDesignError
-from executive.control.profiles import PROFILES
+from executive.control.profiles import PROFILES, TUNED_DELAY_SAMPLES, TUNED_RATE_HZ
 from hal.vehicle import VehicleParams
 
 
@@ -59,6 +59,9 @@ def format_report(report: dict) -> str:
     """Human-readable summary of a design report."""
     lines = [f"profile {report['profile']}: {report['rate_hz']:g} Hz, delay {report['delay_s']:g} s -> "
              f"{report['delay_samples']} samples (rounded up); margins with the loop broken at the plant input"]
+    if report["rate_hz"] != TUNED_RATE_HZ or report["delay_samples"] != TUNED_DELAY_SAMPLES:
+        lines.append(f"note: the profile weights were tuned at {TUNED_RATE_HZ:g} Hz with {TUNED_DELAY_SAMPLES} delay "
+                     "samples; at this rate and delay they are not re-tuned")
     for axis, d in report["axes"].items():
         f = d["figures"]
         lines.append(f"axis {axis} ({d['observer_form']} observer"

@@ -8,6 +8,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+TUNED_RATE_HZ = 20.0  # the profiles' weights were searched at this control rate ...
+TUNED_DELAY_SAMPLES = 2  # ... and this loop delay (80.6 ms rounded up); elsewhere the figures differ
+
 
 @dataclass(frozen=True)
 class AxisWeights:
@@ -80,13 +83,15 @@ DEFAULT = Profile(
     name="default",
     description="robust loop (PM >= 45 deg, GM >= 6 dB) with a reference model for fast, low-overshoot steps",
     observer_form="filter",
-    # z: `python -m executive.control.tune default` (feedback weights maximising the gain crossover under
-    # the margin constraints with a bounded noise gain; reference weights minimising the 1 m step's peak
-    # force for T90 <= 0.95 s). x, y: set by hand for a higher crossover (3.56 rad/s, PM 46.5 deg, GM 6.1 dB)
-    # than the tuner's low-noise optimum (2.74 rad/s), which missed the paper's 60 s hover RMS under gusts.
+    # z: `python -m executive.control.tune default --part feedback` (maximum gain crossover under PM >= 50 deg,
+    # |GM| >= 7.5 dB and a noise gain <= 100 N/m); references: `--part reference` (least peak force of a 1 m
+    # step for T90 <= 0.95 s, overshoot <= 5 %). x, y: set by hand by the integrating engineer for a higher
+    # crossover (3.56 rad/s, PM 46.5 deg, GM 6.1 dB) than the tuner's low-noise optimum (2.74 rad/s), which
+    # missed the paper's 60 s hover RMS under gusts; the tuner's disturbance search under these margins and
+    # noise gain finds (0.01, 99.4, 10.4, 1013) at 0.249 m per N against 0.250 here, so they are on the optimum.
     xy=AxisWeights(q_position=1.0, q_velocity=100.0, q_integral=10.0, q_ltr=1000.0),
     z=AxisWeights(q_position=3.30444, q_velocity=148.644, q_integral=9.27520, q_ltr=162.965),
-    reference_xy=ReferenceShaping(q_position=176.001, q_velocity=3.62886, q_force=0.0, r_force_rate=0.00637330),
+    reference_xy=ReferenceShaping(q_position=174.186, q_velocity=3.59864, q_force=0.0, r_force_rate=0.00630137),
     reference_z=ReferenceShaping(q_position=501.323, q_velocity=10.7977, q_force=0.0, r_force_rate=0.0641897),
 )
 

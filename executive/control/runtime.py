@@ -41,7 +41,6 @@ class AxisController:
     def __init__(self, gains: AxisGains) -> None:
         self.g = gains
         n = gains.F.shape[0]
-        self._n = n
         self._FG = np.hstack([gains.F, gains.G[:, None]])  # [F | G] for one matmul per update
         self.x_hat = np.zeros(n)
         self.xi = 0.0

@@ -4,12 +4,13 @@
 penalties keeping the non-delay closed-loop poles within 1-32 rad/s and damped >= 0.5 (Figure 7), over
 log10 of (q_position, q_velocity, q_integral, q_ltr) and the logit of the set-point weight b. With b = 1
 the LQR alone cannot give 20 % overshoot at T90 = 1 s without a regulator pole below 1 rad/s.
-`default`: the feedback loop minimises the peak position deviation after a 1 N force step at the plant input
-subject to PM >= 47 deg, |GM| >= 7 dB both ways (headroom over the 45 deg / 6 dB requirement), a noise gain
-max |K_y S| <= 150 N/m (1 cm of pose noise moves the force by at most 1.5 N), poles >= 0.5 rad/s damped >= 0.5,
-weights within [1e-2, 1e5] and q <= 1e4 (tighter margins or noise cost disturbance rejection: 50 deg, 7.5 dB and
-100 N/m give 0.56 instead of 0.37 m/N on x); the reference model separately
-minimises the peak force of a 1 m step subject to T90 <= 0.95 s and overshoot <= 5 % on the design model.
+`default`, feedback: z maximises its gain crossover subject to PM >= 50 deg, |GM| >= 7.5 dB both ways, a noise
+gain max |K_y S| <= 100 N/m (the thrust must not jitter), poles >= 0.5 rad/s damped >= 0.5, log10 weights in
+[0, 5] and q <= 1e4. x, y are set by hand in profiles.py for disturbance rejection (gusts); the search here,
+minimising the deviation after a 1 N force step under the hand-set's own margins and noise gain (PM >= 46.5 deg,
+|GM| >= 6.1 dB, <= 455 N/m, damping >= 0.48, log10 weights in [-2, 5]), checks that it is on the optimum.
+`default`, reference: minimises the peak force of a 1 m step subject to T90 <= 0.95 s and overshoot <= 5 % on
+the design model (the nominal step of model following does not depend on the feedback).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
@@ -25,7 +26,7 @@ from scipy.optimize import minimize
 
 from executive.control.design import axis_plant, reference_force_limits, synthesize
 from executive.control.errors import ControlDesignError
-from executive.control.profiles import DEFAULT, PAPER, AxisWeights, ReferenceShaping
+from executive.control.profiles import DEFAULT, AxisWeights, ReferenceShaping
 from hal.vehicle import VehicleParams
 
 SEARCH_POINTS = 1200
@@ -62,18 +63,42 @@ def paper_cost(plant, log_params: np.ndarray) -> float:
     return cost + _pole_penalty(f, 1.05, 31.5, 0.5) + tie_break
 
 
-def default_feedback_cost(plant, log_params: np.ndarray) -> float:
-    """Disturbance peak (m per N) plus penalties for PM < 47 deg, |GM| < 7 dB, noise gain > 150 N/m, slow poles."""
-    if log_params[3] > 4.0 or np.any(np.asarray(log_params) < -2.0) or np.any(np.asarray(log_params) > 5.0):
+@dataclass(frozen=True)
+class FeedbackGoal:
+    """What the default profile's feedback search optimises for one axis family, and under which limits."""
+
+    objective: str  # "crossover" (maximise) or "disturbance" (minimise the 1 N force-step deviation)
+    min_phase_margin_deg: float
+    min_gain_margin_db: float
+    max_noise_gain_n_per_m: float
+    min_damping: float
+    log_lower: float
+    starts: tuple[tuple[float, ...], ...]
+
+
+FEEDBACK_GOALS = {
+    "z": FeedbackGoal("crossover", 50.0, 7.5, 100.0, 0.5, 0.0, ((0.5, 2, 1, 3), (1, 1, 1, 2), (0.5, 1.5, 0.5, 1.5))),
+    "xy": FeedbackGoal("disturbance", 46.5, 6.1, 455.0, 0.48, -2.0, ((0, 2, 1, 3), (0, 1.5, 0.5, 2.5), (1, 2, 1, 3))),
+}
+
+
+def default_feedback_cost(plant, goal: FeedbackGoal, log_params: np.ndarray) -> float:
+    """The goal's objective plus penalties for margins, noise gain, slow or poorly damped poles."""
+    lp = np.asarray(log_params)
+    if lp[3] > 4.0 or np.any(lp < goal.log_lower) or np.any(lp > 5.0):
         return BIG
     try:
-        d = synthesize(plant, _axis_weights(log_params), "filter", frequency_points=SEARCH_POINTS, disk=False)
+        d = synthesize(plant, _axis_weights(lp), "filter", frequency_points=SEARCH_POINTS, disk=False)
     except ControlDesignError:
         return BIG
     f = d.figures
-    pen = (max(0.0, 47.0 - f.phase_margin_deg)) ** 2
-    pen += (10.0 * max(0.0, 7.0 - f.gain_margin_upper_db)) ** 2 + (10.0 * max(0.0, 7.0 + f.gain_margin_lower_db)) ** 2
-    pen += _pole_penalty(f, 0.5, math.inf, 0.5) + (max(0.0, f.noise_gain_n_per_m - 150.0) / 5.0) ** 2
+    gm = goal.min_gain_margin_db
+    pen = (max(0.0, goal.min_phase_margin_deg - f.phase_margin_deg)) ** 2
+    pen += (10.0 * max(0.0, gm - f.gain_margin_upper_db)) ** 2 + (10.0 * max(0.0, gm + f.gain_margin_lower_db)) ** 2
+    pen += _pole_penalty(f, 0.5, math.inf, goal.min_damping)
+    pen += (max(0.0, f.noise_gain_n_per_m - goal.max_noise_gain_n_per_m) / 5.0) ** 2
+    if goal.objective == "crossover":
+        return -f.gain_crossover_rad_s + pen
     return f.disturbance_peak_m_per_n + pen
 
 
@@ -130,7 +155,8 @@ def tune_default(vehicle: VehicleParams, part: str = "all") -> tuple[dict[str, A
             weights[family] = DEFAULT.weights(axis)
         else:
             print(f"default {family} feedback:", flush=True)
-            x = _search(lambda p: default_feedback_cost(plant, p), [(0, 1, 0, 2), (2, 1, 2, 2), (1, 2, 1, 3)], 800)
+            goal = FEEDBACK_GOALS[family]
+            x = _search(lambda p: default_feedback_cost(plant, goal, p), list(goal.starts), 800)
             weights[family] = _axis_weights(x)
         if part == "feedback":
             shaping[family] = template
