@@ -553,10 +553,75 @@ def test_a_blackout_in_a_mission_goes_to_safe_thrust_and_recovers():
     states = [state for _, state in result.summary["states"]]
     i = states.index("safethrust")
     assert states[i + 1] == "flight_hover" and result.summary["outcome"] == "landed"
+    assert _worst_tracked_error(result) < 0.05
+
+
+def _worst_tracked_error(result) -> float:
+    """Largest distance from the truth of any pose the estimator reported with a quality other than LOST."""
     truth = {round(t.t_s, 6): t.r_I for t in result.recorder.truth_at_pose}
-    worst = max(np.linalg.norm(p.r_I - truth[round(p.t_capture_s, 6)]) for rec in result.recorder.records
-                for p in rec.poses if p.quality is TrackingQuality.GOOD)
-    assert worst < 0.05
+    return max(np.linalg.norm(p.r_I - truth[round(p.t_capture_s, 6)]) for rec in result.recorder.records
+               for p in rec.poses if p.has_pose)
+
+
+def _bad_ground_mission(kind: str, region: str, waypoints: str, cruise_m_s: float = 0.3):
+    from executive.flight import run_mission
+    from executive.mission.model import load_mission_text
+
+    text = f"""
+name: {kind}
+seed: 11
+backend:
+  name: sim
+  params:
+    wind: {{mean_m_s: [0.0, 0.0, 0.0], gust_std_m_s: 0.3, gust_tau_s: 1.5}}
+    faults: [{{kind: {kind}, {region}}}]
+estimator: {{name: ptam}}
+controller: {{name: lqg}}
+mission:
+  takeoff_height_m: 1.0
+  cruise_speed_m_s: {cruise_m_s}
+  waypoints: {waypoints}
+  land: true
+"""
+    return run_mission(load_mission_text(text, f"<{kind} mission>", MISSIONS))
+
+
+@pytest.mark.sitl
+@pytest.mark.parametrize("kind", ["checker_region", "textureless_region"])
+def test_flying_onto_bad_ground_ends_lost_in_safe_thrust_never_wrong(kind):
+    """A leg onto a wide checkerboard (or texture-less floor) beyond the mapped ground: tracking degrades,
+    is lost, the executive goes to safe thrust and, with nothing mapped in view, lands blind. No pose
+    reported usable is off by more than a few centimetres."""
+    result = _bad_ground_mission(kind, "region_m: [1.8, -3.0, 5.0, 3.0]",
+                                 "[{xy_m: [3.0, 0.0], height_m: 1.0, timeout_s: 20.0}, {xy_m: [0.0, 0.0], height_m: 1.0}]")
+    s = result.summary
+    states = [state for _, state in s["states"]]
+    assert "safethrust" in states and states[states.index("safethrust") - 1].startswith("flight"), states
+    assert s["outcome"] in ("landed", "safe_landed"), s["transitions"]
+    lost_at = next(rec.t_s for rec in result.recorder.records if rec.state == "safethrust")
+    truth_x = [t.r_I[0] for t in result.recorder.truth_at_pose if abs(t.t_s - lost_at) < 0.1]
+    assert truth_x and min(truth_x) > 1.8  # lost over the region, not before it
+    assert _worst_tracked_error(result) < 0.05
+
+
+@pytest.mark.sitl
+@pytest.mark.parametrize("kind", ["checker_region", "textureless_region"])
+def test_bad_ground_under_a_hover_is_lost_then_relocalised_on_the_surviving_map(kind):
+    """The ground under a hovering vehicle turns into a checkerboard (or goes texture-less) for 2 s and
+    back: lost at once, safe thrust, then relocalisation on the map built before, and the mission goes on."""
+    result = _bad_ground_mission(kind, "region_m: [-3.0, -3.0, 3.0, 3.0], start_s: 15.0, duration_s: 2.0",
+                                 "[{xy_m: [0.0, 0.0], height_m: 1.0, dwell_s: 20.0, timeout_s: 60.0}]")
+    s = result.summary
+    states = [state for _, state in s["states"]]
+    i = states.index("safethrust")
+    assert states[i + 1] == "flight_hover" and s["outcome"] == "landed", s["transitions"]
+    poses = [p for rec in result.recorder.records for p in rec.poses]
+    during = [p for p in poses if 15.05 <= p.t_capture_s < 16.95]
+    assert during and all(p.quality is TrackingQuality.LOST and not p.has_pose for p in during)
+    after = [p for p in poses if p.t_capture_s >= 17.0]
+    assert any("relocalised" in p.flags for p in after)
+    assert min(p.keyframes for p in after) >= max(p.keyframes for p in poses if p.t_capture_s < 15.0)
+    assert _worst_tracked_error(result) < 0.05
 
 
 @pytest.mark.sitl

@@ -168,6 +168,18 @@ def test_textureless_and_checker_regions_paint_the_ground():
     assert set(np.unique(patch)) == {40, 215}
 
 
+def test_a_region_with_a_time_window_paints_the_ground_only_inside_it():
+    fault = FaultSpec("textureless_region", region_m=(-3.0, -3.0, 3.0, 3.0), start_s=0.15, duration_s=0.1)
+    assert not fault.permanent and FaultSpec("checker_region", region_m=(0.0, 0.0, 1.0, 1.0)).permanent
+    sim = SimBackend(SimParams(start_height_m=2.0, faults=(fault,)), seed=2)  # falling, still high
+    clock = sim.clock()
+    stds = {}
+    for t in (0.1, 0.2, 0.3):
+        clock.sleep_until(t)
+        stds[t] = float(sim.read().frames[-1].image.std())
+    assert stds[0.1] > 20 and stds[0.2] < 4 and stds[0.3] > 20
+
+
 def test_link_drop_withholds_data_and_commands():
     sim = SimBackend(SimParams(faults=(FaultSpec("link_drop", start_s=1.0, duration_s=0.5),)), seed=2)
     clock = sim.clock()

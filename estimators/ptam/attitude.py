@@ -40,12 +40,15 @@ class AttitudeFilter:
             self.R_IH = orthonormalize(self.R_IH @ so3_exp(np.asarray(gyro_H, float) * dt))
         self.t_s = max(self.t_s, t_s)
 
-    def correct(self, R_IH_visual: np.ndarray) -> None:
-        """Pull towards a visual attitude: yaw with the yaw gain, tilt with the tilt gain."""
+    def correct(self, R_IH_visual: np.ndarray, frames: int = 1) -> None:
+        """Pull towards a visual attitude: yaw with the yaw gain, tilt with the tilt gain, compounded over
+        the `frames` since the last correction (the same time constant at a lower correction rate)."""
         delta = so3_log(R_IH_visual @ self.R_IH.T)
         yaw = float(delta @ E_Z) * E_Z
         tilt = delta - yaw
-        self.R_IH = orthonormalize(so3_exp(self.gains.yaw * yaw + self.gains.tilt * tilt) @ self.R_IH)
+        n = max(1, int(frames))
+        k_yaw, k_tilt = 1.0 - (1.0 - self.gains.yaw) ** n, 1.0 - (1.0 - self.gains.tilt) ** n
+        self.R_IH = orthonormalize(so3_exp(k_yaw * yaw + k_tilt * tilt) @ self.R_IH)
 
     def snap_yaw(self, R_IH_visual: np.ndarray) -> None:
         """Take the visual yaw now, keep the inertial tilt (after a relocalisation)."""

@@ -100,31 +100,42 @@ class BaSolution:
 def pack_problem(the_map: Map, camera: CameraModel, keyframe_ids: Iterable[int], point_ids: Iterable[int],
                  variable_ids: Iterable[int], options: BaOptions, all_keypoints: bool = False) -> BaProblem:
     """The adjustment of the given points over the given keyframes (each image gets the keypoints observing
-    those points, or with `all_keypoints` every keypoint, so slots equal keypoint indices)."""
+    those points, or with `all_keypoints` every keypoint, so slots equal keypoint indices).
+
+    Observations are read from each keyframe's keypoint-to-point array (one vectorised pass per keyframe).
+    """
     kf_ids = sorted(set(keyframe_ids))
     chosen = np.array(sorted(set(point_ids)), np.int64)
-    keypoints, slot_of = [], {}
+    keypoints, rows, images, slots_used = [], [], [], []
     for kf_id in kf_ids:
         kf = the_map.keyframes[kf_id]
-        idx = np.arange(len(kf.uv)) if all_keypoints else np.flatnonzero(np.isin(kf.point_ids, chosen))
-        slots = np.full(len(kf.uv), -1, np.int64)
-        slots[idx] = np.arange(len(idx))
-        slot_of[kf_id] = slots
-        keypoints.append(np.asarray(kf.uv[idx], float).reshape(-1, 2))
-    rows, images, slots_used = [], [], []
-    for row, pid in enumerate(chosen):
-        for kf_id, idx in the_map.points[int(pid)].observations.items():
-            slots = slot_of.get(kf_id)
-            if slots is not None and slots[idx] >= 0:
-                rows.append(row)
-                images.append(kf_id)
-                slots_used.append(int(slots[idx]))
+        row = _rows_in(chosen, kf.point_ids)
+        observed = np.flatnonzero(row >= 0)
+        if all_keypoints:
+            keypoints.append(np.asarray(kf.uv, float).reshape(-1, 2))
+            slots = observed
+        else:
+            keypoints.append(np.asarray(kf.uv[observed], float).reshape(-1, 2))
+            slots = np.arange(len(observed))
+        rows.append(row[observed])
+        images.append(np.full(len(observed), kf_id, np.int64))
+        slots_used.append(slots)
     poses = [the_map.keyframes[k].pose for k in kf_ids]
+    empty = np.zeros(0, np.int64)
     return BaProblem(camera, np.array(kf_ids, np.int64), np.array([p.R for p in poses]).reshape(-1, 3, 3),
                      np.array([p.t for p in poses]).reshape(-1, 3), tuple(keypoints), chosen,
                      np.array([the_map.points[int(p)].xyz for p in chosen]).reshape(-1, 3),
-                     np.array(rows, np.int64), np.array(images, np.int64), np.array(slots_used, np.int64),
+                     np.concatenate(rows or [empty]).astype(np.int64), np.concatenate(images or [empty]),
+                     np.concatenate(slots_used or [empty]).astype(np.int64),
                      np.array(sorted(set(variable_ids)), np.int64), options)
+
+
+def _rows_in(sorted_ids: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """Row of each id in the sorted id array, -1 where absent (NO_POINT included)."""
+    if len(sorted_ids) == 0 or len(ids) == 0:
+        return np.full(len(ids), -1, np.int64)
+    pos = np.clip(np.searchsorted(sorted_ids, ids), 0, len(sorted_ids) - 1)
+    return np.where(sorted_ids[pos] == ids, pos, -1)
 
 
 def reconstruction_from(problem: BaProblem, min_track: int = 2) -> pycolmap.Reconstruction:
@@ -136,14 +147,21 @@ def reconstruction_from(problem: BaProblem, min_track: int = 2) -> pycolmap.Reco
                                camera_id=1, image_id=int(image_id))
         rec.add_image_with_trivial_frame(image, to_rigid(Pose(R, t)))
     order = np.argsort(problem.track_point, kind="stable")
-    starts = np.searchsorted(problem.track_point[order], np.arange(len(problem.point_ids) + 1))
-    for row, pid in enumerate(problem.point_ids):
-        members = order[starts[row]:starts[row + 1]]
-        if len(members) < min_track:
+    starts = np.searchsorted(problem.track_point[order], np.arange(len(problem.point_ids) + 1)).tolist()
+    images, slots = problem.track_image[order].tolist(), problem.track_slot[order].tolist()
+    xyz = problem.xyz.tolist()
+    # Plain lists and attribute assignment: building pycolmap objects dominates this loop.
+    for row, pid in enumerate(problem.point_ids.tolist()):
+        first, last = starts[row], starts[row + 1]
+        if last - first < min_track:
             continue
-        track = pycolmap.Track([pycolmap.TrackElement(int(problem.track_image[e]), int(problem.track_slot[e]))
-                                for e in members])
-        rec.add_point3D_with_id(int(pid), pycolmap.Point3D(xyz=problem.xyz[row], track=track))
+        track = pycolmap.Track()
+        for e in range(first, last):
+            track.add_element(images[e], slots[e])
+        point = pycolmap.Point3D()
+        point.xyz = xyz[row]
+        point.track = track
+        rec.add_point3D_with_id(pid, point)
     return rec
 
 
@@ -152,7 +170,8 @@ def solve_problem(problem: BaProblem) -> BaSolution:
     rec = reconstruction_from(problem)
     variable = [int(i) for i in problem.variable_ids]
     constant = [int(i) for i in problem.image_ids if int(i) not in set(variable)]
-    observations = int(sum(p.track.length() for p in rec.points3D.values()))
+    per_point = np.bincount(problem.track_point, minlength=len(problem.point_ids))
+    observations = int(per_point[per_point >= 2].sum())
     empty = np.zeros(0, np.int64)
     if rec.num_points3D() == 0:
         return BaSolution(False, 0, empty, np.zeros((0, 3, 3)), np.zeros((0, 3)), empty, np.zeros((0, 3)), 0)
@@ -245,23 +264,22 @@ def adjust(the_map: Map, camera: CameraModel, variable_kfs: Iterable[int], fixed
 def cull_observations(the_map: Map, camera: CameraModel, point_ids: Iterable[int], max_error_px: float
                       ) -> tuple[int, int]:
     """Drop observations reprojecting worse than max_error_px; drop points left with < 2 observations."""
-    chosen = {p for p in point_ids if p in the_map.points}
-    by_kf: dict[int, list[tuple[int, int]]] = {}
-    for pid in chosen:
-        for kf_id, idx in the_map.points[pid].observations.items():
-            by_kf.setdefault(kf_id, []).append((pid, idx))
+    chosen = np.array(sorted({p for p in point_ids if p in the_map.points}), np.int64)
+    if len(chosen) == 0:
+        return 0, 0
+    observers = sorted({kf_id for pid in chosen.tolist() for kf_id in the_map.points[pid].observations})
+    xyz_of = np.array([the_map.points[pid].xyz for pid in chosen.tolist()]).reshape(-1, 3)
     removed_obs = 0
-    for kf_id, items in by_kf.items():
+    for kf_id in observers:
         kf = the_map.keyframes[kf_id]
-        pids = np.array([p for p, _ in items])
-        idx = np.array([i for _, i in items])
-        xyz = np.array([the_map.points[p].xyz for p in pids])
-        bad = reprojection_errors(camera, kf.pose, xyz, kf.uv[idx]) > max_error_px
-        for pid in pids[bad]:
-            the_map.remove_observation(int(pid), kf_id)
+        row = _rows_in(chosen, kf.point_ids)
+        observed = np.flatnonzero(row >= 0)
+        bad = reprojection_errors(camera, kf.pose, xyz_of[row[observed]], kf.uv[observed]) > max_error_px
+        for pid in chosen[row[observed[bad]]].tolist():
+            the_map.remove_observation(pid, kf_id)
         removed_obs += int(bad.sum())
     removed_points = 0
-    for pid in chosen:
+    for pid in chosen.tolist():
         if len(the_map.points[pid].observations) < 2:
             the_map.remove_point(pid)
             removed_points += 1

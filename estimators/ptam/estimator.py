@@ -79,6 +79,7 @@ class PtamEstimator(Estimator):
         self.stored_map = False
         self.frame_index = 0
         self.frames_since_keyframe = 0
+        self.frames_since_visual_rotation = 0
         self.attitude: AttitudeFilter | None = None  # inertial attitude once a map exists (IMU mode)
         self.last_pose_M: Pose | None = None
         self.last_t_s: float | None = None
@@ -344,8 +345,11 @@ class PtamEstimator(Estimator):
         if self.last_pose_M is not None and self.last_t_s is not None and t_s > self.last_t_s:
             self.velocity_M = (pose.center - self.last_pose_M.center) / (t_s - self.last_t_s)
         self.last_pose_M, self.last_t_s = pose, t_s
+        self.frames_since_visual_rotation += 1
         if self.attitude is not None and visual_R_CM is not None:
-            self.attitude.correct(self.alignment.R_IM @ visual_R_CM.T @ self.mount.R_HC.T)
+            self.attitude.correct(self.alignment.R_IM @ visual_R_CM.T @ self.mount.R_HC.T,
+                                  self.frames_since_visual_rotation)
+            self.frames_since_visual_rotation = 0
         if self.ekf.initialized:
             z = self.alignment.R_IM @ pose.center
             R_IH = self.alignment.R_IM @ pose.R.T @ self.mount.R_HC.T

@@ -40,7 +40,7 @@ class MapperParams:
     global_every: int = 4  # keyframes between global bundle adjustments
     max_global_keyframes: int = 120  # above this, only local BA (the paper's computational limit)
     local_ba: BaOptions = field(default_factory=lambda: BaOptions(max_iterations=10))
-    global_ba: BaOptions = field(default_factory=lambda: BaOptions(max_iterations=15))
+    global_ba: BaOptions = field(default_factory=lambda: BaOptions(max_iterations=8))  # warm-started every few keyframes
 
 
 @dataclass(frozen=True)

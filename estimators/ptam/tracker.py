@@ -29,7 +29,7 @@ class TrackerParams:
 
     max_points: int = 200  # paper Section 4.3: reduced from 1000 to 200
     klt: klt.KltOptions = field(default_factory=lambda: klt.KltOptions(window_px=13, levels=2, iterations=10))
-    acquire_klt: klt.KltOptions = field(default_factory=lambda: klt.KltOptions(window_px=15, levels=2,
+    acquire_klt: klt.KltOptions = field(default_factory=lambda: klt.KltOptions(window_px=15, levels=0,
                                                                                iterations=20, max_error=25.0))
     inlier_px: float = 2.5
     acquire_every_frames: int = 3
@@ -37,6 +37,7 @@ class TrackerParams:
     reanchor_age_frames: int = 20
     margin_px: int = 12
     grid: tuple[int, int] = (10, 6)
+    visual_rotation_every_frames: int = 3  # with the inertial rotation held: how often vision refines its own
 
 
 @dataclass(frozen=True)
@@ -48,7 +49,7 @@ class TrackResult:
     candidates: int
     used_ransac: bool
     anchor_kf: int | None  # keyframe used for (re)acquisition in this frame
-    visual_R: np.ndarray | None = None  # R_CM of the freely refined pose (the vision's own rotation)
+    visual_R: np.ndarray | None = None  # R_CM of the freely refined pose (vision's own rotation), when refined
 
     @property
     def ratio(self) -> float:
@@ -93,12 +94,39 @@ def keyframe_plane(kf: Keyframe, snapshot: MapSnapshot) -> tuple[np.ndarray, flo
 def search_in_keyframe(camera: CameraModel, image: np.ndarray, pose: Pose, kf: Keyframe,
                        plane: tuple[np.ndarray, float], uv_kf: np.ndarray, uv_guess: np.ndarray,
                        options: klt.KltOptions) -> tuple[np.ndarray, np.ndarray]:
-    """Find keyframe keypoints in the image: warp the keyframe into the view of `pose`, then KLT."""
+    """Find keyframe keypoints in the image: warp the keyframe into the view of `pose`, then KLT.
+
+    With a pyramid (a rough hypothesis) the whole keyframe is warped; without one (the guess is a
+    projection from a tracked pose, within a window) only a patch around each point is, which costs
+    a fraction of a full-image warp.
+    """
     cur_from_kf = pose.compose(kf.pose.inverse())
     H = plane_homography(camera, cur_from_kf, plane[0], plane[1])
-    warped = cv2.warpPerspective(kf.image, H, (camera.width, camera.height), flags=cv2.INTER_LINEAR,
-                                 borderMode=cv2.BORDER_REPLICATE)
-    return klt.track(warped, image, apply_homography(H, uv_kf), uv_guess, options)
+    uv_warped = apply_homography(H, uv_kf)
+    size = (camera.width, camera.height)
+    if options.levels == 0:
+        warped = warped_patches(kf.image, H, uv_warped, options.window_px + 4, size)
+    else:
+        warped = cv2.warpPerspective(kf.image, H, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return klt.track(warped, image, uv_warped, uv_guess, options)
+
+
+def warped_patches(image: np.ndarray, H: np.ndarray, uv_warped: np.ndarray, tile_px: int,
+                   size: tuple[int, int]) -> np.ndarray:
+    """The warp of `image` by H (output `size`), computed only in tiles around the given pixels (zero
+    elsewhere): what a KLT without a pyramid reads."""
+    width, height = size
+    canvas = np.zeros((height, width), np.uint8)
+    half = tile_px // 2
+    for u, v in np.floor(uv_warped).astype(int):
+        x0, y0 = max(0, u - half), max(0, v - half)
+        x1, y1 = min(width, u - half + tile_px), min(height, v - half + tile_px)
+        if x1 <= x0 or y1 <= y0:
+            continue
+        shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
+        canvas[y0:y1, x0:x1] = cv2.warpPerspective(image, shift @ H, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR,
+                                                   borderMode=cv2.BORDER_REPLICATE)
+    return canvas
 
 
 def refine_translation(camera: CameraModel, prior: Pose, uv: np.ndarray, xyz: np.ndarray,
@@ -206,18 +234,19 @@ class Tracker:
         """Track one frame from the predicted pose; updates the tracked set.
 
         With hold_rotation the reported pose keeps the predicted (inertial) rotation and only its
-        translation is refined; the freely refined rotation is still reported as `visual_R`.
+        translation is refined; the freely refined rotation is reported as `visual_R` on every few frames.
         """
         self.frame_count += 1
+        p = self.params
         uv_cur, xyz, ids, age = self._follow(image, predicted, snapshot)
-        pose, inliers, used_ransac = self._estimate(predicted, uv_cur, xyz)
+        pose, inliers, used_ransac = self._estimate(predicted, uv_cur, xyz, hold_rotation)
         candidates = len(ids)
         if pose is None:
             self.reset(image, np.zeros(0, np.int64), np.zeros((0, 2)))
             return TrackResult(None, 0, candidates, used_ransac, None)
         ids, uv_cur, age = ids[inliers], uv_cur[inliers], age[inliers]
         anchor = None
-        due = self.frame_count % self.params.acquire_every_frames == 0 or len(ids) < self.params.max_points * 0.6
+        due = self.frame_count % p.acquire_every_frames == 0 or len(ids) < p.max_points * 0.6
         if due and snapshot.num_keyframes:
             anchor_kf = self.nearest_keyframe(snapshot, pose, ids)
             if anchor_kf is not None:
@@ -227,8 +256,12 @@ class Tracker:
         rows = snapshot.rows(ids)
         xyz = snapshot.points_xyz[rows]
         if hold_rotation:
-            # The inertial rotation stays; vision's own rotation is the one refined above.
-            visual = pose
+            # The inertial rotation stays. Vision's own rotation (for the attitude filter's slow pull) is
+            # refined on every few frames, on frames without acquisition, or comes from RANSAC.
+            visual = pose if used_ransac else None
+            if (visual is None and anchor is None and len(ids) >= 6
+                    and self.frame_count % p.visual_rotation_every_frames == 1 % p.visual_rotation_every_frames):
+                visual = refine_pose(self.colmap_camera, pose, uv_cur, xyz)
             final = refine_translation(self.camera, Pose.from_center(predicted.R, pose.center), uv_cur, xyz)
         else:
             visual = refine_pose(self.colmap_camera, pose, uv_cur, xyz) if len(ids) >= 6 else None
@@ -244,7 +277,8 @@ class Tracker:
         keep = spread_selection(uv_cur, self.camera, self.params.grid, self.params.max_points, priority=age)
         self.ids, self.uv, self.age = ids[keep], uv_cur[keep], age[keep] + 1
         self.prev_image = image
-        return TrackResult(final, len(self.ids), max(candidates, len(self.ids)), used_ransac, anchor, visual.R)
+        return TrackResult(final, len(self.ids), max(candidates, len(self.ids)), used_ransac, anchor,
+                           None if visual is None else visual.R)
 
     def _follow(self, image: np.ndarray, predicted: Pose, snapshot: MapSnapshot):
         """KLT of the tracked points from the previous frame, started at their predicted projections."""
@@ -259,10 +293,15 @@ class Tracker:
         uv_cur, ok = klt.track(self.prev_image, image, uv_prev, guess, self.params.klt)
         return uv_cur[ok], xyz[ok], ids[ok], age[ok]
 
-    def _estimate(self, predicted: Pose, uv: np.ndarray, xyz: np.ndarray) -> tuple[Pose | None, np.ndarray, bool]:
-        """Robust refinement from the prediction; RANSAC when too many correspondences disagree."""
+    def _estimate(self, predicted: Pose, uv: np.ndarray, xyz: np.ndarray, hold_rotation: bool
+                  ) -> tuple[Pose | None, np.ndarray, bool]:
+        """Robust refinement from the prediction (translation only when the rotation is held); RANSAC
+        when too many correspondences disagree."""
         thr = self.params.inlier_px
-        pose = refine_pose(self.colmap_camera, predicted, uv, xyz) if len(uv) >= 6 else None
+        pose = None
+        if len(uv) >= 6:
+            pose = (refine_translation(self.camera, predicted, uv, xyz) if hold_rotation
+                    else refine_pose(self.colmap_camera, predicted, uv, xyz))
         if pose is not None:
             inliers = reprojection_errors(self.camera, pose, xyz, uv) < thr
             if inliers.sum() >= 15 and inliers.mean() >= 0.6:

@@ -17,7 +17,7 @@ from hal.backend import Clock, HalError, VehicleBackend
 from hal.lockstep import RealtimePacer
 from hal.sim.camera import CameraParams, CameraRenderer, Exposure, R_HC_DOWN
 from hal.sim.dynamics import Battery, PhysicsParams, PointMassVehicle
-from hal.sim.faults import TIMED_KINDS, FaultSchedule, FaultSpec
+from hal.sim.faults import REGION_KINDS, TIMED_KINDS, FaultSchedule, FaultSpec
 from hal.sim.ground import GroundRegion, GroundSpec, GroundTexture
 from hal.sim.sensors import Gusts, ImuModel, ImuParams, NormalStream, WindParams, R_IH, body_rates, specific_force_H
 from hal.sim.world import World
@@ -154,9 +154,11 @@ class SimBackend(VehicleBackend):
         self.imu = ImuModel(params.imu, rng_imu)
         self._att_noise = NormalStream(rng_att, 3)
         self._cam_rng = rng_cam
-        self._ground_spec = self._with_fault_regions(self.world.ground, params.faults)
+        regions = [f for f in params.faults if f.kind in REGION_KINDS]
+        self._ground_spec = self._with_fault_regions(self.world.ground, [f for f in regions if f.permanent])
+        self._timed_regions = tuple(f for f in regions if not f.permanent)
         self._ground: GroundTexture | None = None
-        self._renderer: CameraRenderer | None = None
+        self._renderers: dict[tuple[int, ...], CameraRenderer] = {}  # by the timed regions painted in
         self._calibration = params.camera.calibration()
         self._clock = SimClock(self)
         history = max(2, int(params.truth_history_s * params.physics_rate_hz))
@@ -410,27 +412,32 @@ class SimBackend(VehicleBackend):
         exposure = Exposure(gain=gain, occluded_fraction=occluded,
                             blackout=self.faults.any_active("camera_blackout", t), noise_dx=dx, noise_dy=dy)
         pose = (s[6], s[8], s[10], s[0], s[1], s[2])
+        painted = tuple(i for i, f in enumerate(self._timed_regions) if f.active(t))
         self._frame_buf.append(CameraFrame(t, self._frame_seq, cam.width, cam.height,
-                                           render=lambda: self._render(pose, exposure)))
+                                           render=lambda: self._render(pose, exposure, painted)))
         self._frame_seq += 1
 
-    def _render(self, pose: tuple[float, ...], exposure: Exposure) -> np.ndarray:
-        if self._renderer is None:
-            self._renderer = CameraRenderer(self.params.camera, self.ground(), self.seed)
+    def _render(self, pose: tuple[float, ...], exposure: Exposure, painted: tuple[int, ...] = ()) -> np.ndarray:
+        renderer = self._renderers.get(painted)
+        if renderer is None:
+            ground = self.ground()
+            if painted:
+                extra = [self._timed_regions[i] for i in painted]
+                ground = GroundTexture(self._with_fault_regions(self._ground_spec, extra))
+            renderer = self._renderers[painted] = CameraRenderer(self.params.camera, ground, self.seed)
         R_IC, p_C = self.camera_pose(np.array(pose[0:3]), np.array(pose[3:6]))
-        return self._renderer.render(R_IC.T.copy(), p_C, exposure)
+        return renderer.render(R_IC.T.copy(), p_C, exposure)
 
     def _check_open(self) -> None:
         if self._closed:
             raise HalError("the sim backend is closed")
 
     @staticmethod
-    def _with_fault_regions(ground: GroundSpec, faults: tuple[FaultSpec, ...]) -> GroundSpec:
+    def _with_fault_regions(ground: GroundSpec, faults: list[FaultSpec]) -> GroundSpec:
         regions = list(ground.regions)
         for f in faults:
-            if f.kind in ("textureless_region", "checker_region"):
-                x0, y0, x1, y1 = f.region_m
-                regions.append(GroundRegion(f.kind.removesuffix("_region"), x0, y0, x1, y1, f.cell_m))
+            x0, y0, x1, y1 = f.region_m
+            regions.append(GroundRegion(f.kind.removesuffix("_region"), x0, y0, x1, y1, f.cell_m))
         return replace(ground, regions=tuple(regions))
 
 

@@ -1,6 +1,8 @@
 """Fault injection as named simulator parameters (ArduPilot's SIM_* habit).
 
-Timed faults act in [start_s, start_s + duration_s); region faults paint the ground.
+Timed faults act in [start_s, start_s + duration_s); region faults paint the ground, for the
+whole flight or, given a start or a duration, only in their time window (a tarp laid down, a glare
+patch: the texture goes and comes back under a vehicle that has mapped it).
 """
 
 from __future__ import annotations
@@ -52,6 +54,11 @@ class FaultSpec:
 
     def active(self, t_s: float) -> bool:
         return self.start_s <= t_s < self.start_s + self.duration_s
+
+    @property
+    def permanent(self) -> bool:
+        """In force for the whole flight (no start time, no duration)."""
+        return self.start_s == 0.0 and math.isinf(self.duration_s)
 
 
 class FaultSchedule:
