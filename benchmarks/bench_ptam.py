@@ -3,21 +3,24 @@ image-to-pose latency of the whole estimator.
 
 Latency: `update()` time per camera frame over a flight (blind takeoff, out to x = 4.6 m at 1 m as
 in the EMAV mission, a side step, back), mapping deterministic (simulation: the jobs run inline, so
-the p99 shows them) and threaded (live; first half of the flight).
+the p99 shows them) and in a mapper process (live; first half of the flight).
 Bundle adjustment: the first 50 keyframes of the map that flight built (~4,600 points), positions
 perturbed by 1 cm and points by 2 cm (for the free-rotation variant also rotations by 0.5 deg),
 solved with the estimator's settings (local: 5 keyframes; global: all but the two gauge keyframes).
 Tracking: keyframe maps of 10 to 300 keyframes over the simulated ground (poses on a grid at 1 m,
 ~90 map points each, tracks of up to 6 keyframes, from rendered images and ray casting), 200 tracked
-points, 752 x 480, while a global bundle adjustment of a 50-keyframe map runs alongside (the mapping
-thread's load). Times are wall clock; tracking also reports the thread's CPU time, which a machine
-shared with other work inflates less. OpenCV and Ceres use one thread.
+points, 752 x 480, while global bundle adjustments of a 50-keyframe map run back to back in another
+process (the mapper process's load at its worst). Times are wall clock; tracking also reports the
+thread's CPU time, which a machine shared with other work inflates less. OpenCV and Ceres use one
+thread.
 
 Prints a readable report, then one JSON object as the last line with the keys:
-  benchmark, tracking (per map size: keyframes, points, tracked, median_ms, p99_ms, cpu_median_ms),
-  tracking_flatness (median at the largest map over the smallest), local_ba_ms, global_ba_ms,
-  global_ba_free_rotations_ms, ba_keyframes, ba_points, ba_observations, latency_threaded_median_ms,
-  latency_threaded_p99_ms, latency_deterministic_median_ms, latency_deterministic_p99_ms,
+  benchmark, tracking (per map size: keyframes, points, tracked, median_ms, p99_ms, cpu_median_ms, and
+  idle_median_ms, idle_p99_ms: the same frames without the mapping load), tracking_flatness (median
+  at the largest map over the smallest), mapping_load_ratio (median with the load over without, at
+  the largest map), local_ba_ms, global_ba_ms,
+  global_ba_free_rotations_ms, ba_keyframes, ba_points, ba_observations, latency_process_median_ms,
+  latency_process_p99_ms, latency_deterministic_median_ms, latency_deterministic_p99_ms,
   load_average, targets.
 """
 
@@ -27,9 +30,8 @@ import argparse
 import copy
 import json
 import math
+import multiprocessing
 import os
-import sys
-import threading
 import time
 from dataclasses import replace
 
@@ -37,14 +39,13 @@ import cv2
 import numpy as np
 
 from estimators.base import EstimatorContext, TrackingQuality
-from estimators.ptam.ba import ProcessSolver, adjust
+from estimators.ptam.ba import adjust
 from estimators.ptam.camera import CameraModel
 from estimators.ptam.estimator import PtamEstimator
 from estimators.ptam.features import detect_corners
 from estimators.ptam.frames import Pose, so3_exp
 from estimators.ptam.mapdata import Keyframe, Map, MapPoint
 from estimators.ptam.mapper import MapperCore, MapperParams
-from estimators.ptam.mapping import ThreadedMapping
 from estimators.ptam.params import PtamParams
 from estimators.ptam.relocaliser import Relocaliser, RelocaliserParams
 from estimators.ptam.tracker import Tracker, TrackerParams
@@ -150,78 +151,98 @@ def bench_ba(base: Map, camera: CameraModel, repeats: int, seed: int) -> dict:
                                                                        "observations": observations}
 
 
+def _ba_loop(maps: list[Map], camera: CameraModel, stop, runs) -> None:
+    """Global bundle adjustments of the given maps, back to back, until told to stop (a mapper process)."""
+    cv2.setNumThreads(1)
+    ids = sorted(maps[0].keyframes)
+    options = replace(MapperParams().global_ba, constant_rotations=True)
+    while not stop.is_set():
+        adjust(maps[runs.value % len(maps)], camera, ids[2:], ids[:2], options)
+        runs.value += 1
+
+
 class BackgroundMapping:
-    """The mapping thread's load: global bundle adjustments of a 50-keyframe map, back to back (each with
-    its Python parts: packing the problem, writing back, culling; the solve in a child process, as the
-    threaded estimator does), at the estimator's switch interval."""
+    """The mapper process's load at its worst: global bundle adjustments of a 50-keyframe map, back to back
+    (with their Python parts: packing the problem, writing back, culling), in a process of their own as
+    the estimator's process mapping mode runs them."""
 
     def __init__(self, base: Map, camera: CameraModel, copies: int = 4) -> None:
         rng = np.random.default_rng(0)
-        self.maps = [perturbed(base, rng, rotations=False) for _ in range(copies)]
-        self.camera = camera
-        self._stop = threading.Event()
-        self.runs = 0
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._interval = sys.getswitchinterval()
-        self.solver = ProcessSolver()
+        context = multiprocessing.get_context("spawn")
+        self._stop = context.Event()
+        self._runs = context.Value("i", 0)
+        maps = [perturbed(base, rng, rotations=False) for _ in range(copies)]
+        self._process = context.Process(target=_ba_loop, args=(maps, camera, self._stop, self._runs), daemon=True)
 
-    def _run(self) -> None:
-        ids = sorted(self.maps[0].keyframes)
-        while not self._stop.is_set():
-            m = self.maps[self.runs % len(self.maps)]
-            adjust(m, self.camera, ids[2:], ids[:2], replace(MapperParams().global_ba, constant_rotations=True),
-                   solver=self.solver)
-            self.runs += 1
+    @property
+    def runs(self) -> int:
+        return self._runs.value
 
     def __enter__(self) -> "BackgroundMapping":
-        sys.setswitchinterval(ThreadedMapping.SWITCH_INTERVAL_S)
-        self._thread.start()
+        self._process.start()
+        while self.runs == 0:  # loaded: the first adjustment has finished
+            time.sleep(0.05)
         return self
 
     def __exit__(self, *exc) -> None:
         self._stop.set()
-        self._thread.join()
-        self.solver.close()
-        sys.setswitchinterval(self._interval)
+        self._process.join(timeout=30.0)
+
+
+def tracking_sequence(frames: int, renderer, sim, seed: int) -> tuple[np.ndarray, list]:
+    """The start image and (image, predicted pose) per frame: out and back at 1 m height, slightly tilting,
+    the prediction off by ~3 mm and ~0.06 deg as the inertial motion model's."""
+    rng = np.random.default_rng(seed)
+    r = np.array([0.0, 0.0, -1.0])
+    R_IC, p_C = sim.camera_pose(np.zeros(3), r)
+    start = renderer.render(R_IC.T.copy(), p_C, Exposure(1.0, 0.0, False, 3, 5))
+    sequence = []
+    velocity = np.array([0.25, 0.1, 0.0])
+    for k in range(frames):
+        r = r + velocity / 30.0
+        euler = np.array([0.02 * math.sin(k / 9), 0.02 * math.cos(k / 11), 0.01 * k / frames])
+        R_IC, p_C = sim.camera_pose(euler, r)
+        image = renderer.render(R_IC.T.copy(), p_C, Exposure(1.0, 0.0, False, *rng.integers(0, 60, 2)))
+        truth = Pose.from_center(R_IC.T, p_C)
+        sequence.append((image, Pose(so3_exp(rng.normal(0.0, 0.001, 3)) @ truth.R, truth.t + rng.normal(0.0, 0.003, 3))))
+        if k == frames // 2:
+            velocity = -velocity
+    return start, sequence
+
+
+def track_sequence(camera, snapshot, start: np.ndarray, sequence: list, sim, seed: int) -> tuple[list, list, int]:
+    """Wall and CPU seconds of Tracker.track per frame over the sequence, from a relocalised start."""
+    tracker = Tracker(camera, TrackerParams(), seed)
+    R_IC, p_C = sim.camera_pose(np.zeros(3), np.array([0.0, 0.0, -1.0]))
+    found = Relocaliser(camera, tracker, RelocaliserParams(), seed).relocalise(start, snapshot,
+                                                                               Pose.from_center(R_IC.T, p_C))
+    if found is None:
+        raise RuntimeError(f"could not start tracking on the {snapshot.num_keyframes}-keyframe map")
+    tracker.reset(start, found.point_ids, found.uv)
+    wall, cpu = [], []
+    for k, (image, predicted) in enumerate(sequence):
+        c0, t0 = time.thread_time(), time.perf_counter()
+        result = tracker.track(image, predicted, snapshot, hold_rotation=True)
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.thread_time() - c0)
+        if result.pose is None:
+            raise RuntimeError(f"tracking failed on the {snapshot.num_keyframes}-keyframe map at frame {k}")
+    return wall, cpu, tracker.num_tracked
 
 
 def bench_tracking(sizes: list[int], frames: int, renderer, sim, camera, seed: int, load: Map) -> list[dict]:
+    """Per map size: tracking with the mapper process's load, then without it (same frames)."""
+    start, sequence = tracking_sequence(frames, renderer, sim, seed)
     rows = []
     for n in sizes:
-        the_map = grid_map(n, renderer, sim, camera, seed)
-        core = MapperCore(camera, MapperParams())
-        snapshot = core.install(the_map)
-        tracker = Tracker(camera, TrackerParams(), seed)
-        reloc = Relocaliser(camera, tracker, RelocaliserParams(), seed)
-        rng = np.random.default_rng(seed)
-        r = np.array([0.0, 0.0, -1.0])
-        R_IC, p_C = sim.camera_pose(np.zeros(3), r)
-        image = renderer.render(R_IC.T.copy(), p_C, Exposure(1.0, 0.0, False, 3, 5))
-        found = reloc.relocalise(image, snapshot, Pose.from_center(R_IC.T, p_C))
-        if found is None:
-            raise RuntimeError(f"could not start tracking on the {n}-keyframe map")
-        tracker.reset(image, found.point_ids, found.uv)
-        wall, cpu = [], []
-        velocity = np.array([0.25, 0.1, 0.0])
+        snapshot = MapperCore(camera, MapperParams()).install(grid_map(n, renderer, sim, camera, seed))
         with BackgroundMapping(load, camera):
-            for k in range(frames):
-                r = r + velocity / 30.0
-                euler = np.array([0.02 * math.sin(k / 9), 0.02 * math.cos(k / 11), 0.01 * k / frames])
-                R_IC, p_C = sim.camera_pose(euler, r)
-                image = renderer.render(R_IC.T.copy(), p_C, Exposure(1.0, 0.0, False, *rng.integers(0, 60, 2)))
-                truth = Pose.from_center(R_IC.T, p_C)
-                predicted = Pose(so3_exp(rng.normal(0.0, 0.001, 3)) @ truth.R, truth.t + rng.normal(0.0, 0.003, 3))
-                c0, t0 = time.thread_time(), time.perf_counter()
-                result = tracker.track(image, predicted, snapshot, hold_rotation=True)
-                wall.append(time.perf_counter() - t0)
-                cpu.append(time.thread_time() - c0)
-                if result.pose is None:
-                    raise RuntimeError(f"tracking failed on the {n}-keyframe map at frame {k}")
-                if k == frames // 2:
-                    velocity = -velocity
-        rows.append({"keyframes": n, "points": snapshot.num_points, "tracked": tracker.num_tracked,
+            wall, cpu, tracked = track_sequence(camera, snapshot, start, sequence, sim, seed)
+        idle, _, _ = track_sequence(camera, snapshot, start, sequence, sim, seed)
+        rows.append({"keyframes": n, "points": snapshot.num_points, "tracked": tracked,
                      "median_ms": float(np.median(wall)) * 1e3, "p99_ms": float(np.percentile(wall, 99)) * 1e3,
-                     "cpu_median_ms": float(np.median(cpu)) * 1e3})
+                     "cpu_median_ms": float(np.median(cpu)) * 1e3, "idle_median_ms": float(np.median(idle)) * 1e3,
+                     "idle_p99_ms": float(np.percentile(idle, 99)) * 1e3})
     return rows
 
 
@@ -279,7 +300,7 @@ def main() -> None:
     camera = CameraModel.from_calibration(sim.camera_calibration())
     renderer = CameraRenderer(sim.params.camera, sim.ground(), args.seed)
     lat_det = bench_latency("deterministic", args.seed, SURVEY_LEGS)
-    flight_map = first_keyframes(lat_det[2].core.map, 50)
+    flight_map = first_keyframes(lat_det[2].runner.the_map(), 50)
     print(f"image-to-pose latency, deterministic mapping (simulation): median {lat_det[0]:.1f} ms, "
           f"p99 {lat_det[1]:.1f} ms (mapping jobs run inline at defined frames)")
     ba = bench_ba(flight_map, camera, args.repeats, args.seed)
@@ -287,28 +308,30 @@ def main() -> None:
           f"{ba['points']} points, {ba['observations']} observations, perturbed 1 cm / 2 cm:")
     print(f"  local (5 keyframes) {ba['local']:.0f} ms, global {ba['global']:.0f} ms (rotations held, as with "
           f"the IMU); free rotations perturbed 0.5 deg {ba['global_free']:.0f} ms")
-    lat_thr = bench_latency("threaded", args.seed, SURVEY_LEGS[:4])
-    print(f"image-to-pose latency, threaded mapping (live): median {lat_thr[0]:.1f} ms, p99 {lat_thr[1]:.1f} ms")
+    lat_thr = bench_latency("process", args.seed, SURVEY_LEGS[:4])
+    print(f"image-to-pose latency, mapper process (live): median {lat_thr[0]:.1f} ms, p99 {lat_thr[1]:.1f} ms")
     print(f"machine load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     base50 = grid_map(50, renderer, sim, camera, args.seed)
     tracking = bench_tracking(args.sizes, args.frames, renderer, sim, camera, args.seed, base50)
-    print("tracking per frame (752 x 480, 200 points, global BA of a 50-keyframe map running alongside):")
+    print("tracking per frame (752 x 480, 200 points, global BAs of a 50-keyframe map in another process):")
     for row in tracking:
         print(f"  {row['keyframes']:4d} keyframes {row['points']:6d} points: median {row['median_ms']:.2f} ms, "
-              f"p99 {row['p99_ms']:.2f} ms, CPU median {row['cpu_median_ms']:.2f} ms ({row['tracked']} tracked)")
+              f"p99 {row['p99_ms']:.2f} ms, CPU median {row['cpu_median_ms']:.2f} ms ({row['tracked']} tracked); "
+              f"without the mapping load: median {row['idle_median_ms']:.2f} ms, p99 {row['idle_p99_ms']:.2f} ms")
     flatness = tracking[-1]["median_ms"] / tracking[0]["median_ms"]
     result = {
         "benchmark": "ptam",
         "tracking": tracking,
         "tracking_flatness": round(flatness, 3),
+        "mapping_load_ratio": round(tracking[-1]["median_ms"] / tracking[-1]["idle_median_ms"], 3),
         "local_ba_ms": round(ba["local"], 1),
         "global_ba_ms": round(ba["global"], 1),
         "global_ba_free_rotations_ms": round(ba["global_free"], 1),
         "ba_keyframes": len(flight_map.keyframes),
         "ba_points": ba["points"],
         "ba_observations": ba["observations"],
-        "latency_threaded_median_ms": round(lat_thr[0], 2),
-        "latency_threaded_p99_ms": round(lat_thr[1], 2),
+        "latency_process_median_ms": round(lat_thr[0], 2),
+        "latency_process_p99_ms": round(lat_thr[1], 2),
         "latency_deterministic_median_ms": round(lat_det[0], 2),
         "latency_deterministic_p99_ms": round(lat_det[1], 2),
         "load_average": round(os.getloadavg()[0], 2),

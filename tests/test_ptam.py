@@ -292,7 +292,7 @@ def test_the_estimate_is_unchanged_when_the_evaluation_channel_is_scrambled(hove
 
 def test_the_map_round_trip_keeps_every_keyframe_point_and_observation(hover_flight, tmp_path):
     est = hover_flight.estimator
-    the_map = est.core.map
+    the_map = est.runner.the_map()
     saved = save_map(tmp_path / "patch", the_map, est.camera, est.alignment, est.metric)
     save_map(saved, the_map, est.camera, est.alignment, est.metric)  # replacing a map is atomic too
     assert sorted(p.name for p in tmp_path.iterdir()) == ["patch"]
@@ -318,7 +318,7 @@ def test_a_missing_map_is_a_one_line_error(tmp_path):
 
 def test_a_takeoff_from_a_stored_map_needs_no_bootstrap(hover_flight, tmp_path):
     est = hover_flight.estimator
-    saved = save_map(tmp_path / "patch", est.core.map, est.camera, est.alignment, est.metric)
+    saved = save_map(tmp_path / "patch", est.runner.the_map(), est.camera, est.alignment, est.metric)
     flight = Flight(seed=8, params=PtamParams(map_path=str(saved)))
     flight.takeoff()
     flight.legs([((0.0, 0.0, -1.0), 2.0)])
@@ -326,7 +326,7 @@ def test_a_takeoff_from_a_stored_map_needs_no_bootstrap(hover_flight, tmp_path):
     first = next(p for p in flight.poses if p.has_pose)
     assert {"relocalised", "stored_map"} <= first.flags
     assert not any("bootstrap_done" in p.flags for p in flight.poses)
-    assert first.keyframes >= len(est.core.map.keyframes)
+    assert first.keyframes >= len(est.runner.the_map().keyframes)
     good = flight.errors()
     assert len(good) > 40 and good.max() < 0.04
 
@@ -372,11 +372,17 @@ def test_flying_over_a_bad_ground_region_goes_lost_never_wrong_and_recovers(kind
     assert flight.poses[-1].quality is TrackingQuality.GOOD
 
 
-def test_threaded_mapping_tracks_and_adds_keyframes():
-    flight = Flight(seed=3, params=PtamParams(mapping_mode="threaded"))
+def test_a_mapper_process_tracks_and_adds_keyframes():
+    flight = Flight(seed=3, params=PtamParams(mapping_mode="process"))
     flight.takeoff()
     flight.legs([((0.0, 0.0, -1.0), 2.0), ((0.6, 0.0, -1.0), 2.0)])
+    runner = flight.estimator.runner
+    snapshot = runner.flush() or flight.estimator.snapshot
+    the_map = runner.the_map()  # the mapper process's own map, with every keyframe image
+    assert sorted(the_map.keyframes) == [kf.id for kf in snapshot.keyframes]
+    assert all(np.array_equal(the_map.keyframes[kf.id].image, kf.image) for kf in snapshot.keyframes)
     flight.close()
+    assert not runner._process.is_alive()
     assert flight.poses[-1].keyframes >= 4
     assert np.sqrt(np.mean(flight.errors() ** 2)) < 0.03
 

@@ -219,23 +219,6 @@ class Solver:
         """Nothing to stop."""
 
 
-class ProcessSolver(Solver):
-    """Runs solve_problem in a child process: pycolmap's adjuster holds the GIL for the whole solve,
-    which in a mapping thread would stall tracking for hundreds of milliseconds."""
-
-    def __init__(self) -> None:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
-        self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
-
-    def solve(self, problem: BaProblem) -> BaSolution:
-        return self._pool.submit(solve_problem, problem).result()
-
-    def close(self) -> None:
-        self._pool.shutdown(wait=True, cancel_futures=True)
-
-
 def adjust(the_map: Map, camera: CameraModel, variable_kfs: Iterable[int], fixed_kfs: Iterable[int],
            options: BaOptions, points_of: Iterable[int] | None = None, solver: Solver | None = None) -> BaReport:
     """Bundle-adjust the points seen by `variable_kfs` (or `points_of`), `fixed_kfs` constant; write back.

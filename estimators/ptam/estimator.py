@@ -25,7 +25,7 @@ from estimators.ptam.frames import MapAlignment, Mount, Pose, rotation_angle
 from estimators.ptam.imu import Strapdown
 from estimators.ptam.mapdata import EMPTY_SNAPSHOT, MapSnapshot
 from estimators.ptam.mapper import KeyframeRequest, MapperCore, MapperParams
-from estimators.ptam.mapping import DeterministicMapping, MappingRunner, ThreadedMapping
+from estimators.ptam.mapping import AddKeyframe, DeterministicMapping, MappingRunner, ProcessMapping
 from estimators.ptam.params import PtamParams
 from estimators.ptam.quality import QualityMonitor, QualityParams
 from estimators.ptam.realign import gravity_correction
@@ -67,8 +67,7 @@ class PtamEstimator(Estimator):
         self.ekf = ScaleEkf(ScaleEkfParams(), self.g)
         self.alignment = MapAlignment.identity()
         self.tracker = Tracker(self.camera, TrackerParams(max_points=params.max_tracked_points), self.seed)
-        self.core = MapperCore(self.camera, _mapper_params(params.use_imu))
-        self.runner = self._make_runner()
+        self.runner = self._make_runner(_mapper_params(params.use_imu))
         self.relocaliser = Relocaliser(self.camera, self.tracker, RelocaliserParams(), self.seed)
         self.quality = QualityMonitor(QualityParams())
         self.bootstrapper = Bootstrapper(self.camera, BootstrapParams(max_attempts=params.bootstrap_attempts),
@@ -139,8 +138,7 @@ class PtamEstimator(Estimator):
 
     def restart_bootstrap(self) -> None:
         """Discard the map and acquire a new one (the executive's acquire retry)."""
-        self.runner.flush()
-        self.snapshot = self.core.reset()
+        self.snapshot = self.runner.reset()
         self.tracker.clear()
         self.quality.lose()
         self.bootstrapper.reset()
@@ -172,7 +170,7 @@ class PtamEstimator(Estimator):
         snapshot = self.runner.flush()
         if snapshot is not None:
             self.snapshot = snapshot
-        return save_map(Path(path), self.core.map, self.camera, self.alignment, self.metric)
+        return save_map(Path(path), self.runner.the_map(), self.camera, self.alignment, self.metric)
 
     def _load_stored_map(self, path: str) -> None:
         from estimators.ptam.store import load_map
@@ -183,7 +181,7 @@ class PtamEstimator(Estimator):
                 [mine.fx, mine.fy, mine.cx, mine.cy, *mine.distortion],
                 [theirs.fx, theirs.fy, theirs.cx, theirs.cy, *theirs.distortion], rtol=1e-3, atol=1e-3):
             raise ValueError(f"map_path: {path}: the stored map was made with another camera calibration")
-        self.snapshot = self.core.install(stored.the_map)
+        self.snapshot = self.runner.install(stored.the_map)
         self.alignment = stored.alignment
         self.metric = stored.metric
         self.stored_map = True
@@ -256,7 +254,7 @@ class PtamEstimator(Estimator):
         result = self.bootstrapper.feed(frame.image, t, ins)
         if result is None:
             return self._estimate(t, t_available, TrackingQuality.LOST, None, flags)
-        self.snapshot = self.core.install(result.the_map)
+        self.snapshot = self.runner.install(result.the_map)
         self.metric = result.metric
         self.alignment = MapAlignment.identity()
         self.tracker.reset(frame.image, result.point_ids, result.uv_last)
@@ -440,13 +438,13 @@ class PtamEstimator(Estimator):
     def _submit_keyframe(self, frame: CameraFrame, pose: Pose) -> None:
         request = KeyframeRequest(frame.t_capture_s, frame.image, pose, self.tracker.ids.copy(),
                                   self.tracker.uv.copy())
-        self.runner.submit(lambda core: core.add_keyframe(request), self.frame_index)
+        self.runner.submit(AddKeyframe(request), self.frame_index)
         self.frames_since_keyframe = 0
 
-    def _make_runner(self) -> MappingRunner:
-        if self.params.mapping_mode == "threaded":
-            return ThreadedMapping(self.core)
-        return DeterministicMapping(self.core, self.params.mapping_latency_frames)
+    def _make_runner(self, mapper_params: MapperParams) -> MappingRunner:
+        if self.params.mapping_mode == "process":
+            return ProcessMapping(self.camera, mapper_params)
+        return DeterministicMapping(MapperCore(self.camera, mapper_params), self.params.mapping_latency_frames)
 
     # -- output ----------------------------------------------------------------------------------------
     def _body_in_I(self, pose_M: Pose) -> tuple[np.ndarray, np.ndarray]:

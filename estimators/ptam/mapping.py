@@ -1,32 +1,45 @@
-"""Running the mapper off the tick: deterministic (simulation) or in a thread (live), same jobs.
+"""Running the mapper off the tick: deterministic (simulation) or in a mapper process (live), same jobs.
 
 Deterministic mode models the mapping thread's latency in frames: a job submitted while frame k
 is tracked completes just before frame k + latency is tracked, so a seed reproduces a flight
-exactly. Threaded mode runs the jobs in a worker thread (pycolmap releases the GIL in its
-solvers) and the tracker polls for the newest snapshot. Neither ever blocks tracking on a job,
-except `flush`, which saving a map and closing use.
+exactly. Process mode runs the jobs in a child process that owns the map, as PTAM's mapping
+thread does; the tracker polls for the newest snapshot. A process rather than a thread: the
+mapper's Python (packing bundle adjustments, triangulation, culling) would otherwise take turns
+with the tracker for the interpreter lock, and the tracker's worst frame times would follow the
+mapper's work. Neither mode ever blocks tracking on a job, except `flush` and the synchronous
+map operations (install, reset, fetching the map to save it).
 """
 
 from __future__ import annotations
 
+import multiprocessing
 import queue
-import sys
-import threading
 from abc import ABC, abstractmethod
-from typing import Callable
+from dataclasses import dataclass, replace
+from typing import Any
 
-from estimators.ptam.ba import ProcessSolver
-from estimators.ptam.mapdata import MapSnapshot
-from estimators.ptam.mapper import MapperCore
+import numpy as np
 
-Job = Callable[[MapperCore], MapSnapshot | None]
+from estimators.ptam.camera import CameraModel
+from estimators.ptam.mapdata import Map, MapSnapshot
+from estimators.ptam.mapper import KeyframeRequest, MapperCore, MapperParams
+
+
+@dataclass(frozen=True)
+class AddKeyframe:
+    """The mapping job of a new keyframe (a plain object, so it can cross to the mapper process)."""
+
+    request: KeyframeRequest
+
+    def __call__(self, core: MapperCore) -> MapSnapshot:
+        return core.add_keyframe(self.request)
+
+
+Job = AddKeyframe
 
 
 class MappingRunner(ABC):
-    """Queue of mapping jobs over one MapperCore; the tracker reads snapshots only."""
-
-    def __init__(self, core: MapperCore) -> None:
-        self.core = core
+    """Queue of mapping jobs over one map; the tracker reads snapshots only."""
 
     @abstractmethod
     def submit(self, job: Job, frame_index: int) -> None:
@@ -45,6 +58,18 @@ class MappingRunner(ABC):
     def flush(self) -> MapSnapshot | None:
         """Finish every queued job now; the newest snapshot if any job produced one."""
 
+    @abstractmethod
+    def install(self, the_map: Map) -> MapSnapshot:
+        """Replace the map (bootstrap result or stored map), after the queued jobs."""
+
+    @abstractmethod
+    def reset(self) -> MapSnapshot:
+        """Discard the map, after the queued jobs."""
+
+    @abstractmethod
+    def the_map(self) -> Map:
+        """The whole current map, after the queued jobs (to save it)."""
+
     def close(self) -> None:
         """Stop background work (idempotent)."""
 
@@ -53,7 +78,7 @@ class DeterministicMapping(MappingRunner):
     """Jobs run synchronously at defined frames: submitted at k, done before k + latency_frames."""
 
     def __init__(self, core: MapperCore, latency_frames: int) -> None:
-        super().__init__(core)
+        self.core = core
         self.latency_frames = max(1, latency_frames)
         self._jobs: list[tuple[int, Job]] = []
 
@@ -78,74 +103,169 @@ class DeterministicMapping(MappingRunner):
             snapshot = job(self.core) or snapshot
         return snapshot
 
+    def install(self, the_map: Map) -> MapSnapshot:
+        self.flush()
+        return self.core.install(the_map)
 
-class ThreadedMapping(MappingRunner):
-    """Jobs run in a worker thread in submission order; the tracker picks up snapshots when it polls.
+    def reset(self) -> MapSnapshot:
+        self.flush()
+        return self.core.reset()
 
-    Bundle adjustment is solved in a child process (pycolmap's adjuster holds the GIL while it
-    solves). The mapper's remaining Python parts still take turns with the tracker; with CPython's
-    default 5 ms switch interval every GIL hand-back to the tracker could wait that long, so the
-    interval is lowered (process-wide) while a threaded mapper runs.
+    def the_map(self) -> Map:
+        self.flush()
+        return self.core.map
+
+
+def _mapper_process(requests, replies, camera: CameraModel, params: MapperParams) -> None:
+    """The mapper process: owns a MapperCore, runs requests in order, answers each one.
+
+    Snapshots go back without the keyframe images the tracker already holds: each image crosses
+    once, with the first snapshot that contains its keyframe.
+    """
+    core = MapperCore(camera, params)
+    sent_images: set[int] = set()
+
+    def lean(snapshot: MapSnapshot) -> MapSnapshot:
+        keyframes = tuple(kf if kf.id not in sent_images else replace(kf, image=None) for kf in snapshot.keyframes)
+        sent_images.update(kf.id for kf in snapshot.keyframes)
+        return replace(snapshot, keyframes=keyframes)
+
+    while True:
+        kind, payload = requests.get()
+        try:
+            if kind == "stop":
+                replies.put(("stopped", None))
+                return
+            if kind == "job":
+                replies.put(("snapshot", lean(payload(core))))
+            elif kind == "install":
+                snapshot = core.install(payload)
+                sent_images.clear()
+                sent_images.update(kf.id for kf in snapshot.keyframes)
+                replies.put(("installed", lean(snapshot)))
+            elif kind == "reset":
+                sent_images.clear()
+                replies.put(("installed", core.reset()))
+            elif kind == "map":
+                replies.put(("map", core.map))
+            elif kind == "flush":
+                replies.put(("flushed", payload))
+        except Exception as exc:  # reported to the tracker, the process goes on
+            replies.put(("error", (kind, f"{type(exc).__name__}: {exc}")))
+
+
+class ProcessMapping(MappingRunner):
+    """Jobs run in a mapper process in submission order; the tracker picks up snapshots when it polls.
+
+    Requests and replies travel through queues with feeder threads, so submitting a keyframe never
+    waits for the mapper to finish what it is doing.
     """
 
-    SWITCH_INTERVAL_S = 0.0005
-
-    def __init__(self, core: MapperCore) -> None:
-        super().__init__(core)
-        core.solver = ProcessSolver()
-        self._saved_switch_interval = sys.getswitchinterval()
-        sys.setswitchinterval(min(self._saved_switch_interval, self.SWITCH_INTERVAL_S))
-        self._queue: queue.Queue[Job | None] = queue.Queue()
-        self._lock = threading.Lock()
+    def __init__(self, camera: CameraModel, params: MapperParams) -> None:
+        context = multiprocessing.get_context("spawn")
+        self._requests, self._replies = context.Queue(), context.Queue()
+        self._process = context.Process(target=_mapper_process, args=(self._requests, self._replies, camera, params),
+                                        name="ptam-mapping", daemon=True)
+        self._process.start()
+        self._images: dict[int, np.ndarray] = {}  # keyframe images, kept on the tracker's side
         self._latest: MapSnapshot | None = None
         self._pending = 0
-        self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, name="ptam-mapping", daemon=True)
-        self._thread.start()
+        self._errors: list[str] = []
+        self._flushes = 0
+        self._closed = False
 
-    def _run(self) -> None:
+    # -- messages ------------------------------------------------------------------------------------
+    def _handle(self, kind: str, payload: Any) -> None:
+        if kind == "snapshot":
+            self._pending -= 1
+            self._latest = self._with_images(payload)
+        elif kind == "error":
+            request, message = payload
+            if request != "job":
+                raise RuntimeError(f"mapper {request} failed: {message}")
+            self._pending -= 1
+            self._errors.append(message)
+
+    def _await(self, expected: str, timeout_s: float = 120.0) -> Any:
+        """Block until the reply `expected` arrives (handling the replies before it)."""
         while True:
-            job = self._queue.get()
-            if job is None:
-                return
             try:
-                snapshot = job(self.core)
-            except BaseException as exc:  # surfaced to the tracker at its next poll
-                snapshot = None
-                with self._lock:
-                    self._error = exc
-            with self._lock:
-                if snapshot is not None:
-                    self._latest = snapshot
-                self._pending -= 1
+                kind, payload = self._replies.get(timeout=timeout_s)
+            except queue.Empty:
+                raise RuntimeError(f"the mapper process did not answer within {timeout_s:.0f} s") from None
+            self._handle(kind, payload)
+            if kind == expected:
+                return payload
 
+    def _with_images(self, snapshot: MapSnapshot) -> MapSnapshot:
+        for kf in snapshot.keyframes:
+            if kf.image is not None:
+                self._images[kf.id] = kf.image
+        return replace(snapshot, keyframes=tuple(kf if kf.image is not None else replace(kf, image=self._images[kf.id])
+                                                 for kf in snapshot.keyframes))
+
+    def _raise_errors(self) -> None:
+        if self._errors:
+            error, self._errors = self._errors[0], []
+            raise RuntimeError(f"mapping job failed: {error}")
+
+    # -- runner --------------------------------------------------------------------------------------
     def submit(self, job: Job, frame_index: int) -> None:
-        with self._lock:
-            self._pending += 1
-        self._queue.put(job)
+        self._pending += 1
+        self._requests.put(("job", job))
 
     def poll(self, frame_index: int) -> MapSnapshot | None:
-        with self._lock:
-            if self._error is not None:
-                error, self._error = self._error, None
-                raise RuntimeError(f"mapping job failed: {type(error).__name__}: {error}") from error
-            snapshot, self._latest = self._latest, None
+        while True:
+            try:
+                kind, payload = self._replies.get_nowait()
+            except queue.Empty:
+                break
+            self._handle(kind, payload)
+        self._raise_errors()
+        snapshot, self._latest = self._latest, None
         return snapshot
 
     @property
     def pending(self) -> int:
-        with self._lock:
-            return self._pending
+        return self._pending
 
     def flush(self) -> MapSnapshot | None:
-        done = threading.Event()
-        self.submit(lambda core: done.set(), -1)
-        done.wait()
+        self._flushes += 1
+        self._requests.put(("flush", self._flushes))
+        while self._await("flushed") != self._flushes:
+            pass
         return self.poll(-1)
 
+    def install(self, the_map: Map) -> MapSnapshot:
+        self.flush()
+        self._images = {kf_id: kf.image for kf_id, kf in the_map.keyframes.items()}
+        self._requests.put(("install", the_map))
+        return self._with_images(self._await("installed"))
+
+    def reset(self) -> MapSnapshot:
+        self.flush()
+        self._images = {}
+        self._requests.put(("reset", None))
+        return self._await("installed")
+
+    def the_map(self) -> Map:
+        self.flush()
+        self._requests.put(("map", None))
+        return self._await("map")
+
     def close(self) -> None:
-        if self._thread.is_alive():
-            self._queue.put(None)
-            self._thread.join(timeout=10.0)
-            self.core.solver.close()
-            sys.setswitchinterval(self._saved_switch_interval)
+        if self._closed:
+            return
+        self._closed = True
+        if self._process.is_alive():
+            self._requests.put(("stop", None))
+            try:
+                self._await("stopped", timeout_s=10.0)
+            except RuntimeError:
+                pass
+        self._process.join(timeout=10.0)
+        if self._process.is_alive():
+            self._process.terminate()
+        for q in (self._requests, self._replies):
+            q.cancel_join_thread()  # the mapper is gone: nothing left to deliver
+            q.close()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-MAPPING_MODES = ("deterministic", "threaded")
+MAPPING_MODES = ("deterministic", "process")
 
 
 @dataclass(frozen=True)
@@ -22,7 +22,7 @@ class PtamParams:
     ground_check: bool = True  # the bootstrap's points must lie on the ground the vehicle started from
     process_every_n_frames: int = 1  # 1: every camera frame (30 Hz in simulation)
     max_tracked_points: int = 200
-    mapping_mode: str = "deterministic"
+    mapping_mode: str = "deterministic"  # or "process": a mapper process (live flights; not reproducible)
     mapping_latency_frames: int = 3
     keyframe_min_coverage: float = 0.75  # no keyframe while projected map points cover this share of the view
     keyframe_min_distance_ratio: float = 0.12  # distance to the nearest keyframe over the scene depth

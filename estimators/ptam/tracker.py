@@ -28,7 +28,8 @@ class TrackerParams:
     """How many points to track, how to search for them and when a correspondence is an inlier."""
 
     max_points: int = 200  # paper Section 4.3: reduced from 1000 to 200
-    klt: klt.KltOptions = field(default_factory=lambda: klt.KltOptions(window_px=13, levels=2, iterations=10))
+    # The inertial prediction lands within a few pixels: one pyramid level is capture range enough.
+    klt: klt.KltOptions = field(default_factory=lambda: klt.KltOptions(window_px=13, levels=1, iterations=10))
     acquire_klt: klt.KltOptions = field(default_factory=lambda: klt.KltOptions(window_px=15, levels=0,
                                                                                iterations=20, max_error=25.0))
     inlier_px: float = 2.5
@@ -37,7 +38,7 @@ class TrackerParams:
     reanchor_age_frames: int = 20
     margin_px: int = 12
     grid: tuple[int, int] = (10, 6)
-    visual_rotation_every_frames: int = 3  # with the inertial rotation held: how often vision refines its own
+    visual_rotation_every_frames: int = 9  # with the inertial rotation held: how often vision refines its own
 
 
 @dataclass(frozen=True)
@@ -163,7 +164,7 @@ def refine_translation(camera: CameraModel, prior: Pose, uv: np.ndarray, xyz: np
         except np.linalg.LinAlgError:
             return None
         t += step
-        if float(step @ step) < 1e-14:
+        if float(step @ step) < 1e-10:  # 0.01 mm
             break
     return Pose(prior.R, t)
 
