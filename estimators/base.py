@@ -80,6 +80,7 @@ class EstimatorContext:
     seed: int
     calibration: CameraCalibration | None
     evaluation: Any = None  # ground truth; only for estimators with needs_evaluation_channel
+    live: bool = False  # sensor data arrive in real time: heavy work must not run inline on the tick
 
 
 class Estimator(ABC):

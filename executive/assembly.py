@@ -9,10 +9,14 @@ from hal.backend import NotSupported, VehicleBackend
 
 
 def _params_for(mission: Mission, kind: str, name: str, cls: type):
-    """The mission's parameters when it chose this plugin, else the plugin's defaults."""
+    """The mission's parameters when it chose this plugin, else what the plugin adopts of the mission's
+    choice (a protocol backend takes a sim mission's world), else the plugin's defaults."""
     section = getattr(mission, kind)
     if section.name == name:
         return section.params
+    adopted = cls.adopt_params(section.params) if hasattr(cls, "adopt_params") else None
+    if adopted is not None:
+        return adopted
     params_cls = getattr(cls, "Params", None)
     return params_cls() if params_cls is not None else None
 
@@ -35,5 +39,6 @@ def make_estimator(mission: Mission, backend: VehicleBackend, name: str | None =
         except NotSupported as exc:
             raise plugins.PluginError(f"estimator {name!r} needs ground truth: {exc}") from None
     context = EstimatorContext(vehicle=mission.vehicle, seed=mission.seed if seed is None else seed,
-                               calibration=backend.camera_calibration(), evaluation=evaluation)
+                               calibration=backend.camera_calibration(), evaluation=evaluation,
+                               live=not backend.clock().simulated)
     return cls(_params_for(mission, "estimator", name, cls), context)

@@ -24,6 +24,8 @@ class NotSupported(HalError):
 class Clock(ABC):
     """The executive's time source. Simulated backends step their world when it advances."""
 
+    simulated: ClassVar[bool] = True  # time advances only when the executive sleeps (no real-time deadline)
+
     @abstractmethod
     def now(self) -> float:
         """Current time in seconds."""
@@ -35,6 +37,8 @@ class Clock(ABC):
 
 class WallClock(Clock):
     """Monotonic wall time, for hardware backends."""
+
+    simulated = False
 
     def __init__(self) -> None:
         self._t0 = time.monotonic()
@@ -57,6 +61,12 @@ class VehicleBackend(ABC):
 
     description: ClassVar[str] = ""
     Params: ClassVar[type | None] = None  # dataclass of backend-specific mission parameters
+
+    @classmethod
+    def adopt_params(cls, other: Any) -> Any | None:
+        """This backend's parameters built from another backend's (the mission named that one and the
+        command line chose this one), or None to use the defaults. Default: None."""
+        return None
 
     @abstractmethod
     def clock(self) -> Clock:

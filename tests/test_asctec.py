@@ -597,6 +597,15 @@ def test_emav_window_mission_on_asctec_has_the_sim_outcome():
         assert not any(e.startswith("crash") for _, e in asctec["events"])
 
 
+def test_a_mission_written_for_the_sim_keeps_its_world_on_the_asctec_emulator():
+    """`--backend asctec` on a sim mission: the emulator flies the mission's wind, camera and faults."""
+    from executive.assembly import _params_for
+
+    mission = load_mission(EMAV)
+    params = _params_for(mission, "backend", "asctec", AscTecBackend)
+    assert params.emulator.sim == mission.backend.params and params.emulator.sim.wind.gust_std_m_s == 0.3
+
+
 def test_a_missing_port_is_a_hal_error():
     with pytest.raises(HalError, match="cannot open serial port"):
         AscTecBackend(AscTecParams(port="/dev/ttyASCTEC_MISSING"))

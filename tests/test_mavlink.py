@@ -357,6 +357,15 @@ def test_the_estimator_pose_goes_out_as_vision_position_estimate():
         b.close()
 
 
+def test_a_mission_written_for_the_sim_keeps_its_world_on_the_mavlink_emulator():
+    """`--backend mavlink` on a sim mission: the emulator flies the mission's wind, camera and faults."""
+    from executive.assembly import _params_for
+
+    mission = load_mission(EMAV)
+    params = _params_for(mission, "backend", "mavlink", MavlinkBackend)
+    assert params.emulator.sim == mission.backend.params and params.emulator.sim.wind.gust_std_m_s == 0.3
+
+
 def test_a_mission_file_configures_the_backend():
     from executive.mission.model import Mission
     from executive.mission.schema import MissionError, load_text

@@ -290,6 +290,14 @@ def test_the_estimate_is_unchanged_when_the_evaluation_channel_is_scrambled(hove
         assert (a.r_I is None and b.r_I is None) or np.array_equal(a.r_I, b.r_I)
 
 
+def test_the_viewer_snapshot_puts_the_map_on_the_ground_in_I(hover_flight):
+    snap = hover_flight.estimator.snapshot()
+    assert len(snap.map_points_I) == hover_flight.estimator.map_snapshot.num_points > 100
+    assert abs(float(np.median(snap.map_points_I[:, 2]))) < 0.02  # the ground is z_I = 0
+    assert np.all(snap.keyframes_r_I[:, 2] < -0.1)  # cameras above it
+    assert len(snap.tracked_px) > 50 and snap.frame_seq >= 0
+
+
 def test_the_map_round_trip_keeps_every_keyframe_point_and_observation(hover_flight, tmp_path):
     est = hover_flight.estimator
     the_map = est.runner.the_map()
@@ -377,7 +385,7 @@ def test_a_mapper_process_tracks_and_adds_keyframes():
     flight.takeoff()
     flight.legs([((0.0, 0.0, -1.0), 2.0), ((0.6, 0.0, -1.0), 2.0)])
     runner = flight.estimator.runner
-    snapshot = runner.flush() or flight.estimator.snapshot
+    snapshot = runner.flush() or flight.estimator.map_snapshot
     the_map = runner.the_map()  # the mapper process's own map, with every keyframe image
     assert sorted(the_map.keyframes) == [kf.id for kf in snapshot.keyframes]
     assert all(np.array_equal(the_map.keyframes[kf.id].image, kf.image) for kf in snapshot.keyframes)
@@ -387,12 +395,29 @@ def test_a_mapper_process_tracks_and_adds_keyframes():
     assert np.sqrt(np.mean(flight.errors() ** 2)) < 0.03
 
 
+def test_mapping_runs_in_a_process_on_a_live_backend_and_inline_in_simulation():
+    from estimators.ptam.mapping import DeterministicMapping, ProcessMapping
+    from hal.backend import WallClock
+
+    sim = SimBackend(SimParams(), seed=1)
+    assert sim.clock().simulated and not WallClock().simulated
+    for live, runner_type in ((False, DeterministicMapping), (True, ProcessMapping)):
+        context = EstimatorContext(sim.vehicle, 1, sim.camera_calibration(), live=live)
+        est = PtamEstimator(PtamParams(), context)
+        assert isinstance(est.runner, runner_type)
+        est.close()
+    context = EstimatorContext(sim.vehicle, 1, sim.camera_calibration(), live=True)
+    est = PtamEstimator(PtamParams(mapping_mode="deterministic"), context)
+    assert isinstance(est.runner, DeterministicMapping)  # an explicit mode wins
+    est.close()
+
+
 def test_relocalisation_by_appearance_without_an_inertial_hint(hover_flight):
     est = hover_flight.estimator
-    kf = est.snapshot.keyframes[len(est.snapshot.keyframes) // 2]
+    kf = est.map_snapshot.keyframes[len(est.map_snapshot.keyframes) // 2]
     shifted = cv2.warpAffine(kf.image, np.float32([[1, 0, 6], [0, 1, -4]]), kf.image.shape[::-1],
                              borderMode=cv2.BORDER_REPLICATE)
-    recovery = est.relocaliser.relocalise(shifted, est.snapshot, None)
+    recovery = est.relocaliser.relocalise(shifted, est.map_snapshot, None)
     assert recovery is not None and recovery.source == "appearance"
     assert np.linalg.norm(recovery.pose.center - kf.center) < 0.05
 

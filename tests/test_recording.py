@@ -111,6 +111,21 @@ def test_the_rerun_recording_reads_back_with_rerun_s_own_reader(emav_flight):
         assert entity in summary, entity
 
 
+def test_a_ptam_flight_shows_its_features_and_map_in_the_rerun_recording(tmp_path):
+    """The viewer path of a vision flight: the estimator's snapshot (features, map in I) reaches the recording."""
+    from rerun.chunk import RrdReader
+
+    path = tmp_path / "mission.yaml"
+    path.write_text("name: hover_short\nseed: 3\nestimator: {name: ptam}\nmission:\n  takeoff_height_m: 1.0\n"
+                    "  waypoints:\n    - {xy_m: [0.0, 0.0], height_m: 1.0, dwell_s: 2.0}\n")
+    result = run_mission(load_mission(path), mission_path=path,
+                         outputs=Outputs(rerun_mode="save", rerun_target=str(tmp_path / "flight.rrd")))
+    assert result.summary["outcome"] == "landed"
+    summary = str(RrdReader(tmp_path / "flight.rrd").store().summary())
+    for entity in ("/camera/image/features", "/world/map/points", "/world/map/keyframes"):
+        assert entity in summary, entity
+
+
 def test_plots_are_written_and_not_empty(emav_flight, tmp_path):
     _, out = emav_flight
     written = plot_log(out / "flight.mcap", tmp_path)

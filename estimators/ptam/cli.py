@@ -93,6 +93,6 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     except (DatasetError, MapStoreError, ValueError, OSError) as exc:
         return _fail(str(exc))
     scale = "metric (IMU)" if use_imu else "unknown scale (no IMU)"
-    print(f"{out}: {len(rows)} poses, {lost} frames lost (not written), {estimator.snapshot.num_keyframes} "
-          f"keyframes, {estimator.snapshot.num_points} points, {scale}")
+    print(f"{out}: {len(rows)} poses, {lost} frames lost (not written), {estimator.map_snapshot.num_keyframes} "
+          f"keyframes, {estimator.map_snapshot.num_points} points, {scale}")
     return 0

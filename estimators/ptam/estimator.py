@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from estimators.base import Estimator, EstimatorContext, PoseEstimate, RealignResult, TrackingQuality
+from estimators.base import (Estimator, EstimatorContext, EstimatorSnapshot, PoseEstimate, RealignResult,
+                             TrackingQuality)
 from estimators.ptam.attitude import AttitudeFilter, AttitudeGains
 from estimators.ptam.bootstrap import Bootstrapper, BootstrapParams, CameraInI
 from estimators.ptam.camera import CameraModel
@@ -61,6 +62,7 @@ class PtamEstimator(Estimator):
         self.camera = CameraModel.from_calibration(cal)
         self.mount = Mount(np.array(cal.R_HC, float), np.array(cal.t_H_cam_m, float))
         self.seed = int(context.seed)
+        self.live = bool(context.live)
         self.g = float(context.vehicle.g_m_s2)
         start_r_I = np.array([params.start_xy_m[0], params.start_xy_m[1], -params.start_height_m])
         self.strapdown = Strapdown(start_r_I, params.start_yaw_rad, self.g) if params.use_imu else None
@@ -73,7 +75,7 @@ class PtamEstimator(Estimator):
         self.bootstrapper = Bootstrapper(self.camera, BootstrapParams(max_attempts=params.bootstrap_attempts),
                                          self.seed, ground_check=params.ground_check and params.use_imu,
                                          known_height_m=params.known_height_m)
-        self.snapshot: MapSnapshot = EMPTY_SNAPSHOT
+        self.map_snapshot: MapSnapshot = EMPTY_SNAPSHOT
         self.metric = False
         self.stored_map = False
         self.frame_index = 0
@@ -87,6 +89,9 @@ class PtamEstimator(Estimator):
         self._realign_samples: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
         self._velocities: deque[tuple[float, np.ndarray]] = deque(maxlen=200)
         self._closed = False
+        self.last_frame_seq = -1
+        self._viz_key: tuple | None = None
+        self._viz_map: tuple[np.ndarray, np.ndarray] = (np.zeros((0, 3)), np.zeros((0, 3)))
         if params.map_path:
             self._load_stored_map(params.map_path)
 
@@ -110,7 +115,7 @@ class PtamEstimator(Estimator):
     def realign(self) -> RealignResult:
         """Rotate the map's image in I so the accelerometer's gravity points along +z_I (about the body)."""
         last = self.last_estimate
-        if last is None or not last.has_pose or self.snapshot.num_keyframes == 0:
+        if last is None or not last.has_pose or self.map_snapshot.num_keyframes == 0:
             return RealignResult(False, 0.0, np.zeros(3), "no tracked pose")
         window = [s for s in self._realign_samples if s[0] >= last.t_capture_s - self.params.realign_window_s]
         if len(window) < 20 or window[-1][0] - window[0][0] < 0.5 * self.params.realign_window_s:
@@ -138,7 +143,7 @@ class PtamEstimator(Estimator):
 
     def restart_bootstrap(self) -> None:
         """Discard the map and acquire a new one (the executive's acquire retry)."""
-        self.snapshot = self.runner.reset()
+        self.map_snapshot = self.runner.reset()
         self.tracker.clear()
         self.quality.lose()
         self.bootstrapper.reset()
@@ -151,14 +156,26 @@ class PtamEstimator(Estimator):
         self.metric = False
         self.stored_map = False
 
+    def snapshot(self) -> EstimatorSnapshot | None:
+        """The tracked features of the newest frame and the map in I (for the viewer)."""
+        snap = self.map_snapshot
+        if snap.num_keyframes == 0:
+            return None
+        key = (snap.version, self.alignment.scale, self.alignment.R_IM.tobytes(), self.alignment.t_IM.tobytes())
+        if self._viz_key != key:
+            self._viz_key = key
+            self._viz_map = (self.alignment.point_to_I(snap.points_xyz), self.alignment.point_to_I(snap.centers))
+        uv = self.tracker.uv.copy()
+        return EstimatorSnapshot(uv, np.ones(len(uv), bool), self._viz_map[0], self._viz_map[1], self.last_frame_seq)
+
     def close(self) -> None:
         if self._closed:
             return
         self._closed = True
         snapshot = self.runner.flush()
         if snapshot is not None:
-            self.snapshot = snapshot
-        if self.params.save_map_path and self.snapshot.num_keyframes:
+            self.map_snapshot = snapshot
+        if self.params.save_map_path and self.map_snapshot.num_keyframes:
             self.save_map(self.params.save_map_path)
         self.runner.close()
 
@@ -169,7 +186,7 @@ class PtamEstimator(Estimator):
 
         snapshot = self.runner.flush()
         if snapshot is not None:
-            self.snapshot = snapshot
+            self.map_snapshot = snapshot
         return save_map(Path(path), self.runner.the_map(), self.camera, self.alignment, self.metric)
 
     def _load_stored_map(self, path: str) -> None:
@@ -181,7 +198,7 @@ class PtamEstimator(Estimator):
                 [mine.fx, mine.fy, mine.cx, mine.cy, *mine.distortion],
                 [theirs.fx, theirs.fy, theirs.cx, theirs.cy, *theirs.distortion], rtol=1e-3, atol=1e-3):
             raise ValueError(f"map_path: {path}: the stored map was made with another camera calibration")
-        self.snapshot = self.runner.install(stored.the_map)
+        self.map_snapshot = self.runner.install(stored.the_map)
         self.alignment = stored.alignment
         self.metric = stored.metric
         self.stored_map = True
@@ -211,11 +228,12 @@ class PtamEstimator(Estimator):
 
     # -- per frame -------------------------------------------------------------------------------------
     def _process(self, frame: CameraFrame, t_available: float) -> PoseEstimate:
+        self.last_frame_seq = frame.seq
         polled = self.runner.poll(self.frame_index)
         if polled is not None:
-            self.snapshot = polled
+            self.map_snapshot = polled
         t = frame.t_capture_s
-        if self.snapshot.num_keyframes == 0:
+        if self.map_snapshot.num_keyframes == 0:
             return self._bootstrap(frame, t_available)
         if self._too_close():
             self._lose()
@@ -254,7 +272,7 @@ class PtamEstimator(Estimator):
         result = self.bootstrapper.feed(frame.image, t, ins)
         if result is None:
             return self._estimate(t, t_available, TrackingQuality.LOST, None, flags)
-        self.snapshot = self.runner.install(result.the_map)
+        self.map_snapshot = self.runner.install(result.the_map)
         self.metric = result.metric
         self.alignment = MapAlignment.identity()
         self.tracker.reset(frame.image, result.point_ids, result.uv_last)
@@ -304,7 +322,7 @@ class PtamEstimator(Estimator):
     def _track(self, frame: CameraFrame, t_available: float) -> PoseEstimate:
         t = frame.t_capture_s
         predicted = self._predict(t)
-        result = self.tracker.track(frame.image, predicted, self.snapshot, hold_rotation=self.attitude is not None)
+        result = self.tracker.track(frame.image, predicted, self.map_snapshot, hold_rotation=self.attitude is not None)
         pose = result.pose
         flags: set[str] = set()
         if pose is not None and self._jumped(pose, predicted):
@@ -370,7 +388,7 @@ class PtamEstimator(Estimator):
         if self.frame_index % self.params.relocalise_every_n_frames:
             return self._estimate(t, t_available, TrackingQuality.LOST, None, flags)
         hypothesis = self._dead_reckoned()
-        recovery = self.relocaliser.relocalise(frame.image, self.snapshot, hypothesis)
+        recovery = self.relocaliser.relocalise(frame.image, self.map_snapshot, hypothesis)
         if recovery is None:
             return self._estimate(t, t_available, TrackingQuality.LOST, None, flags)
         self.tracker.reset(frame.image, recovery.point_ids, recovery.uv)
@@ -403,7 +421,7 @@ class PtamEstimator(Estimator):
         """Conservative selection (paper 4.3): far enough from every keyframe, the view not yet mapped
         (or too few map points tracked in it), no occlusion, the mapper keeping up."""
         p = self.params
-        snap = self.snapshot
+        snap = self.map_snapshot
         if (self.frames_since_keyframe < p.keyframe_min_gap_frames or self.runner.pending > 1
                 or snap.num_keyframes >= p.max_keyframes):
             return False
@@ -429,8 +447,8 @@ class PtamEstimator(Estimator):
         """Share of the view's grid cells containing a projected map point of the local keyframes (how
         mapped the view already is)."""
         ids = np.unique(np.concatenate([kf.point_ids[kf.point_ids >= 0] for kf in local]))
-        rows = self.snapshot.rows(ids)
-        uv, front = self.camera.project(pose.apply(self.snapshot.points_xyz[rows[rows >= 0]]))
+        rows = self.map_snapshot.rows(ids)
+        uv, front = self.camera.project(pose.apply(self.map_snapshot.points_xyz[rows[rows >= 0]]))
         inside = front & self.camera.inside(uv)
         cells = np.unique(grid_cells(uv[inside], self.camera, COVERAGE_GRID))
         return len(cells) / (COVERAGE_GRID[0] * COVERAGE_GRID[1])
@@ -442,7 +460,7 @@ class PtamEstimator(Estimator):
         self.frames_since_keyframe = 0
 
     def _make_runner(self, mapper_params: MapperParams) -> MappingRunner:
-        if self.params.mapping_mode == "process":
+        if self.params.mapping_mode == "process" or (self.params.mapping_mode == "auto" and self.live):
             return ProcessMapping(self.camera, mapper_params)
         return DeterministicMapping(MapperCore(self.camera, mapper_params), self.params.mapping_latency_frames)
 
@@ -461,8 +479,9 @@ class PtamEstimator(Estimator):
         r_I = R_IH = None
         if pose_M is not None and quality is not TrackingQuality.LOST:
             r_I, R_IH = self._body_in_I(pose_M)
+        snap = self.map_snapshot
         estimate = PoseEstimate(t_capture_s=t_capture, t_available_s=t_available, quality=quality, r_I=r_I,
-                                R_IH=R_IH, keyframes=self.snapshot.num_keyframes, points=self.snapshot.num_points,
+                                R_IH=R_IH, keyframes=snap.num_keyframes, points=snap.num_points,
                                 scale=self.alignment.scale, flags=frozenset(flags))
         if estimate.has_pose:
             self.last_estimate = estimate

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-MAPPING_MODES = ("deterministic", "process")
+MAPPING_MODES = ("auto", "deterministic", "process")
 
 
 @dataclass(frozen=True)
 class PtamParams:
-    """Everything defaulted; the defaults are the simulation's (deterministic mapping, known start)."""
+    """Everything defaulted; the defaults are the simulation's (known start) and suit a live flight."""
 
     map_path: str = field(default="", metadata={"file": True, "builtin": ("",)})
     """Stored map to take off from: its directory or its `map.json` (relative to the mission file)."""
@@ -22,7 +22,10 @@ class PtamParams:
     ground_check: bool = True  # the bootstrap's points must lie on the ground the vehicle started from
     process_every_n_frames: int = 1  # 1: every camera frame (30 Hz in simulation)
     max_tracked_points: int = 200
-    mapping_mode: str = "deterministic"  # or "process": a mapper process (live flights; not reproducible)
+    mapping_mode: str = "auto"
+    """"deterministic" (jobs inline at defined frames: a seed reproduces a flight), "process" (a mapper
+    process: never delays a frame, not reproducible), or "auto": process on a live (wall-clock) backend,
+    deterministic in simulation."""
     mapping_latency_frames: int = 3
     keyframe_min_coverage: float = 0.75  # no keyframe while projected map points cover this share of the view
     keyframe_min_distance_ratio: float = 0.12  # distance to the nearest keyframe over the scene depth

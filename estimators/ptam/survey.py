@@ -91,6 +91,6 @@ def fly_survey(mission, out_dir: Path, height_m: float, radius_m: float, seed: i
         estimator.close()
         backend.close()
     truth = backend.evaluation_channel().latest()
-    snapshot = mapper.snapshot
+    snapshot = mapper.map_snapshot
     return SurveyResult(out_dir, snapshot.num_keyframes, snapshot.num_points,
                         outcome(executive.state, executive.degraded, truth.crashed))

@@ -26,7 +26,7 @@ import math
 import threading
 import time
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable
 
 from hal.asctec import codec_hl as hl
@@ -37,6 +37,7 @@ from hal.asctec.scaling import ThrustCurve
 from hal.asctec.transport import SUPPORTED_BAUD, SerialTransport
 from hal.lockstep import LockstepClock
 from hal.backend import Clock, HalError, NotSupported, VehicleBackend, WallClock
+from hal.sim.backend import SimParams
 from hal.sim.faults import TIMED_KINDS
 from hal.sim.world import World
 from hal.types import (AttitudeCommand, AttitudeEstimate, CameraCalibration, CommandLimits, ImuSample, LinkHealth,
@@ -370,6 +371,13 @@ class AscTecBackend(VehicleBackend):
 
     description = "AscTec Pelican: LL serial protocol or ETH HL interface, on a serial port or the pty emulator"
     Params = AscTecParams
+
+    @classmethod
+    def adopt_params(cls, other: Any) -> AscTecParams | None:
+        """A mission written for the sim flies on the emulator with the same world, wind and faults."""
+        if isinstance(other, SimParams):
+            return replace(AscTecParams(), emulator=replace(EmulatorParams(), sim=other))
+        return None
 
     def __init__(self, params: AscTecParams | None = None, vehicle: VehicleParams | None = None,
                  world: World | None = None, seed: int = 0) -> None:

@@ -32,7 +32,7 @@ import logging
 import math
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -45,6 +45,7 @@ from hal.mavlink.convert import (UINT16_UNKNOWN, VehicleTime, battery_status_vol
                                  milli_g_to_m_s2, mrad_s_to_rad_s, wrap_angle)
 from hal.mavlink.transport import Transport, UdpTransport, open_transport
 from hal.mavlink.vehicle_sim import LOOPBACK, VehiclePeer, VehicleSimParams
+from hal.sim.backend import SimParams
 from hal.sim.faults import TIMED_KINDS
 from hal.sim.world import World
 from hal.types import (AttitudeCommand, AttitudeEstimate, CameraCalibration, CommandLimits, ImuSample, LinkHealth,
@@ -175,6 +176,13 @@ class MavlinkBackend(VehicleBackend):
 
     description = "PX4 / ArduPilot over MAVLink 2: SET_ATTITUDE_TARGET offboard control (real link or emulator)"
     Params = MavlinkParams
+
+    @classmethod
+    def adopt_params(cls, other: Any) -> MavlinkParams | None:
+        """A mission written for the sim flies on the emulator with the same world, wind and faults."""
+        if isinstance(other, SimParams):
+            return replace(MavlinkParams(), emulator=replace(VehicleSimParams(), sim=other))
+        return None
 
     def __init__(self, params: MavlinkParams | None = None, vehicle: VehicleParams | None = None,
                  world: World | None = None, seed: int = 0) -> None:
