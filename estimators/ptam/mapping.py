@@ -13,7 +13,8 @@ map operations (install, reset, fetching the map to save it).
 from __future__ import annotations
 
 import multiprocessing
-import queue
+import threading
+import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, replace
 from typing import Any
@@ -157,8 +158,9 @@ def _mapper_process(requests, replies, camera: CameraModel, params: MapperParams
 class ProcessMapping(MappingRunner):
     """Jobs run in a mapper process in submission order; the tracker picks up snapshots when it polls.
 
-    Requests and replies travel through queues with feeder threads, so submitting a keyframe never
-    waits for the mapper to finish what it is doing.
+    Requests travel through a queue with a feeder thread, so submitting a keyframe never waits for
+    the mapper; replies are read by a receiver thread, so a poll never waits for a snapshot still
+    being written into the pipe.
     """
 
     def __init__(self, camera: CameraModel, params: MapperParams) -> None:
@@ -173,8 +175,33 @@ class ProcessMapping(MappingRunner):
         self._errors: list[str] = []
         self._flushes = 0
         self._closed = False
+        self._inbox: list[tuple[str, Any]] = []
+        self._arrived = threading.Condition()
+        self._receiver = threading.Thread(target=self._receive, name="ptam-mapping-replies", daemon=True)
+        self._receiver.start()
 
     # -- messages ------------------------------------------------------------------------------------
+    def _receive(self) -> None:
+        """Receiver thread: move each reply into the inbox as soon as it has arrived whole."""
+        while True:
+            try:
+                reply = self._replies.get()
+            except (EOFError, OSError, ValueError):
+                return
+            with self._arrived:
+                self._inbox.append(reply)
+                self._arrived.notify_all()
+            if reply[0] == "stopped":
+                return
+
+    def _take(self, block_s: float = 0.0) -> list[tuple[str, Any]]:
+        """The replies that have arrived (waiting up to block_s for at least one)."""
+        with self._arrived:
+            if not self._inbox and block_s > 0:
+                self._arrived.wait(block_s)
+            replies, self._inbox = self._inbox, []
+        return replies
+
     def _handle(self, kind: str, payload: Any) -> None:
         if kind == "snapshot":
             self._pending -= 1
@@ -187,15 +214,18 @@ class ProcessMapping(MappingRunner):
             self._errors.append(message)
 
     def _await(self, expected: str, timeout_s: float = 120.0) -> Any:
-        """Block until the reply `expected` arrives (handling the replies before it)."""
+        """Block until the reply `expected` arrives (handling the replies before it; later ones stay queued)."""
+        deadline = time.monotonic() + timeout_s
         while True:
-            try:
-                kind, payload = self._replies.get(timeout=timeout_s)
-            except queue.Empty:
-                raise RuntimeError(f"the mapper process did not answer within {timeout_s:.0f} s") from None
-            self._handle(kind, payload)
-            if kind == expected:
-                return payload
+            replies = self._take(block_s=max(0.0, deadline - time.monotonic()))
+            if not replies and time.monotonic() >= deadline:
+                raise RuntimeError(f"the mapper process did not answer within {timeout_s:.0f} s")
+            for i, (kind, payload) in enumerate(replies):
+                self._handle(kind, payload)
+                if kind == expected:
+                    with self._arrived:
+                        self._inbox[:0] = replies[i + 1:]
+                    return payload
 
     def _with_images(self, snapshot: MapSnapshot) -> MapSnapshot:
         for kf in snapshot.keyframes:
@@ -215,11 +245,7 @@ class ProcessMapping(MappingRunner):
         self._requests.put(("job", job))
 
     def poll(self, frame_index: int) -> MapSnapshot | None:
-        while True:
-            try:
-                kind, payload = self._replies.get_nowait()
-            except queue.Empty:
-                break
+        for kind, payload in self._take():
             self._handle(kind, payload)
         self._raise_errors()
         snapshot, self._latest = self._latest, None
@@ -266,6 +292,7 @@ class ProcessMapping(MappingRunner):
         self._process.join(timeout=10.0)
         if self._process.is_alive():
             self._process.terminate()
+        self._receiver.join(timeout=1.0)
         for q in (self._requests, self._replies):
             q.cancel_join_thread()  # the mapper is gone: nothing left to deliver
             q.close()
