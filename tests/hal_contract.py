@@ -128,3 +128,36 @@ class HalContract:
         backend.close()
         with pytest.raises(HalError):
             backend.read()
+
+
+class LinkContract(HalContract):
+    """What every protocol backend on its emulator guarantees besides the HAL contract (hal/linkbackend.py)."""
+
+    @pytest.mark.parametrize("fault", ["kill", "link_drop"])
+    def test_a_dead_link_is_detected_within_half_a_second(self, backend, fault):
+        name = backend.kill_fault if fault == "kill" else fault
+        backend.arm()
+        for _ in range(20):
+            backend.write(AttitudeCommand(0.0, 0.0, 0.0, 1.1 * backend.vehicle.hover_thrust_n))
+            self.advance(backend, 0.05)
+        t_fault = backend.clock().now()
+        backend.inject_fault(name, duration_s=1.0)
+        while backend.read().link.connected:
+            backend.write(AttitudeCommand(0.0, 0.0, 0.0, backend.vehicle.hover_thrust_n))
+            self.advance(backend, 0.01)
+        assert backend.clock().now() - t_fault <= 0.5
+        self.advance(backend, 1.5)
+        batch = backend.read()
+        if fault == "link_drop":
+            assert batch.link.connected and batch.battery_v is not None  # the radio came back
+        else:
+            assert not batch.link.connected and batch.battery_v is None and batch.imu == ()
+
+    def test_an_unknown_fault_is_a_value_error_naming_it(self, backend):
+        assert backend.supports_faults()
+        with pytest.raises(ValueError, match="unknown fault 'meteor'"):
+            backend.inject_fault("meteor")
+
+    def test_the_emulator_s_world_provides_the_camera_and_ground_truth(self, backend):
+        assert backend.camera_calibration() == backend.emulated.sim.camera_calibration()
+        assert backend.evaluation_channel() is backend.emulated.sim.truth

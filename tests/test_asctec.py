@@ -38,7 +38,7 @@ from hal.sim.faults import FaultSpec
 from hal.sim.world import World
 from hal.types import AttitudeCommand
 from hal.vehicle import VehicleParams
-from tests.hal_contract import HalContract
+from tests.hal_contract import LinkContract
 
 ROOT = Path(__file__).resolve().parents[1]
 EMAV = ROOT / "missions" / "emav_window.yaml"
@@ -63,12 +63,12 @@ def fly(b: AscTecBackend, thrust_n: float, seconds: float, dt_s: float = 0.05) -
 
 
 # -- the HAL contract, on both transports ---------------------------------------------------------------
-class TestAscTecLlContract(HalContract):
+class TestAscTecLlContract(LinkContract):
     def make_backend(self):
         return backend("ll")
 
 
-class TestAscTecHlContract(HalContract):
+class TestAscTecHlContract(LinkContract):
     def make_backend(self):
         return backend("hl")
 
@@ -417,29 +417,6 @@ def test_arming_is_refused_with_the_serial_switch_off(transport):
         with pytest.raises(HalError, match="switch"):
             b.arm()
         assert not b.read().armed
-    finally:
-        b.close()
-
-
-@pytest.mark.parametrize("transport", TRANSPORTS)
-@pytest.mark.parametrize("fault", ["emulator_kill", "link_drop"])
-def test_a_dead_link_is_detected_within_half_a_second(transport, fault):
-    b = backend(transport, seed=6)
-    try:
-        b.arm()
-        fly(b, 1.1 * b.vehicle.hover_thrust_n, 1.0)
-        t_fault = b.clock().now()
-        b.inject_fault(fault, duration_s=1.0)
-        while b.read().link.connected:
-            b.write(AttitudeCommand(0.0, 0.0, 0.0, b.vehicle.hover_thrust_n))
-            advance(b, 0.01)
-        assert b.clock().now() - t_fault <= 0.5
-        advance(b, 1.5)
-        batch = b.read()
-        if fault == "link_drop":
-            assert batch.link.connected and batch.battery_v is not None  # the radio came back
-        else:
-            assert not batch.link.connected and batch.battery_v is None and batch.imu == ()
     finally:
         b.close()
 

@@ -43,7 +43,7 @@ from hal.mavlink.vehicle_sim import VehicleSimParams
 from hal.types import AttitudeCommand
 from hal.vehicle import VehicleParams
 from tests.doubles import RecordingController, ScriptedEstimator, default_params
-from tests.hal_contract import HalContract
+from tests.hal_contract import LinkContract
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "missions"
@@ -76,12 +76,12 @@ def free_udp_port() -> int:
 
 
 # -- the HAL contract, on both autopilots (emulated vehicle, lockstep) -------------------------------------------
-class TestMavlinkPx4Contract(HalContract):
+class TestMavlinkPx4Contract(LinkContract):
     def make_backend(self):
         return backend("px4")
 
 
-class TestMavlinkArduPilotContract(HalContract):
+class TestMavlinkArduPilotContract(LinkContract):
     def make_backend(self):
         return backend("ardupilot")
 
@@ -270,29 +270,6 @@ def test_ardupilot_holds_on_a_mixed_body_rate_mask():
 
 
 # -- link faults against the emulated vehicle ---------------------------------------------------------------------
-@pytest.mark.parametrize("autopilot", AUTOPILOTS)
-@pytest.mark.parametrize("fault", ["peer_kill", "link_drop"])
-def test_a_dead_link_is_detected_within_half_a_second(autopilot, fault):
-    b = backend(autopilot, seed=6)
-    try:
-        b.arm()
-        fly(b, 1.1 * b.vehicle.hover_thrust_n, 1.0)
-        t_fault = b.clock().now()
-        b.inject_fault(fault, duration_s=1.0)
-        while b.read().link.connected:
-            b.write(AttitudeCommand(0.0, 0.0, 0.0, b.vehicle.hover_thrust_n))
-            advance(b, 0.01)
-        assert b.clock().now() - t_fault <= 0.5
-        advance(b, 1.5)
-        batch = b.read()
-        if fault == "link_drop":
-            assert batch.link.connected and batch.battery_v is not None  # the radio came back
-        else:
-            assert not batch.link.connected and batch.battery_v is None and batch.imu == ()
-    finally:
-        b.close()
-
-
 def test_corrupted_dropped_and_unknown_frames_are_counted_and_never_raise():
     b = backend("px4", seed=7)
     try:

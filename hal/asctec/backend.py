@@ -23,11 +23,10 @@ from __future__ import annotations
 
 import logging
 import math
-import threading
 import time
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field, replace
-from typing import Any, Callable
+from dataclasses import dataclass, field
+from typing import Callable
 
 from hal.asctec import codec_hl as hl
 from hal.asctec import codec_ll as ll
@@ -36,12 +35,10 @@ from hal.asctec.emulator import Emulator, EmulatorParams
 from hal.asctec.scaling import ThrustCurve
 from hal.asctec.transport import SUPPORTED_BAUD, SerialTransport
 from hal.lockstep import LockstepClock
-from hal.backend import Clock, HalError, NotSupported, VehicleBackend, WallClock
-from hal.sim.backend import SimParams
-from hal.sim.faults import TIMED_KINDS
+from hal.backend import HalError, WallClock
+from hal.linkbackend import LinkBackend
 from hal.sim.world import World
-from hal.types import (AttitudeCommand, AttitudeEstimate, CameraCalibration, CommandLimits, ImuSample, LinkHealth,
-                       SensorBatch)
+from hal.types import AttitudeCommand, AttitudeEstimate, CommandLimits, ImuSample, LinkHealth, SensorBatch
 from hal.vehicle import VehicleParams
 
 log = logging.getLogger("hal.asctec")
@@ -366,33 +363,23 @@ class _HlSession(_Session):
         self.attitude = AttitudeEstimate(t, roll, pitch, yaw)
 
 
-class AscTecBackend(VehicleBackend):
+class AscTecBackend(LinkBackend):
     """AscTec Pelican over the LL serial protocol or the ETH HL interface (real port or emulator)."""
 
     description = "AscTec Pelican: LL serial protocol or ETH HL interface, on a serial port or the pty emulator"
     Params = AscTecParams
-
-    @classmethod
-    def adopt_params(cls, other: Any) -> AscTecParams | None:
-        """A mission written for the sim flies on the emulator with the same world, wind and faults."""
-        if isinstance(other, SimParams):
-            return replace(AscTecParams(), emulator=replace(EmulatorParams(), sim=other))
-        return None
+    display_name = "AscTec"
+    real_link = "a real port"
+    kill_fault = "emulator_kill"
 
     def __init__(self, params: AscTecParams | None = None, vehicle: VehicleParams | None = None,
                  world: World | None = None, seed: int = 0) -> None:
-        self.params = params = params or AscTecParams()
-        self.vehicle = vehicle = vehicle or VehicleParams()
-        params.validate()
-        vehicle.validate()
+        self._init_link(params or AscTecParams(), vehicle)
+        params, vehicle = self.params, self.vehicle
         self.stats = LinkStats()
-        self._lock = threading.RLock()
-        self._closed = False
         self._emulator: Emulator | None = None
         self.transport: SerialTransport | None = None
         self.session: _Session | None = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
         self._command = AttitudeCommand.idle()
         self._last_write_s = -math.inf
         self._last_cmd_tx_s = -math.inf
@@ -405,27 +392,25 @@ class AscTecBackend(VehicleBackend):
                 self._emulator = Emulator(params.transport, params.emulator, vehicle, world, seed,
                                           params.thrust_curve)
                 self.transport = SerialTransport(self._emulator.port_path, params.baud)
-                self._clock: Clock = LockstepClock(self._emulator, self.transport, self._service,
-                                                   1.0 / params.poll_rate_hz, self._emulator.physics_rate_hz,
-                                                   params.realtime)
+                self._clock = LockstepClock(self._emulator, self.transport, self._service,
+                                            1.0 / params.poll_rate_hz, self._emulator.physics_rate_hz, params.realtime)
             else:
                 self.transport = SerialTransport(params.port, params.baud)
                 self._clock = WallClock()
             session_cls = _LlSession if params.transport == "ll" else _HlSession
             self.session = session_cls(params, self.transport, self.stats)
             self.session.open()
-            if self._emulator is None:
-                self._thread = threading.Thread(target=self._io_loop, name="asctec-io", daemon=True)
-                self._thread.start()
+            self._start_io_thread("asctec-io")
             self._connect()
         except Exception:
             self.close()
             raise
 
-    # -- HAL contract -----------------------------------------------------------------------------------
-    def clock(self) -> Clock:
-        return self._clock
+    @property
+    def emulated(self) -> Emulator | None:
+        return self._emulator
 
+    # -- HAL contract -----------------------------------------------------------------------------------
     def read(self) -> SensorBatch:
         with self._lock:
             self._check_open()
@@ -433,9 +418,7 @@ class AscTecBackend(VehicleBackend):
             s = self.session
             imu, s.imu = tuple(s.imu), []
             att, s.attitude = s.attitude, None
-            frames: tuple = ()
-            if self._emulator is not None:
-                frames, self._emulator.camera_frames = tuple(self._emulator.camera_frames), []
+            frames = self._camera_frames()
             link = self.link_health(t)
             return SensorBatch(t_s=t, imu=imu, frames=frames, attitude=att,
                                battery_v=s.battery_v if link.connected else None, link=link,
@@ -488,58 +471,18 @@ class AscTecBackend(VehicleBackend):
             max_yaw_rate_rad_s=min(v.max_yaw_rate_rad_s, scaling.stick_to_yaw_rate(scaling.YAW_COMMAND_MAX)),
             max_thrust_n=min(v.max_thrust_n, self.params.thrust_curve.max_thrust_n))
 
-    def close(self) -> None:
-        with self._lock:
-            if self._closed:
-                return
-            self._closed = True
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-        with self._lock:
-            if self.transport is not None:
-                if self.session is not None and self.transport.alive:
-                    self.session.send_release()
-                self.transport.close()
-            if self._emulator is not None:
-                self._emulator.close()
+    def _close_link(self) -> None:
+        if self.transport is not None:
+            if self.session is not None and self.transport.alive:
+                self.session.send_release()
+            self.transport.close()
 
-    def camera_calibration(self) -> CameraCalibration | None:
-        """The emulated camera's calibration (side channel); None on a real port (no camera on this link)."""
-        return self._emulator.sim.camera_calibration() if self._emulator is not None else None
-
-    def evaluation_channel(self) -> Any:
-        """The emulated world's ground truth; NotSupported on a real vehicle."""
-        if self._emulator is None:
-            raise NotSupported("AscTecBackend on a real port has no evaluation channel (ground truth)")
-        return self._emulator.sim.truth
-
-    def supports_faults(self) -> bool:
-        return self._emulator is not None
-
-    def inject_fault(self, name: str, **params: float) -> None:
-        """Emulator faults now: link_drop, corrupt_replies, drop_replies, corrupt_commands, emulator_kill,
-        serial_switch (on=0/1); the simulator's timed faults pass through to the emulated world."""
-        emu = self._emulator
-        if emu is None:
-            raise NotSupported("AscTecBackend on a real port cannot inject faults")
-        count = int(params.get("count", 1))
-        if name == "link_drop":
-            emu.dead_link(params.get("duration_s", math.inf))
-        elif name == "corrupt_replies":
-            emu.corrupt_next(count)
-        elif name == "drop_replies":
-            emu.drop_next(count)
-        elif name == "corrupt_commands":
-            emu.corrupt_uplink(count)
-        elif name == "emulator_kill":
-            emu.kill()
-        elif name == "serial_switch":
-            emu.set_serial_switch(bool(params.get("on", 0.0)))
-        elif name in TIMED_KINDS:
-            emu.sim.inject_fault(name, **params)
-        else:
-            raise ValueError(f"unknown fault {name!r} for the AscTec emulator")
+    def _inject_own_fault(self, name: str, params: dict[str, float]) -> bool:
+        """serial_switch (on=0/1): the R/C transmitter's serial-interface switch."""
+        if name != "serial_switch":
+            return False
+        self._emulator.set_serial_switch(bool(params.get("on", 0.0)))
+        return True
 
     # -- link state -----------------------------------------------------------------------------------
     @property
@@ -704,6 +647,3 @@ class AscTecBackend(VehicleBackend):
                 delay = 0.0
             self._stop.wait(delay)
 
-    def _check_open(self) -> None:
-        if self._closed:
-            raise HalError("the AscTec backend is closed")

@@ -30,26 +30,23 @@ from __future__ import annotations
 
 import logging
 import math
-import threading
 import time
-from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING, Any, Callable, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Callable, Sequence
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from hal.lockstep import LockstepClock
-from hal.backend import Clock, HalError, NotSupported, VehicleBackend, WallClock
+from hal.backend import HalError, WallClock
+from hal.linkbackend import LinkBackend
 from hal.mavlink import autopilot as ap
 from hal.mavlink.autopilot import AutopilotRules, rules_for
 from hal.mavlink.convert import (UINT16_UNKNOWN, VehicleTime, battery_status_volts, euler_from_matrix,
                                  milli_g_to_m_s2, mrad_s_to_rad_s, wrap_angle)
 from hal.mavlink.transport import Transport, UdpTransport, open_transport
 from hal.mavlink.vehicle_sim import LOOPBACK, VehiclePeer, VehicleSimParams
-from hal.sim.backend import SimParams
-from hal.sim.faults import TIMED_KINDS
 from hal.sim.world import World
-from hal.types import (AttitudeCommand, AttitudeEstimate, CameraCalibration, CommandLimits, ImuSample, LinkHealth,
-                       SensorBatch)
+from hal.types import AttitudeCommand, AttitudeEstimate, CommandLimits, ImuSample, LinkHealth, SensorBatch
 from hal.vehicle import VehicleParams
 
 if TYPE_CHECKING:
@@ -171,34 +168,24 @@ class _Writer:
         self._transport.write(frame)
 
 
-class MavlinkBackend(VehicleBackend):
+class MavlinkBackend(LinkBackend):
     """PX4 (OFFBOARD) or ArduPilot (GUIDED_NOGPS) attitude control over MAVLink 2, real link or emulator."""
 
     description = "PX4 / ArduPilot over MAVLink 2: SET_ATTITUDE_TARGET offboard control (real link or emulator)"
     Params = MavlinkParams
-
-    @classmethod
-    def adopt_params(cls, other: Any) -> MavlinkParams | None:
-        """A mission written for the sim flies on the emulator with the same world, wind and faults."""
-        if isinstance(other, SimParams):
-            return replace(MavlinkParams(), emulator=replace(VehicleSimParams(), sim=other))
-        return None
+    display_name = "MAVLink"
+    real_link = "a real link"
+    kill_fault = "peer_kill"
 
     def __init__(self, params: MavlinkParams | None = None, vehicle: VehicleParams | None = None,
                  world: World | None = None, seed: int = 0) -> None:
-        self.params = params = params or MavlinkParams()
-        self.vehicle = vehicle = vehicle or VehicleParams()
-        params.validate()
-        vehicle.validate()
+        self._init_link(params or MavlinkParams(), vehicle)
+        params, vehicle = self.params, self.vehicle
         self.rules: AutopilotRules = rules_for(params.autopilot)
         self.hover_ratio = params.hover_thrust_ratio or vehicle.hover_thrust_n / vehicle.max_thrust_n
         self.stats = LinkStats()
-        self._lock = threading.RLock()
-        self._closed = False
         self._peer: VehiclePeer | None = None
         self.transport: Transport | None = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
         # what the autopilot told us
         self.armed: bool | None = None
         self.custom_mode: int | None = None
@@ -229,36 +216,32 @@ class MavlinkBackend(VehicleBackend):
                 self._peer = VehiclePeer(params.autopilot, params.emulator, vehicle, world, seed)
                 self.transport = UdpTransport(f"udpout:{LOOPBACK}:{self._peer.port}", LOOPBACK, self._peer.port,
                                               listen=False)
-                self._clock: Clock = LockstepClock(self._peer, self.transport, self._service,
-                                                   1.0 / params.service_rate_hz,
-                                                   self._peer.sim.params.physics_rate_hz, params.realtime)
+                self._clock = LockstepClock(self._peer, self.transport, self._service, 1.0 / params.service_rate_hz,
+                                            self._peer.sim.params.physics_rate_hz, params.realtime)
             else:
                 self.transport = open_transport(params.url)
                 self._clock = WallClock()
             self.mav = mavlink.MAVLink(_Writer(self.transport), params.system_id, params.component_id)
             self.parser = mavlink.MAVLink(None)
             self.parser.robust_parsing = True
-            if self._peer is None:
-                self._thread = threading.Thread(target=self._io_loop, name="mavlink-io", daemon=True)
-                self._thread.start()
+            self._start_io_thread("mavlink-io")
             self._connect()
         except Exception:
             self.close()
             raise
 
-    # -- HAL contract ---------------------------------------------------------------------------------------
-    def clock(self) -> Clock:
-        return self._clock
+    @property
+    def emulated(self) -> VehiclePeer | None:
+        return self._peer
 
+    # -- HAL contract ---------------------------------------------------------------------------------------
     def read(self) -> SensorBatch:
         with self._lock:
             self._check_open()
             t = self._clock.now()
             imu, self._imu = tuple(self._imu), []
             att, self._attitude = self._attitude, None
-            frames: tuple = ()
-            if self._peer is not None:
-                frames, self._peer.camera_frames = tuple(self._peer.camera_frames), []
+            frames = self._camera_frames()
             self._last_read_t = t
             link = self.link_health(t)
             self._note_link(t)  # the log line is never later than what the caller sees
@@ -330,56 +313,12 @@ class MavlinkBackend(VehicleBackend):
         return CommandLimits(max_tilt_rad=v.max_tilt_rad, max_yaw_rate_rad_s=v.max_yaw_rate_rad_s,
                              max_thrust_n=min(v.max_thrust_n, v.hover_thrust_n / self.hover_ratio))
 
-    def close(self) -> None:
-        with self._lock:
-            if self._closed:
-                return
-            self._closed = True
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-        with self._lock:
-            if self.transport is not None:
-                self.transport.close()
-            if self._peer is not None:
-                self._peer.close()
-
-    def camera_calibration(self) -> CameraCalibration | None:
-        """The emulated camera's calibration (side channel); None on a real link (no camera on MAVLink)."""
-        return self._peer.sim.camera_calibration() if self._peer is not None else None
-
-    def evaluation_channel(self) -> Any:
-        """The emulated world's ground truth; NotSupported on a real vehicle."""
-        if self._peer is None:
-            raise NotSupported("MavlinkBackend on a real link has no evaluation channel (ground truth)")
-        return self._peer.sim.truth
-
-    def supports_faults(self) -> bool:
-        return self._peer is not None
-
-    def inject_fault(self, name: str, **params: float) -> None:
-        """Emulator faults now: link_drop (duration_s), peer_kill, corrupt_replies, drop_replies,
-        unknown_messages, corrupt_commands (count); the simulator's timed faults pass through."""
-        peer = self._peer
-        if peer is None:
-            raise NotSupported("MavlinkBackend on a real link cannot inject faults")
-        count = int(params.get("count", 1))
-        if name == "link_drop":
-            peer.dead_link(params.get("duration_s", math.inf))
-        elif name == "peer_kill":
-            peer.kill()
-        elif name == "corrupt_replies":
-            peer.corrupt_next(count)
-        elif name == "drop_replies":
-            peer.drop_next(count)
-        elif name == "unknown_messages":
-            peer.unknown_next(count)
-        elif name == "corrupt_commands":
-            peer.corrupt_uplink(count)
-        elif name in TIMED_KINDS:
-            peer.sim.inject_fault(name, **params)
-        else:
-            raise ValueError(f"unknown fault {name!r} for the MAVLink vehicle emulator")
+    def _inject_own_fault(self, name: str, params: dict[str, float]) -> bool:
+        """unknown_messages (count): well-formed frames of message ids the dialect does not define."""
+        if name != "unknown_messages":
+            return False
+        self._peer.unknown_next(int(params.get("count", 1)))
+        return True
 
     # -- beyond the contract ---------------------------------------------------------------------------------
     @property
@@ -703,6 +642,3 @@ class MavlinkBackend(VehicleBackend):
             else:
                 self.transport.wait_readable(period)
 
-    def _check_open(self) -> None:
-        if self._closed:
-            raise HalError("the MAVLink backend is closed")
