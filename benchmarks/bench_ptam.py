@@ -3,7 +3,8 @@ image-to-pose latency of the whole estimator.
 
 Latency: `update()` time per camera frame over a flight (blind takeoff, out to x = 4.6 m at 1 m as
 in the EMAV mission, a side step, back), mapping deterministic (simulation: the jobs run inline, so
-the p99 shows them) and in a mapper process (live; first half of the flight).
+the p99 shows them) and in a mapper process (live: the simulator paced to the wall clock; first half of
+the flight).
 Bundle adjustment: the first 50 keyframes of the map that flight built (~4,600 points), positions
 perturbed by 1 cm and points by 2 cm (for the free-rotation variant also rotations by 0.5 deg),
 solved with the estimator's settings (local: 5 keyframes; global: all but the two gauge keyframes).
@@ -16,9 +17,9 @@ thread.
 
 Prints a readable report, then one JSON object as the last line with the keys:
   benchmark, tracking (per map size: keyframes, points, tracked, median_ms, p99_ms, cpu_median_ms, and
-  idle_median_ms, idle_p99_ms: the same frames without the mapping load), tracking_flatness (median
-  at the largest map over the smallest), mapping_load_ratio (median with the load over without, at
-  the largest map), local_ba_ms, global_ba_ms,
+  idle_median_ms, idle_p99_ms: the same frames without the mapping load, three rounds over all map
+  sizes in turn), tracking_flatness (idle median at the largest map over the smallest: the cost of
+  map size alone), mapping_load_ratio (median with the load over without, at the largest map), local_ba_ms, global_ba_ms,
   global_ba_free_rotations_ms, ba_keyframes, ba_points, ba_observations, latency_process_median_ms,
   latency_process_p99_ms, latency_deterministic_median_ms, latency_deterministic_p99_ms,
   load_average, targets.
@@ -230,19 +231,26 @@ def track_sequence(camera, snapshot, start: np.ndarray, sequence: list, sim, see
     return wall, cpu, tracker.num_tracked
 
 
-def bench_tracking(sizes: list[int], frames: int, renderer, sim, camera, seed: int, load: Map) -> list[dict]:
-    """Per map size: tracking with the mapper process's load, then without it (same frames)."""
+def bench_tracking(sizes: list[int], frames: int, renderer, sim, camera, seed: int, load: Map,
+                   idle_rounds: int = 3) -> list[dict]:
+    """Per map size: tracking with the mapper process's load; then, in rounds over all sizes in turn (so a
+    machine that slows down for a while affects every size alike), the same frames without the load."""
     start, sequence = tracking_sequence(frames, renderer, sim, seed)
+    snapshots = [MapperCore(camera, MapperParams()).install(grid_map(n, renderer, sim, camera, seed)) for n in sizes]
     rows = []
-    for n in sizes:
-        snapshot = MapperCore(camera, MapperParams()).install(grid_map(n, renderer, sim, camera, seed))
+    for snapshot in snapshots:
         with BackgroundMapping(load, camera):
             wall, cpu, tracked = track_sequence(camera, snapshot, start, sequence, sim, seed)
-        idle, _, _ = track_sequence(camera, snapshot, start, sequence, sim, seed)
-        rows.append({"keyframes": n, "points": snapshot.num_points, "tracked": tracked,
+        rows.append({"keyframes": snapshot.num_keyframes, "points": snapshot.num_points, "tracked": tracked,
                      "median_ms": float(np.median(wall)) * 1e3, "p99_ms": float(np.percentile(wall, 99)) * 1e3,
-                     "cpu_median_ms": float(np.median(cpu)) * 1e3, "idle_median_ms": float(np.median(idle)) * 1e3,
-                     "idle_p99_ms": float(np.percentile(idle, 99)) * 1e3})
+                     "cpu_median_ms": float(np.median(cpu)) * 1e3})
+    idle: list[list[float]] = [[] for _ in sizes]
+    for _ in range(idle_rounds):
+        for i, snapshot in enumerate(snapshots):
+            idle[i].extend(track_sequence(camera, snapshot, start, sequence, sim, seed)[0])
+    for row, times in zip(rows, idle):
+        row["idle_median_ms"] = float(np.median(times)) * 1e3
+        row["idle_p99_ms"] = float(np.percentile(times, 99)) * 1e3
     return rows
 
 
@@ -253,8 +261,9 @@ SURVEY_LEGS = ((0.0, 0.0, 3.0), (1.2, 0.0, 4.0), (2.4, 0.0, 4.0), (3.6, 0.0, 4.0
 
 def bench_latency(mode: str, seed: int, legs: tuple[tuple[float, float, float], ...]
                   ) -> tuple[float, float, PtamEstimator]:
-    """update() time per camera frame over a blind takeoff and legs at 1 m height."""
-    sim = SimBackend(SimParams(start_xy_m=(0.0, 0.0)), seed=seed)
+    """update() time per camera frame over a blind takeoff and legs at 1 m height. With a mapper process
+    the simulator is paced to the wall clock, so keyframes reach the mapper at a real flight's rate."""
+    sim = SimBackend(SimParams(start_xy_m=(0.0, 0.0), realtime=mode == "process"), seed=seed)
     est = PtamEstimator(PtamParams(mapping_mode=mode), EstimatorContext(sim.vehicle, seed, sim.camera_calibration()))
     sim.arm()
     clock = sim.clock()
@@ -318,7 +327,10 @@ def main() -> None:
         print(f"  {row['keyframes']:4d} keyframes {row['points']:6d} points: median {row['median_ms']:.2f} ms, "
               f"p99 {row['p99_ms']:.2f} ms, CPU median {row['cpu_median_ms']:.2f} ms ({row['tracked']} tracked); "
               f"without the mapping load: median {row['idle_median_ms']:.2f} ms, p99 {row['idle_p99_ms']:.2f} ms")
-    flatness = tracking[-1]["median_ms"] / tracking[0]["median_ms"]
+    flatness = tracking[-1]["idle_median_ms"] / tracking[0]["idle_median_ms"]
+    print(f"flatness (idle median, {tracking[-1]['keyframes']} over {tracking[0]['keyframes']} keyframes): "
+          f"{flatness:.3f}; with the mapping load over without, at {tracking[-1]['keyframes']} keyframes: "
+          f"{tracking[-1]['median_ms'] / tracking[-1]['idle_median_ms']:.3f}")
     result = {
         "benchmark": "ptam",
         "tracking": tracking,
