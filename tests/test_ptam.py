@@ -381,7 +381,8 @@ def test_flying_over_a_bad_ground_region_goes_lost_never_wrong_and_recovers(kind
 
 
 def test_a_mapper_process_tracks_and_adds_keyframes():
-    flight = Flight(seed=3, params=PtamParams(mapping_mode="process"))
+    """Live mapping: the simulator paced to the wall clock, as a real flight feeds the mapper."""
+    flight = Flight(seed=3, params=PtamParams(mapping_mode="process"), sim_params=SimParams(realtime=True))
     flight.takeoff()
     flight.legs([((0.0, 0.0, -1.0), 2.0), ((0.6, 0.0, -1.0), 2.0)])
     runner = flight.estimator.runner
@@ -391,7 +392,7 @@ def test_a_mapper_process_tracks_and_adds_keyframes():
     assert all(np.array_equal(the_map.keyframes[kf.id].image, kf.image) for kf in snapshot.keyframes)
     flight.close()
     assert not runner._process.is_alive()
-    assert flight.poses[-1].keyframes >= 4
+    assert len(the_map.keyframes) >= 4
     assert np.sqrt(np.mean(flight.errors() ** 2)) < 0.03
 
 
