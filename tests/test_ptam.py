@@ -396,6 +396,30 @@ def test_a_mapper_process_tracks_and_adds_keyframes():
     assert np.sqrt(np.mean(flight.errors() ** 2)) < 0.03
 
 
+def test_a_dead_mapper_process_leaves_tracking_on_the_last_map(tmp_path, caplog):
+    """The mapper process killed in flight: one log line, a flag, tracking goes on, close is prompt."""
+    import time
+
+    flight = Flight(seed=3, params=PtamParams(mapping_mode="process", save_map_path=str(tmp_path / "map")),
+                    sim_params=SimParams(realtime=True))
+    flight.takeoff()
+    flight.legs([((0.0, 0.0, -1.0), 1.0)])
+    runner = flight.estimator.runner
+    before = flight.poses[-1].keyframes
+    runner._process.kill()
+    runner._process.join(timeout=5.0)
+    flight.legs([((0.2, 0.0, -1.0), 2.0)])
+    after = flight.poses[-30:]
+    assert all(p.quality is TrackingQuality.GOOD and "mapping_stopped" in p.flags for p in after)
+    assert {p.keyframes for p in after} == {after[-1].keyframes} and after[-1].keyframes >= before
+    assert sum("mapper process exited" in r.getMessage() for r in caplog.records) == 1
+    t0 = time.monotonic()
+    flight.close()
+    assert time.monotonic() - t0 < 5.0
+    assert "map not saved" in caplog.text
+    assert np.sqrt(np.mean(flight.errors() ** 2)) < 0.03
+
+
 def test_mapping_runs_in_a_process_on_a_live_backend_and_inline_in_simulation():
     from estimators.ptam.mapping import DeterministicMapping, ProcessMapping
     from hal.backend import WallClock

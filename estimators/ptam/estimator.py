@@ -9,6 +9,7 @@ map frame M through the map-to-inertial similarity (scale from the EKF, R_IM fro
 
 from __future__ import annotations
 
+import logging
 import math
 from collections import deque
 from dataclasses import replace
@@ -36,6 +37,8 @@ from estimators.ptam.tracker import Tracker, TrackerParams, grid_cells
 from hal.types import CameraFrame, ImuSample, SensorBatch
 
 COVERAGE_GRID = (8, 5)
+
+log = logging.getLogger(__name__)
 
 
 def _mapper_params(inertial_attitude: bool) -> MapperParams:
@@ -176,7 +179,10 @@ class PtamEstimator(Estimator):
         if snapshot is not None:
             self.map_snapshot = snapshot
         if self.params.save_map_path and self.map_snapshot.num_keyframes:
-            self.save_map(self.params.save_map_path)
+            try:
+                self.save_map(self.params.save_map_path)
+            except RuntimeError as exc:  # the mapper is gone: nothing consistent to save
+                log.error("ptam: map not saved to %s: %s", self.params.save_map_path, exc)
         self.runner.close()
 
     # -- maps ------------------------------------------------------------------------------------------
@@ -423,7 +429,7 @@ class PtamEstimator(Estimator):
         p = self.params
         snap = self.map_snapshot
         if (self.frames_since_keyframe < p.keyframe_min_gap_frames or self.runner.pending > 1
-                or snap.num_keyframes >= p.max_keyframes):
+                or self.runner.stopped or snap.num_keyframes >= p.max_keyframes):
             return False
         rows = snap.rows(self.tracker.ids)
         X = pose.apply(snap.points_xyz[rows[rows >= 0]])
@@ -476,6 +482,8 @@ class PtamEstimator(Estimator):
             flags.add("no_metric_scale")
         if self.stored_map:
             flags.add("stored_map")
+        if self.runner.stopped:
+            flags.add("mapping_stopped")
         r_I = R_IH = None
         if pose_M is not None and quality is not TrackingQuality.LOST:
             r_I, R_IH = self._body_in_I(pose_M)

@@ -12,6 +12,7 @@ map operations (install, reset, fetching the map to save it).
 
 from __future__ import annotations
 
+import logging
 import multiprocessing
 import threading
 import time
@@ -37,6 +38,8 @@ class AddKeyframe:
 
 
 Job = AddKeyframe
+
+log = logging.getLogger(__name__)
 
 
 class MappingRunner(ABC):
@@ -70,6 +73,11 @@ class MappingRunner(ABC):
     @abstractmethod
     def the_map(self) -> Map:
         """The whole current map, after the queued jobs (to save it)."""
+
+    @property
+    def stopped(self) -> bool:
+        """The mapper is gone (its process died): tracking goes on with the last map, nothing new is mapped."""
+        return False
 
     def close(self) -> None:
         """Stop background work (idempotent)."""
@@ -175,6 +183,7 @@ class ProcessMapping(MappingRunner):
         self._errors: list[str] = []
         self._flushes = 0
         self._closed = False
+        self._dead = False
         self._inbox: list[tuple[str, Any]] = []
         self._arrived = threading.Condition()
         self._receiver = threading.Thread(target=self._receive, name="ptam-mapping-replies", daemon=True)
@@ -217,7 +226,9 @@ class ProcessMapping(MappingRunner):
         """Block until the reply `expected` arrives (handling the replies before it; later ones stay queued)."""
         deadline = time.monotonic() + timeout_s
         while True:
-            replies = self._take(block_s=max(0.0, deadline - time.monotonic()))
+            replies = self._take(block_s=min(0.5, max(0.0, deadline - time.monotonic())))
+            if not replies and self._mapper_died():
+                raise RuntimeError(f"the mapper process has exited (code {self._process.exitcode})")
             if not replies and time.monotonic() >= deadline:
                 raise RuntimeError(f"the mapper process did not answer within {timeout_s:.0f} s")
             for i, (kind, payload) in enumerate(replies):
@@ -234,6 +245,19 @@ class ProcessMapping(MappingRunner):
         return replace(snapshot, keyframes=tuple(kf if kf.image is not None else replace(kf, image=self._images[kf.id])
                                                  for kf in snapshot.keyframes))
 
+    def _mapper_died(self) -> bool:
+        """True once the mapper process has exited unasked (logged once; its pending jobs are lost)."""
+        if not self._dead and not self._closed and not self._process.is_alive():
+            self._dead = True
+            self._pending = 0
+            log.error("the ptam mapper process exited (code %s): tracking goes on with the last map, "
+                      "no new keyframes", self._process.exitcode)
+        return self._dead
+
+    @property
+    def stopped(self) -> bool:
+        return self._mapper_died()
+
     def _raise_errors(self) -> None:
         if self._errors:
             error, self._errors = self._errors[0], []
@@ -241,12 +265,15 @@ class ProcessMapping(MappingRunner):
 
     # -- runner --------------------------------------------------------------------------------------
     def submit(self, job: Job, frame_index: int) -> None:
+        if self._mapper_died():
+            return
         self._pending += 1
         self._requests.put(("job", job))
 
     def poll(self, frame_index: int) -> MapSnapshot | None:
         for kind, payload in self._take():
             self._handle(kind, payload)
+        self._mapper_died()
         self._raise_errors()
         snapshot, self._latest = self._latest, None
         return snapshot
@@ -256,6 +283,8 @@ class ProcessMapping(MappingRunner):
         return self._pending
 
     def flush(self) -> MapSnapshot | None:
+        if self._mapper_died():
+            return self.poll(-1)
         self._flushes += 1
         self._requests.put(("flush", self._flushes))
         while self._await("flushed") != self._flushes:
