@@ -49,8 +49,8 @@ class LinkBackend(VehicleBackend):
     def adopt_params(cls, other: Any) -> Any | None:
         """A mission written for the sim flies on the emulator with the same world, wind and faults."""
         if isinstance(other, SimParams) and cls.Params is not None:
-            defaults = cls.Params()
-            return replace(defaults, emulator=replace(defaults.emulator, sim=other))
+            defaults = cls.Params()  # the lockstep is paced by the backend, not by the emulated sim
+            return replace(defaults, realtime=other.realtime, emulator=replace(defaults.emulator, sim=other))
         return None
 
     def _start_io_thread(self, name: str) -> None:

@@ -21,6 +21,7 @@ from estimators.ptam.camera import CameraModel, to_colmap
 from estimators.ptam.features import detect_corners, distinctive
 from estimators.ptam.frames import MapAlignment, Mount, so3_exp, so3_log
 from estimators.ptam.estimator import PtamEstimator
+from estimators.ptam.mapper import MapperParams
 from estimators.ptam.params import PtamParams
 from estimators.ptam.quality import QualityMonitor, QualityParams
 from estimators.ptam.realign import gravity_correction
@@ -418,6 +419,64 @@ def test_a_dead_mapper_process_leaves_tracking_on_the_last_map(tmp_path, caplog)
     assert time.monotonic() - t0 < 5.0
     assert "map not saved" in caplog.text
     assert np.sqrt(np.mean(flight.errors() ** 2)) < 0.03
+
+
+def _mapper_runner():
+    from estimators.ptam.mapping import ProcessMapping
+
+    sim = SimBackend(SimParams(), seed=1)
+    return ProcessMapping(CameraModel.from_calibration(sim.camera_calibration()), MapperParams())
+
+
+def _process_gone(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/status") as status:
+            return any(line.startswith("State:") and "Z" in line for line in status)  # a zombie has exited
+    except FileNotFoundError:
+        return True
+
+
+def test_ctrl_c_is_left_to_the_parent_so_the_map_can_still_be_saved():
+    import os
+    import signal
+    import time
+
+    runner = _mapper_runner()
+    try:
+        assert runner.the_map().keyframes == {}  # the mapper is up
+        os.kill(runner._process.pid, signal.SIGINT)
+        time.sleep(0.3)
+        assert runner._process.is_alive() and not runner.stopped
+        assert runner.the_map().keyframes == {}
+    finally:
+        runner.close()
+    assert not runner._process.is_alive() and not runner._receiver.is_alive()
+
+
+def test_a_mapper_whose_parent_died_exits_on_its_own():
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    code = ("import time, tests.test_ptam as t\nr = t._mapper_runner()\nr.the_map()\n"
+            "print(r._process.pid, flush=True)\ntime.sleep(60)\n")
+    parent = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True,
+                              cwd=Path(__file__).resolve().parents[1])
+    child = None
+    try:
+        child = int(parent.stdout.readline())
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(timeout=10)
+        deadline = time.monotonic() + 10.0
+        while not _process_gone(child) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert _process_gone(child)
+    finally:
+        parent.kill()
+        if child is not None and not _process_gone(child):
+            os.kill(child, signal.SIGKILL)
 
 
 def test_mapping_runs_in_a_process_on_a_live_backend_and_inline_in_simulation():

@@ -94,6 +94,7 @@ class PtamEstimator(Estimator):
         self._closed = False
         self.last_frame_seq = -1
         self._viz_key: tuple | None = None
+        self._viz_snap: MapSnapshot | None = None
         self._viz_map: tuple[np.ndarray, np.ndarray] = (np.zeros((0, 3)), np.zeros((0, 3)))
         if params.map_path:
             self._load_stored_map(params.map_path)
@@ -164,8 +165,9 @@ class PtamEstimator(Estimator):
         snap = self.map_snapshot
         if snap.num_keyframes == 0:
             return None
-        key = (snap.version, self.alignment.scale, self.alignment.R_IM.tobytes(), self.alignment.t_IM.tobytes())
-        if self._viz_key != key:
+        key = (id(snap), self.alignment.scale, self.alignment.R_IM.tobytes(), self.alignment.t_IM.tobytes())
+        if self._viz_key != key or self._viz_snap is not snap:
+            self._viz_snap = snap
             self._viz_key = key
             self._viz_map = (self.alignment.point_to_I(snap.points_xyz), self.alignment.point_to_I(snap.centers))
         uv = self.tracker.uv.copy()
@@ -175,15 +177,20 @@ class PtamEstimator(Estimator):
         if self._closed:
             return
         self._closed = True
-        snapshot = self.runner.flush()
-        if snapshot is not None:
-            self.map_snapshot = snapshot
-        if self.params.save_map_path and self.map_snapshot.num_keyframes:
+        try:
             try:
-                self.save_map(self.params.save_map_path)
-            except RuntimeError as exc:  # the mapper is gone: nothing consistent to save
-                log.error("ptam: map not saved to %s: %s", self.params.save_map_path, exc)
-        self.runner.close()
+                snapshot = self.runner.flush()
+                if snapshot is not None:
+                    self.map_snapshot = snapshot
+            except RuntimeError as exc:  # a failed job leaves the map as it was before it
+                log.error("ptam: a mapping job failed: %s", exc)
+            if self.params.save_map_path and self.map_snapshot.num_keyframes:
+                try:
+                    self.save_map(self.params.save_map_path)
+                except RuntimeError as exc:  # the mapper is gone: no map to save
+                    log.error("ptam: map not saved to %s: %s", self.params.save_map_path, exc)
+        finally:
+            self.runner.close()
 
     # -- maps ------------------------------------------------------------------------------------------
     def save_map(self, path: str | Path) -> Path:
@@ -301,6 +308,7 @@ class PtamEstimator(Estimator):
                 self.attitude = AttitudeFilter(R_IH, t_s, AttitudeGains())
         self.last_pose_M, self.last_t_s = pose_M, t_s
         self.velocity_M = np.zeros(3)
+        self.frames_since_visual_rotation = 0
         if self.params.use_imu and self.params.scale_ekf:
             v = np.zeros(3)
             if ins is not None and self.strapdown is not None:

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
+import queue
+import signal
 import threading
 import time
 from abc import ABC, abstractmethod
@@ -129,8 +131,10 @@ def _mapper_process(requests, replies, camera: CameraModel, params: MapperParams
     """The mapper process: owns a MapperCore, runs requests in order, answers each one.
 
     Snapshots go back without the keyframe images the tracker already holds: each image crosses
-    once, with the first snapshot that contains its keyframe.
+    once, with the first snapshot that contains its keyframe. Ctrl-C is the parent's to handle (it
+    stops the mapper after saving the map); a mapper whose parent died exits on its own.
     """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     core = MapperCore(camera, params)
     sent_images: set[int] = set()
 
@@ -140,7 +144,13 @@ def _mapper_process(requests, replies, camera: CameraModel, params: MapperParams
         return replace(snapshot, keyframes=keyframes)
 
     while True:
-        kind, payload = requests.get()
+        try:
+            kind, payload = requests.get(timeout=1.0)
+        except queue.Empty:
+            parent = multiprocessing.parent_process()
+            if parent is not None and not parent.is_alive():
+                return
+            continue
         try:
             if kind == "stop":
                 replies.put(("stopped", None))
@@ -177,6 +187,7 @@ class ProcessMapping(MappingRunner):
         self._process = context.Process(target=_mapper_process, args=(self._requests, self._replies, camera, params),
                                         name="ptam-mapping", daemon=True)
         self._process.start()
+        self._requests.cancel_join_thread()  # at exit nothing queued for a mapper has to be delivered
         self._images: dict[int, np.ndarray] = {}  # keyframe images, kept on the tracker's side
         self._latest: MapSnapshot | None = None
         self._pending = 0
@@ -184,6 +195,7 @@ class ProcessMapping(MappingRunner):
         self._flushes = 0
         self._closed = False
         self._dead = False
+        self._unreadable = False
         self._inbox: list[tuple[str, Any]] = []
         self._arrived = threading.Condition()
         self._receiver = threading.Thread(target=self._receive, name="ptam-mapping-replies", daemon=True)
@@ -191,11 +203,16 @@ class ProcessMapping(MappingRunner):
 
     # -- messages ------------------------------------------------------------------------------------
     def _receive(self) -> None:
-        """Receiver thread: move each reply into the inbox as soon as it has arrived whole."""
+        """Receiver thread: move each reply into the inbox as soon as it has arrived whole (until the
+        mapper's "stopped", or the sentinel close() sends when the mapper is gone)."""
         while True:
             try:
                 reply = self._replies.get()
-            except (EOFError, OSError, ValueError):
+            except Exception as exc:  # a reply that cannot be read: no later one can be trusted
+                log.error("ptam mapper replies unreadable (%s: %s): mapping stops", type(exc).__name__, exc)
+                with self._arrived:
+                    self._unreadable = True
+                    self._arrived.notify_all()
                 return
             with self._arrived:
                 self._inbox.append(reply)
@@ -213,13 +230,13 @@ class ProcessMapping(MappingRunner):
 
     def _handle(self, kind: str, payload: Any) -> None:
         if kind == "snapshot":
-            self._pending -= 1
+            self._pending = max(0, self._pending - 1)
             self._latest = self._with_images(payload)
         elif kind == "error":
             request, message = payload
             if request != "job":
                 raise RuntimeError(f"mapper {request} failed: {message}")
-            self._pending -= 1
+            self._pending = max(0, self._pending - 1)
             self._errors.append(message)
 
     def _await(self, expected: str, timeout_s: float = 120.0) -> Any:
@@ -227,16 +244,26 @@ class ProcessMapping(MappingRunner):
         deadline = time.monotonic() + timeout_s
         while True:
             replies = self._take(block_s=min(0.5, max(0.0, deadline - time.monotonic())))
-            if not replies and self._mapper_died():
-                raise RuntimeError(f"the mapper process has exited (code {self._process.exitcode})")
+            if not replies and (not self._process.is_alive() or self._unreadable):
+                self._mapper_died()
+                raise RuntimeError(f"the mapper process has exited (code {self._process.exitcode})"
+                                   if not self._process.is_alive() else "the mapper's replies are unreadable")
             if not replies and time.monotonic() >= deadline:
                 raise RuntimeError(f"the mapper process did not answer within {timeout_s:.0f} s")
             for i, (kind, payload) in enumerate(replies):
-                self._handle(kind, payload)
+                try:
+                    self._handle(kind, payload)
+                except RuntimeError:
+                    self._requeue(replies[i + 1:])
+                    raise
                 if kind == expected:
-                    with self._arrived:
-                        self._inbox[:0] = replies[i + 1:]
+                    self._requeue(replies[i + 1:])
                     return payload
+
+    def _requeue(self, replies: list[tuple[str, Any]]) -> None:
+        """Put replies taken but not handled back at the head of the inbox."""
+        with self._arrived:
+            self._inbox[:0] = replies
 
     def _with_images(self, snapshot: MapSnapshot) -> MapSnapshot:
         for kf in snapshot.keyframes:
@@ -247,7 +274,7 @@ class ProcessMapping(MappingRunner):
 
     def _mapper_died(self) -> bool:
         """True once the mapper process has exited unasked (logged once; its pending jobs are lost)."""
-        if not self._dead and not self._closed and not self._process.is_alive():
+        if not self._dead and not self._closed and (self._unreadable or not self._process.is_alive()):
             self._dead = True
             self._pending = 0
             log.error("the ptam mapper process exited (code %s): tracking goes on with the last map, "
@@ -321,6 +348,8 @@ class ProcessMapping(MappingRunner):
         self._process.join(timeout=10.0)
         if self._process.is_alive():
             self._process.terminate()
+        if self._receiver.is_alive():
+            self._replies.put(("stopped", None))  # the mapper is gone without a word: release the receiver
         self._receiver.join(timeout=1.0)
         for q in (self._requests, self._replies):
             q.cancel_join_thread()  # the mapper is gone: nothing left to deliver

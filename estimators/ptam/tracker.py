@@ -164,7 +164,7 @@ def refine_translation(camera: CameraModel, prior: Pose, uv: np.ndarray, xyz: np
         except np.linalg.LinAlgError:
             return None
         t += step
-        if float(step @ step) < 1e-10:  # 0.01 mm
+        if float(step @ step) < 1e-10:  # 0.01 mm in a metric map
             break
     return Pose(prior.R, t)
 
@@ -214,6 +214,7 @@ class Tracker:
         self.age = np.zeros(0, np.int64)
         self.prev_image: np.ndarray | None = None
         self.frame_count = 0
+        self.frames_since_visual = 0
         self._plane_cache: dict[tuple[int, int], tuple[np.ndarray, float] | None] = {}
 
     def reset(self, image: np.ndarray, ids: np.ndarray, uv: np.ndarray) -> None:
@@ -257,12 +258,17 @@ class Tracker:
         rows = snapshot.rows(ids)
         xyz = snapshot.points_xyz[rows]
         if hold_rotation:
-            # The inertial rotation stays. Vision's own rotation (for the attitude filter's slow pull) is
-            # refined on every few frames, on frames without acquisition, or comes from RANSAC.
+            # The inertial rotation stays. Vision's own rotation (for the attitude filter's slow pull) comes
+            # from RANSAC, or is refined every few frames: on a frame without acquisition, or on any frame
+            # once overdue (acquisition runs on every frame while few points are tracked).
             visual = pose if used_ransac else None
-            if (visual is None and anchor is None and len(ids) >= 6
-                    and self.frame_count % p.visual_rotation_every_frames == 1 % p.visual_rotation_every_frames):
+            self.frames_since_visual += 1
+            every = p.visual_rotation_every_frames
+            due_visual = self.frames_since_visual >= (every if anchor is None else 2 * every)
+            if visual is None and due_visual and len(ids) >= 6:
                 visual = refine_pose(self.colmap_camera, pose, uv_cur, xyz)
+            if visual is not None:
+                self.frames_since_visual = 0
             final = refine_translation(self.camera, Pose.from_center(predicted.R, pose.center), uv_cur, xyz)
         else:
             visual = refine_pose(self.colmap_camera, pose, uv_cur, xyz) if len(ids) >= 6 else None
