@@ -18,12 +18,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from estimators.base import TrackingQuality
 from executive import plugins
-from executive.assembly import make_estimator
-from executive.flight import executive_params, make_controller, run_mission, waypoint_targets
+from executive.flight import run_mission
 from executive.mission.model import load_mission
-from executive.tick import Executive
 from hal.asctec import codec_hl as hl
 from hal.asctec import codec_ll as ll
 from hal.asctec import scaling
@@ -39,6 +36,7 @@ from hal.sim.world import World
 from hal.types import AttitudeCommand
 from hal.vehicle import VehicleParams
 from tests.hal_contract import LinkContract
+from tests.link_flights import assert_the_failsafe_lands_within_half_a_second, fly_and_kill_the_link_in_hover
 
 ROOT = Path(__file__).resolve().parents[1]
 EMAV = ROOT / "missions" / "emav_window.yaml"
@@ -517,37 +515,12 @@ def test_real_port_mode_detects_a_hung_and_a_killed_peer(transport):
 
 
 # -- the executive on the AscTec backend ------------------------------------------------------------------------
-def _executive(mission, b: AscTecBackend, observers: list) -> Executive:
-    """Wired as executive.flight.run_mission does, with the backend built here."""
-    estimator = make_estimator(mission, b)
-    return Executive(b, estimator, make_controller(mission), mission.vehicle, executive_params(mission),
-                     waypoint_targets(mission), observers=observers)
-
-
 def test_killing_the_emulator_mid_flight_is_caught_by_the_failsafe(caplog):
     caplog.set_level(logging.INFO)
     mission = load_mission(EMAV)
     b = AscTecBackend(AscTecParams(), mission.vehicle, mission.world, mission.seed)
-    killed_at: list[float] = []
-    records = []
-
-    def kill_when_hovering(record) -> None:
-        records.append(record)
-        if not killed_at and record.state == "flight_hover" and record.pose is not None \
-                and record.pose.quality is TrackingQuality.GOOD:
-            b.inject_fault("emulator_kill")
-            killed_at.append(record.t_s)
-
-    ex = _executive(mission, b, [kill_when_hovering])
-    try:
-        ex.run(mission.max_time_s)
-    finally:
-        ex.estimator.close()
-        b.close()
-    assert killed_at
-    failsafe = [t for r in records for t in r.transitions if "link_lost" in t.reason]
-    assert failsafe and failsafe[0].dest == "land"
-    assert failsafe[0].t_s - killed_at[0] <= 0.5
+    records, killed_at = fly_and_kill_the_link_in_hover(mission, b)
+    assert_the_failsafe_lands_within_half_a_second(records, killed_at)
     assert "AscTec ll link lost" in caplog.text and "failsafe: link_lost" in caplog.text
     assert not b.emulator.sim.crashed  # the emulated safety pilot landed it
 

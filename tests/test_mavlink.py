@@ -28,8 +28,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from estimators.base import TrackingQuality
 from executive import plugins
-from executive.assembly import make_backend, make_estimator
-from executive.flight import executive_params, make_controller, run_mission, waypoint_targets
+from executive.assembly import make_backend
+from executive.flight import run_mission
 from executive.mission.model import load_mission
 from executive.tick import Executive
 from hal.backend import HalError, NotSupported, WallClock
@@ -44,6 +44,8 @@ from hal.types import AttitudeCommand
 from hal.vehicle import VehicleParams
 from tests.doubles import RecordingController, ScriptedEstimator, default_params
 from tests.hal_contract import LinkContract
+from tests.link_flights import (assert_the_failsafe_lands_within_half_a_second, executive_on,
+                                fly_and_kill_the_link_in_hover)
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "missions"
@@ -363,38 +365,13 @@ def test_a_mission_file_configures_the_backend():
 
 
 # -- the executive on the MAVLink backend ---------------------------------------------------------------------------
-def _executive(mission, b, observers: list) -> Executive:
-    """Wired as executive.flight.run_mission does, with the backend built here."""
-    estimator = make_estimator(mission, b)
-    return Executive(b, estimator, make_controller(mission), mission.vehicle, executive_params(mission),
-                     waypoint_targets(mission), observers=observers)
-
-
 @pytest.mark.parametrize("autopilot", AUTOPILOTS)
 def test_killing_the_emulated_vehicles_link_mid_flight_is_caught_by_the_failsafe(autopilot, caplog):
     caplog.set_level(logging.INFO)
     mission = load_mission(EMAV)
     b = MavlinkBackend(MavlinkParams(autopilot=autopilot), mission.vehicle, mission.world, mission.seed)
-    killed_at: list[float] = []
-    records = []
-
-    def kill_when_hovering(record) -> None:
-        records.append(record)
-        if not killed_at and record.state == "flight_hover" and record.pose is not None \
-                and record.pose.quality is TrackingQuality.GOOD:
-            b.inject_fault("peer_kill")
-            killed_at.append(record.t_s)
-
-    ex = _executive(mission, b, [kill_when_hovering])
-    try:
-        ex.run(mission.max_time_s)
-    finally:
-        ex.estimator.close()
-        b.close()
-    assert killed_at
-    failsafe = [t for r in records for t in r.transitions if "link_lost" in t.reason]
-    assert failsafe and failsafe[0].dest == "land"
-    assert failsafe[0].t_s - killed_at[0] <= 0.5
+    records, killed_at = fly_and_kill_the_link_in_hover(mission, b)
+    assert_the_failsafe_lands_within_half_a_second(records, killed_at)
     assert "MAVLink link lost" in caplog.text and "failsafe: link_lost" in caplog.text
     truth = b.evaluation_channel().latest()
     assert truth.on_ground and not truth.crashed  # the autopilot's own failsafe landed it
@@ -523,7 +500,7 @@ def test_only_correctly_signed_ground_station_commands_reach_the_executive(caplo
     b = make_backend(mission)  # the simulator: the ground-station link works with any backend
     gcs = FakeGroundStation()
     records = []
-    ex = _executive(mission, b, [records.append])
+    ex = executive_on(mission, b, [records.append])
     link = GroundStationLink(f"udpout:{LOOPBACK}:{gcs.port}", KEY, ex.operator)
     ex.observers.append(link)
     t_end = ex.now_s + mission.max_time_s
