@@ -15,6 +15,19 @@ from hal.backend import Clock, HalError, NotSupported, VehicleBackend
 from hal.types import AttitudeCommand, CameraCalibration, CommandLimits, SensorBatch
 
 
+def advance(backend: VehicleBackend, dt_s: float) -> None:
+    """Let dt_s pass on the backend's clock."""
+    clock = backend.clock()
+    clock.sleep_until(clock.now() + dt_s)
+
+
+def fly(backend: VehicleBackend, thrust_n: float, seconds: float, dt_s: float = 0.05) -> None:
+    """Write a level command every tick, as the executive does."""
+    for _ in range(round(seconds / dt_s)):
+        backend.write(AttitudeCommand(0.0, 0.0, 0.0, thrust_n))
+        advance(backend, dt_s)
+
+
 class HalContract:
     """Behaviour every VehicleBackend guarantees, in SI units."""
 
@@ -27,10 +40,7 @@ class HalContract:
         yield b
         b.close()
 
-    @staticmethod
-    def advance(backend: VehicleBackend, dt_s: float) -> None:
-        clock = backend.clock()
-        clock.sleep_until(clock.now() + dt_s)
+    advance = staticmethod(advance)
 
     def test_clock_advances_when_slept(self, backend):
         clock = backend.clock()
@@ -137,9 +147,7 @@ class LinkContract(HalContract):
     def test_a_dead_link_is_detected_within_half_a_second(self, backend, fault):
         name = backend.kill_fault if fault == "kill" else fault
         backend.arm()
-        for _ in range(20):
-            backend.write(AttitudeCommand(0.0, 0.0, 0.0, 1.1 * backend.vehicle.hover_thrust_n))
-            self.advance(backend, 0.05)
+        fly(backend, 1.1 * backend.vehicle.hover_thrust_n, 1.0)
         t_fault = backend.clock().now()
         backend.inject_fault(name, duration_s=1.0)
         while backend.read().link.connected:

@@ -35,7 +35,7 @@ from hal.sim.faults import FaultSpec
 from hal.sim.world import World
 from hal.types import AttitudeCommand
 from hal.vehicle import VehicleParams
-from tests.hal_contract import LinkContract
+from tests.hal_contract import LinkContract, advance, fly
 from tests.link_flights import assert_the_failsafe_lands_within_half_a_second, fly_and_kill_the_link_in_hover
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -46,18 +46,6 @@ TRANSPORTS = ("ll", "hl")
 def backend(transport: str = "ll", seed: int = 3, **params) -> AscTecBackend:
     emulator = params.pop("emulator", EmulatorParams())
     return AscTecBackend(AscTecParams(transport=transport, emulator=emulator, **params), seed=seed)
-
-
-def advance(b: AscTecBackend, dt_s: float) -> None:
-    clock = b.clock()
-    clock.sleep_until(clock.now() + dt_s)
-
-
-def fly(b: AscTecBackend, thrust_n: float, seconds: float, dt_s: float = 0.05) -> None:
-    """Write a level command every tick, as the executive does."""
-    for _ in range(round(seconds / dt_s)):
-        b.write(AttitudeCommand(0.0, 0.0, 0.0, thrust_n))
-        advance(b, dt_s)
 
 
 # -- the HAL contract, on both transports ---------------------------------------------------------------

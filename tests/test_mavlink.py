@@ -43,7 +43,7 @@ from hal.mavlink.vehicle_sim import VehicleSimParams
 from hal.types import AttitudeCommand
 from hal.vehicle import VehicleParams
 from tests.doubles import RecordingController, ScriptedEstimator, default_params
-from tests.hal_contract import LinkContract
+from tests.hal_contract import LinkContract, advance, fly
 from tests.link_flights import (assert_the_failsafe_lands_within_half_a_second, executive_on,
                                 fly_and_kill_the_link_in_hover)
 
@@ -57,18 +57,6 @@ KEY = key_from_passphrase("weiss-scaramuzza-siegwart-2011")
 
 def backend(autopilot: str = "px4", seed: int = 3, **params) -> MavlinkBackend:
     return MavlinkBackend(MavlinkParams(autopilot=autopilot, **params), seed=seed)
-
-
-def advance(b: MavlinkBackend, dt_s: float) -> None:
-    clock = b.clock()
-    clock.sleep_until(clock.now() + dt_s)
-
-
-def fly(b: MavlinkBackend, thrust_n: float, seconds: float, dt_s: float = 0.05) -> None:
-    """Write a level command every tick, as the executive does."""
-    for _ in range(round(seconds / dt_s)):
-        b.write(AttitudeCommand(0.0, 0.0, 0.0, thrust_n))
-        advance(b, dt_s)
 
 
 def free_udp_port() -> int:

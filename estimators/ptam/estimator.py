@@ -65,14 +65,13 @@ class PtamEstimator(Estimator):
         self.camera = CameraModel.from_calibration(cal)
         self.mount = Mount(np.array(cal.R_HC, float), np.array(cal.t_H_cam_m, float))
         self.seed = int(context.seed)
-        self.live = bool(context.live)
         self.g = float(context.vehicle.g_m_s2)
         start_r_I = np.array([params.start_xy_m[0], params.start_xy_m[1], -params.start_height_m])
         self.strapdown = Strapdown(start_r_I, params.start_yaw_rad, self.g) if params.use_imu else None
         self.ekf = ScaleEkf(ScaleEkfParams(), self.g)
         self.alignment = MapAlignment.identity()
         self.tracker = Tracker(self.camera, TrackerParams(max_points=params.max_tracked_points), self.seed)
-        self.runner = self._make_runner(_mapper_params(params.use_imu))
+        self.runner = self._make_runner(_mapper_params(params.use_imu), bool(context.live))
         self.relocaliser = Relocaliser(self.camera, self.tracker, RelocaliserParams(), self.seed)
         self.quality = QualityMonitor(QualityParams())
         self.bootstrapper = Bootstrapper(self.camera, BootstrapParams(max_attempts=params.bootstrap_attempts),
@@ -165,7 +164,7 @@ class PtamEstimator(Estimator):
         snap = self.map_snapshot
         if snap.num_keyframes == 0:
             return None
-        key = (id(snap), self.alignment.scale, self.alignment.R_IM.tobytes(), self.alignment.t_IM.tobytes())
+        key = (self.alignment.scale, self.alignment.R_IM.tobytes(), self.alignment.t_IM.tobytes())
         if self._viz_key != key or self._viz_snap is not snap:
             self._viz_snap = snap
             self._viz_key = key
@@ -179,9 +178,7 @@ class PtamEstimator(Estimator):
         self._closed = True
         try:
             try:
-                snapshot = self.runner.flush()
-                if snapshot is not None:
-                    self.map_snapshot = snapshot
+                self._flush_mapping()
             except RuntimeError as exc:  # a failed job leaves the map as it was before it
                 log.error("ptam: a mapping job failed: %s", exc)
             if self.params.save_map_path and self.map_snapshot.num_keyframes:
@@ -197,10 +194,14 @@ class PtamEstimator(Estimator):
         """Write the current map (COLMAP model + sidecar), atomically."""
         from estimators.ptam.store import save_map
 
+        self._flush_mapping()
+        return save_map(Path(path), self.runner.the_map(), self.camera, self.alignment, self.metric)
+
+    def _flush_mapping(self) -> None:
+        """Finish the queued mapping jobs and track on their newest snapshot."""
         snapshot = self.runner.flush()
         if snapshot is not None:
             self.map_snapshot = snapshot
-        return save_map(Path(path), self.runner.the_map(), self.camera, self.alignment, self.metric)
 
     def _load_stored_map(self, path: str) -> None:
         from estimators.ptam.store import load_map
@@ -473,8 +474,8 @@ class PtamEstimator(Estimator):
         self.runner.submit(AddKeyframe(request), self.frame_index)
         self.frames_since_keyframe = 0
 
-    def _make_runner(self, mapper_params: MapperParams) -> MappingRunner:
-        if self.params.mapping_mode == "process" or (self.params.mapping_mode == "auto" and self.live):
+    def _make_runner(self, mapper_params: MapperParams, live: bool) -> MappingRunner:
+        if self.params.mapping_mode == "process" or (self.params.mapping_mode == "auto" and live):
             return ProcessMapping(self.camera, mapper_params)
         return DeterministicMapping(MapperCore(self.camera, mapper_params), self.params.mapping_latency_frames)
 
