@@ -10,6 +10,7 @@ from __future__ import annotations
 import enum
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
@@ -26,6 +27,25 @@ class TrackingQuality(enum.Enum):
     LOST = "lost"
 
 
+class PoseFlag(enum.StrEnum):
+    """What an estimate says about itself besides its quality; the executive reads only NO_METRIC_SCALE."""
+
+    NO_METRIC_SCALE = "no_metric_scale"  # the map's scale is not yet known in metres: no mission steps
+    BOOTSTRAP = "bootstrap"  # the map is still being initialised
+    BOOTSTRAP_DONE = "bootstrap_done"  # this frame initialised the map
+    BOOTSTRAP_FAILED = "bootstrap_failed"
+    TOO_CLOSE = "too_close"  # the camera is too near the ground to see the map
+    INCONSISTENT_MOTION = "inconsistent_motion"  # the visual pose disagrees with the inertial prediction
+    KEYFRAME = "keyframe"  # this frame became a keyframe
+    RELOCALISING = "relocalising"
+    RELOCALISED = "relocalised"
+    DEAD_RECKONING = "dead_reckoning"  # relocalised from the dead-reckoned pose hypothesis
+    APPEARANCE = "appearance"  # relocalised from keyframe appearance
+    STORED_MAP = "stored_map"  # tracking a map loaded from disk
+    MAPPING_STOPPED = "mapping_stopped"  # mapping has died: tracking goes on with the last map
+    DROPOUT = "dropout"  # motion capture lost the markers
+
+
 @dataclass(frozen=True)
 class PoseEstimate:
     """The body pose in the inertial frame at a capture time; r_I and R_IH are None when lost."""
@@ -38,7 +58,7 @@ class PoseEstimate:
     keyframes: int = 0
     points: int = 0
     scale: float = 1.0
-    flags: frozenset[str] = field(default_factory=frozenset)
+    flags: frozenset[PoseFlag] = field(default_factory=frozenset)
 
     @property
     def has_pose(self) -> bool:
@@ -73,6 +93,18 @@ class EstimatorSnapshot:
 
 
 @dataclass(frozen=True)
+class MapInfo:
+    """The size of an estimator's map (a map-building estimator's `map_info()`)."""
+
+    keyframes: int = 0
+    points: int = 0
+
+
+class CapabilityMissing(NotImplementedError):
+    """The estimator lacks an optional capability (map storage, fault injection)."""
+
+
+@dataclass(frozen=True)
 class EstimatorContext:
     """What an estimator may know besides the sensor batches it is given."""
 
@@ -81,14 +113,19 @@ class EstimatorContext:
     calibration: CameraCalibration | None
     evaluation: Any = None  # ground truth; only for estimators with needs_evaluation_channel
     live: bool = False  # sensor data arrive in real time: heavy work must not run inline on the tick
+    has_imu: bool = True  # the sensor batches carry IMU samples
+    starts_on_ground: bool = True  # the vehicle rests on the ground it takes off from (a flight, not a dataset)
+    start_xy_m: tuple[float, float] | None = None  # where the vehicle starts in I, when the backend knows
+    start_yaw_rad: float | None = None
 
 
 class Estimator(ABC):
-    """A pose source for the executive."""
+    """A pose source for the executive: `update` is required, every other capability has a safe default."""
 
     description: ClassVar[str] = ""
     Params: ClassVar[type | None] = None
     needs_evaluation_channel: ClassVar[bool] = False
+    builds_maps: ClassVar[bool] = False  # True: `map_info`, `save_map` and `load_map` work
 
     @abstractmethod
     def update(self, batch: SensorBatch) -> list[PoseEstimate]:
@@ -97,6 +134,22 @@ class Estimator(ABC):
     def realign(self) -> RealignResult:
         """Realign the map to gravity (call while hovering). Default: nothing to do."""
         return RealignResult(applied=False, rotation_rad=0.0, delta_r_I=np.zeros(3), reason="not supported")
+
+    def restart_bootstrap(self) -> bool:
+        """Throw away a map that never became metric and initialise again; False: nothing to restart."""
+        return False
+
+    def map_info(self) -> MapInfo:
+        """The size of the map built so far (an empty map for estimators without one)."""
+        return MapInfo()
+
+    def save_map(self, path: Path) -> Path:
+        """Store the map under `path` (a directory); returns where it went."""
+        raise CapabilityMissing(f"{type(self).__name__} builds no map to save")
+
+    def load_map(self, path: Path) -> None:
+        """Start from a stored map (before the first update)."""
+        raise CapabilityMissing(f"{type(self).__name__} cannot load a stored map")
 
     def snapshot(self) -> EstimatorSnapshot | None:
         """Tracked features and map for visualisation (read-only; None when there is nothing to show)."""

@@ -1,10 +1,19 @@
-"""Builds the plugins a mission names (backend, estimator, controller); no executive code names a plugin."""
+"""Builds what a mission names: the plugins (backend, estimator, controller) and the executive's parameters.
+
+No executive code names a plugin: they are looked up by the names in the mission or on the command line.
+"""
 
 from __future__ import annotations
 
-from executive import plugins
-from executive.mission.model import Mission
+import dataclasses
+
+import numpy as np
+
 from estimators.base import Estimator, EstimatorContext
+from executive import plugins
+from executive.controller import PositionController
+from executive.mission.model import Mission
+from executive.params import ExecutiveParams, WaypointTarget
 from hal.backend import NotSupported, VehicleBackend
 
 
@@ -38,7 +47,29 @@ def make_estimator(mission: Mission, backend: VehicleBackend, name: str | None =
             evaluation = backend.evaluation_channel()
         except NotSupported as exc:
             raise plugins.PluginError(f"estimator {name!r} needs ground truth: {exc}") from None
+    start = backend.start_pose()
     context = EstimatorContext(vehicle=mission.vehicle, seed=mission.seed if seed is None else seed,
                                calibration=backend.camera_calibration(), evaluation=evaluation,
-                               live=not backend.clock().simulated)
+                               live=not backend.clock().simulated, start_xy_m=None if start is None else start[0],
+                               start_yaw_rad=None if start is None else start[1])
     return cls(_params_for(mission, "estimator", name, cls), context)
+
+
+def make_controller(mission: Mission) -> PositionController:
+    cls = plugins.load("controller", mission.controller.name)
+    params = mission.controller.params
+    kwargs = dataclasses.asdict(params) if params is not None else {}
+    return cls(mission.vehicle, **kwargs)
+
+
+def executive_params(mission: Mission) -> ExecutiveParams:
+    return ExecutiveParams(takeoff_height_m=mission.mission.takeoff_height_m, takeoff=mission.takeoff,
+                           hover=mission.hover, realign=mission.realign, land=mission.land,
+                           safe_thrust=mission.safe_thrust, failsafe=mission.failsafe,
+                           geofence=mission.geofence, land_at_end=mission.mission.land,
+                           cruise_speed_m_s=mission.mission.cruise_speed_m_s)
+
+
+def waypoint_targets(mission: Mission) -> list[WaypointTarget]:
+    return [WaypointTarget(r_I=np.array([w.xy_m[0], w.xy_m[1], -w.height_m]), acceptance_rms_m=w.acceptance_rms_m,
+                           dwell_s=w.dwell_s, timeout_s=w.timeout_s) for w in mission.mission.waypoints]

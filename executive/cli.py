@@ -117,12 +117,68 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--png", help="also draw it to this PNG file")
     p.set_defaults(func=_cmd_graph)
 
-    from estimators.ptam.cli import add_parsers
-    from executive.control import cli_design
+    _add_map_and_estimate(sub)
+    from executive.plugins import add_command_parsers
 
-    cli_design.add_parser(sub)
-    add_parsers(sub)
+    add_command_parsers(sub)
     return parser
+
+
+def _add_map_and_estimate(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("map", help="fly a short survey over the takeoff patch and store the estimator's map")
+    p.add_argument("mission", help="mission file: its backend, world and start are surveyed")
+    p.add_argument("--out", required=True, help="map directory to write (replaced atomically)")
+    p.add_argument("--estimator", default="ptam", help="the map-building estimator (default ptam)")
+    p.add_argument("--height-m", type=float, default=1.0, help="survey height above the ground")
+    p.add_argument("--radius-m", type=float, default=0.6, help="half side of the surveyed square")
+    p.add_argument("--seed", type=int, help="override the mission's seed")
+    p.set_defaults(func=_cmd_map)
+
+    p = sub.add_parser("estimate", help="run an estimator alone on a recorded EuRoC/ASL sequence")
+    p.add_argument("--dataset", required=True, help="sequence directory (DIR/mav0/cam0/...)")
+    p.add_argument("--out", required=True, help="TUM trajectory to write (tracked frames only)")
+    p.add_argument("--estimator", default="ptam", help="the estimator (default ptam)")
+    p.add_argument("--mission", help="take the estimator's parameters from this mission file")
+    p.add_argument("--no-imu", action="store_true", help="ignore mav0/imu0 (vision only, scale unknown)")
+    p.add_argument("--every", type=int, default=1, help="process every N-th frame")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--map", help="start from this stored map")
+    p.add_argument("--save-map", help="write the final map to this directory")
+    p.set_defaults(func=_cmd_estimate)
+
+
+def _cmd_map(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from executive.mission.model import load_mission
+    from executive.survey import fly_survey
+
+    if args.height_m <= 0 or args.radius_m < 0:
+        raise ValueError("--height-m must be > 0 and --radius-m >= 0")
+    mission = load_mission(args.mission)
+    if mission.backend.name != "sim":
+        raise ValueError(f"{args.mission}: the survey needs the sim backend (ground truth flies the pilot), "
+                         f"the mission names {mission.backend.name!r}")
+    result = fly_survey(mission, Path(args.out), args.height_m, args.radius_m, args.seed, mapper_name=args.estimator)
+    if result.map_dir is None:
+        raise ValueError(f"the survey ({result.outcome}) built no map: bootstrap failed over this ground")
+    print(f"map {result.map_dir}: {result.keyframes} keyframes, {result.points} points (survey {result.outcome})")
+    return 0
+
+
+def _cmd_estimate(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from executive.estimate import estimate_dataset
+
+    r = estimate_dataset(args.dataset, Path(args.out), args.estimator, args.mission, not args.no_imu, args.every,
+                         args.seed, args.map, args.save_map)
+    if r.poses == 0:
+        raise ValueError(f"{args.dataset}: no pose: the estimator tracked none of the frames ({r.lost} lost)")
+    scale = "metric (IMU)" if r.imu else "unknown scale (no IMU)"
+    print(f"{r.out}: {r.poses} poses, {r.lost} frames lost (not written), {r.map.keyframes} keyframes, "
+          f"{r.map.points} points, {scale}")
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -135,7 +191,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except MissionError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    except (PluginError, ValueError, FileNotFoundError) as exc:
+    except (PluginError, ValueError, OSError) as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

@@ -15,7 +15,7 @@ import numpy as np
 import yaml
 from scipy.spatial.transform import Rotation
 
-from executive.tick import StepRecord
+from executive.records import StepRecord
 from hal.types import CameraCalibration
 
 
@@ -71,8 +71,8 @@ class EurocWriter:
             cv2.imwrite(str(self.cam_dir / name), frame.image)
             self._cam_csv.write(f"{_ns(frame.t_capture_s)},{name}\n")
         for s in record.batch.imu:
-            g, a = s.gyro_H, s.accel_H
-            self._imu_csv.write(f"{_ns(s.t_s)},{g[0]!r},{g[1]!r},{g[2]!r},{a[0]!r},{a[1]!r},{a[2]!r}\n")
+            values = ",".join(repr(float(v)) for v in (*s.gyro_H, *s.accel_H))
+            self._imu_csv.write(f"{_ns(s.t_s)},{values}\n")
             if self._gt_csv is not None:
                 t = self._truth.at(s.t_s)
                 q = Rotation.from_euler("ZYX", t.euler_rad[::-1]).as_quat().tolist()  # x y z w

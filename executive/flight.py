@@ -12,36 +12,13 @@ import logging
 import time
 from pathlib import Path
 
-import numpy as np
 
-from executive import plugins
-from executive.assembly import make_backend, make_estimator
+from executive.assembly import executive_params, make_backend, make_controller, make_estimator, waypoint_targets
 from executive.flightlog import FlightLogWriter
 from executive.mission.model import Mission, load_mission
-from executive.summary import (FlightRecorder, estimate_error, estimate_rows, outcome, phase_errors,
-                               truth_rows, tum_lines)
-from executive.tick import Executive, ExecutiveParams, WaypointTarget
+from executive.summary import FlightRecorder, estimate_rows, flight_summary, truth_rows, tum_lines
+from executive.tick import Executive
 from hal.backend import NotSupported
-
-
-def make_controller(mission: Mission):
-    cls = plugins.load("controller", mission.controller.name)
-    params = mission.controller.params
-    kwargs = dataclasses.asdict(params) if params is not None else {}
-    return cls(mission.vehicle, **kwargs)
-
-
-def executive_params(mission: Mission) -> ExecutiveParams:
-    return ExecutiveParams(takeoff_height_m=mission.mission.takeoff_height_m, takeoff=mission.takeoff,
-                           hover=mission.hover, realign=mission.realign, land=mission.land,
-                           safe_thrust=mission.safe_thrust, failsafe=mission.failsafe,
-                           geofence=mission.geofence, land_at_end=mission.mission.land,
-                           cruise_speed_m_s=mission.mission.cruise_speed_m_s)
-
-
-def waypoint_targets(mission: Mission) -> list[WaypointTarget]:
-    return [WaypointTarget(r_I=np.array([w.xy_m[0], w.xy_m[1], -w.height_m]), acceptance_rms_m=w.acceptance_rms_m,
-                           dwell_s=w.dwell_s, timeout_s=w.timeout_s) for w in mission.mission.waypoints]
 
 
 @dataclasses.dataclass
@@ -95,17 +72,34 @@ def _output_observers(outputs: Outputs, mission: Mission, mission_path: Path | N
     return observers
 
 
+def _paced(mission: Mission) -> Mission:
+    """The mission with its (simulated) backend paced to the wall clock."""
+    params = mission.backend.params
+    if params is None or not hasattr(params, "realtime"):
+        raise ValueError(f"backend {mission.backend.name!r} has no real-time pacing option")
+    return dataclasses.replace(mission, backend=dataclasses.replace(
+        mission.backend, params=dataclasses.replace(params, realtime=True)))
+
+
+def _ground_station(outputs: Outputs, executive: Executive) -> list:
+    """The ground-station link as an observer and operator-command source, when asked for."""
+    if outputs.gcs_url is None:
+        return []
+    from executive.gcs import GroundStationLink
+
+    if outputs.gcs_key is None:
+        raise ValueError("a ground-station link needs a signing key (--gcs-key-file)")
+    link = GroundStationLink(outputs.gcs_url, outputs.gcs_key, on_command=executive.operator)
+    executive.observers.append(link)
+    return [link]
+
+
 def run_mission(mission: Mission, backend_name: str | None = None, estimator_name: str | None = None,
                 seed: int | None = None, realtime: bool = False, observers: list | None = None,
                 outputs: Outputs = Outputs(), mission_path: Path | None = None) -> FlightResult:
     """Fly one mission to the end and return its figures; raises only on bad set-up."""
     seed = mission.seed if seed is None else seed
-    if realtime:
-        params = mission.backend.params
-        if params is None or not hasattr(params, "realtime"):
-            raise ValueError(f"backend {mission.backend.name!r} has no real-time pacing option")
-        mission = dataclasses.replace(mission, backend=dataclasses.replace(
-            mission.backend, params=dataclasses.replace(params, realtime=True)))
+    mission = _paced(mission) if realtime else mission
     backend = make_backend(mission, backend_name, seed)
     try:
         truth = backend.evaluation_channel()
@@ -119,14 +113,7 @@ def run_mission(mission: Mission, backend_name: str | None = None, estimator_nam
     executive = Executive(backend, estimator, controller, mission.vehicle, executive_params(mission),
                           waypoint_targets(mission), observers=[recorder] + list(observers or []) + closing,
                           snapshots=outputs.rerun_mode is not None)
-    if outputs.gcs_url is not None:
-        from hal.mavlink.gcs import GroundStationLink
-
-        if outputs.gcs_key is None:
-            raise ValueError("a ground-station link needs a signing key (--gcs-key-file)")
-        link = GroundStationLink(outputs.gcs_url, outputs.gcs_key, on_command=executive.operator)
-        executive.observers.append(link)
-        closing.append(link)
+    closing += _ground_station(outputs, executive)
     wall0 = time.perf_counter()
     try:
         executive.run(mission.max_time_s)
@@ -135,38 +122,7 @@ def run_mission(mission: Mission, backend_name: str | None = None, estimator_nam
         backend.close()
         for observer in closing:
             observer.close()
-    wall = time.perf_counter() - wall0
-    sim_time = executive.now_s
-    crashed = None
-    window_passed = None
-    if truth is not None:
-        state = truth.latest()
-        crashed = state.crashed
-        events = [e for _, e in truth.events]
-        if any(w.openings for w in mission.world.walls):
-            window_passed = any(e.startswith("passed opening") for e in events)
-    transitions = [t for rec in recorder.records for t in rec.transitions]
-    phases = phase_errors(recorder, use_truth=False)
-    summary = {
-        "mission": mission.name,
-        "outcome": outcome(executive.state, executive.degraded, crashed),
-        "window_passed": window_passed,
-        "final_state": executive.state,
-        "states": [[0.0, "preflight"]] + [[round(t.t_s, 3), t.dest] for t in transitions],
-        "transitions": [[round(t.t_s, 3), t.source, t.dest, t.trigger, t.reason] for t in transitions],
-        "phases": phases,
-        "truth_phases": phase_errors(recorder, use_truth=True) if truth is not None else None,
-        "estimate_error": estimate_error(recorder) if truth is not None else None,
-        "max_error_m": max((p["max_m"] for p in phases.values() if p["max_m"] is not None), default=None),
-        "realign_count": executive.realign_count,
-        "sim_time_s": round(sim_time, 3),
-        "wall_time_s": round(wall, 3),
-        "realtime_factor": round(sim_time / wall, 1) if wall > 0 else None,
-        "estimator": estimator_name or mission.estimator.name,
-        "backend": backend_name or mission.backend.name,
-        "seed": seed,
-        "events": [[round(t, 3), e] for t, e in truth.events] if truth is not None else [],
-    }
+    summary = flight_summary(mission, executive, recorder, truth, names, seed, time.perf_counter() - wall0)
     return FlightResult(summary, recorder, executive)
 
 

@@ -26,8 +26,8 @@ from mcap.reader import StreamReader
 from mcap.records import Channel, Message
 from mcap.writer import CompressionType, Writer
 
-from estimators.base import PoseEstimate, RealignResult, TrackingQuality
-from executive.tick import StepRecord, Transition
+from estimators.base import PoseEstimate, PoseFlag, RealignResult, TrackingQuality
+from executive.records import StepRecord
 from hal.types import AttitudeCommand, AttitudeEstimate, ImuSample, LinkHealth, SensorBatch
 
 OBJECT_SCHEMA = json.dumps({"type": "object"}).encode()
@@ -57,7 +57,7 @@ def decode_pose(d: dict) -> PoseEstimate:
         t_capture_s=d["t_capture_s"], t_available_s=d["t_available_s"], quality=TrackingQuality(d["quality"]),
         r_I=None if d["r_I"] is None else np.array(d["r_I"]),
         R_IH=None if d["R_IH"] is None else np.array(d["R_IH"]).reshape(3, 3),
-        keyframes=d["keyframes"], points=d["points"], scale=d["scale"], flags=frozenset(d["flags"]))
+        keyframes=d["keyframes"], points=d["points"], scale=d["scale"], flags=frozenset(map(PoseFlag, d["flags"])))
 
 
 def encode_batch(b: SensorBatch) -> dict:
@@ -98,10 +98,6 @@ def decode_realign(d: dict | None) -> RealignResult | None:
     if d is None:
         return None
     return RealignResult(d["applied"], d["rotation_rad"], np.array(d["delta_r_I"]), d["reason"])
-
-
-def decode_transitions(d: dict) -> tuple[Transition, ...]:
-    return tuple(Transition(*t) for t in d["transitions"])
 
 
 def _finite(obj: Any) -> Any:

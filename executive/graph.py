@@ -4,14 +4,19 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from executive.machine import FINAL_STATES, build_machine, live_transitions, mermaid
+from executive.machine import TRANSITIONS, build_machine, live_transitions, mermaid
+from executive.phases import SHIPPED, groups_of
+from executive.vocabulary import FINAL_STATES
 
 
 class _Model:
     """A bare model: the machine needs one to exist; guards are never evaluated here."""
 
-    def on_state_change(self) -> None:
-        pass
+
+def shipped_machine():
+    """The machine of the shipped phases and table, on a bare model."""
+    rows = TRANSITIONS + tuple(row for p in SHIPPED for row in p.rows)
+    return build_machine(_Model(), None, [p.state for p in SHIPPED], rows, groups_of(SHIPPED), lambda: None)
 
 
 def draw_png(path: Path) -> None:
@@ -22,7 +27,7 @@ def draw_png(path: Path) -> None:
     import matplotlib.pyplot as plt
     import networkx as nx
 
-    machine = build_machine(_Model())
+    machine = shipped_machine()
     graph = nx.MultiDiGraph()
     for source, trigger, dest, guard in live_transitions(machine):
         graph.add_edge(source, dest, label=trigger)
@@ -46,7 +51,7 @@ def draw_png(path: Path) -> None:
 
 
 def graph_command(png: str | None) -> int:
-    print(mermaid(build_machine(_Model())), end="")
+    print(mermaid(shipped_machine()), end="")
     if png:
         draw_png(Path(png))
         print(f"%% wrote {png}")

@@ -7,7 +7,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from executive.health import HealthParams
+import numpy as np
+
+from executive.health import Geofence, HealthParams
 
 
 def _positive(obj, *names: str) -> None:
@@ -101,3 +103,29 @@ class FailsafeParams:
         if self.clear_s < 0:
             raise ValueError(f"clear_s: must be >= 0, got {self.clear_s}")
         self.health.validate()
+
+
+@dataclass(frozen=True)
+class ExecutiveParams:
+    """Everything the executive's phases read, from the mission file."""
+
+    takeoff_height_m: float
+    takeoff: TakeoffParams
+    hover: HoverParams
+    realign: RealignParams
+    land: LandParams
+    safe_thrust: SafeThrustParams
+    failsafe: FailsafeParams
+    geofence: Geofence
+    land_at_end: bool = True
+    cruise_speed_m_s: float = 0.5  # setpoint speed along a leg; 0 jumps to the waypoint (paper's steps)
+
+
+@dataclass(frozen=True)
+class WaypointTarget:
+    """A waypoint as the phases fly it: position in I and when it counts as reached."""
+
+    r_I: np.ndarray
+    acceptance_rms_m: float
+    dwell_s: float
+    timeout_s: float

@@ -17,12 +17,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from executive.flightlog import load_steps  # noqa: E402
-from executive.machine import STATES  # noqa: E402
 from executive.mission.model import load_mission_text  # noqa: E402
+from executive.vocabulary import State  # noqa: E402
 
-STATE_NAMES = [s if isinstance(s, str) else f"{s['name']}_{c}" for s in STATES
-               for c in ([None] if isinstance(s, str) else s["children"])]
-STATE_NAMES = [n for n in STATE_NAMES if n]
+STATE_NAMES = [str(s) for s in State if s is not State.FLIGHT]  # the leaf states, in the table's order
 
 
 def _poses(steps: list[dict]) -> tuple[np.ndarray, np.ndarray]:
@@ -103,9 +101,10 @@ def _error(steps, truth, mission, out_dir: Path) -> Path:
 def _states(steps, truth, mission, out_dir: Path) -> Path:
     fig, ax = plt.subplots(figsize=(11, 4))
     t = np.array([s["t_s"] for s in steps])
-    level = np.array([STATE_NAMES.index(s["state"]) for s in steps])
+    names = STATE_NAMES + list(dict.fromkeys(s["state"] for s in steps if s["state"] not in STATE_NAMES))
+    level = np.array([names.index(s["state"]) for s in steps])
     ax.step(t, level, where="post", color="tab:blue")
-    ax.set_yticks(range(len(STATE_NAMES)), STATE_NAMES, fontsize=8)
+    ax.set_yticks(range(len(names)), names, fontsize=8)
     ax.set(xlabel="time [s]", title="state timeline")
     ax.grid(alpha=0.3)
     return _save(fig, out_dir / "states.png")
@@ -117,7 +116,7 @@ def _thrust(steps, truth, mission, out_dir: Path) -> Path:
     if rows:
         a = np.array(rows)
         ax.plot(a[:, 0], a[:, 1], lw=0.8, color="tab:blue", label="commanded thrust")
-    colours = {"safethrust": "orange", "blindland": "red"}
+    colours = {State.SAFETHRUST: "orange", State.BLINDLAND: "red"}
     labelled = set()
     run_start, run_state = None, None
     for s in steps + [{"t_s": steps[-1]["t_s"], "state": None}]:

@@ -1,7 +1,13 @@
-"""Plugins (HAL backends, estimators, controllers) registered through entry points, loaded by name."""
+"""Plugins (HAL backends, estimators, controllers) registered through entry points, loaded by name.
+
+A plugin that brings a sub-command of its own registers a function `add_parser(subparsers)` under
+the group ``executive.commands``, so the command line names no plugin either.
+"""
 
 from __future__ import annotations
 
+import argparse
+import logging
 from dataclasses import dataclass
 from importlib import metadata
 
@@ -57,3 +63,16 @@ def listing() -> list[PluginInfo]:
                 description, error = "", f"{type(exc).__name__}: {exc}"
             infos.append(PluginInfo(kind, name, ep.value, description, error))
     return infos
+
+
+COMMANDS_GROUP = "executive.commands"
+
+
+def add_command_parsers(subparsers: argparse._SubParsersAction) -> None:
+    """Let every plugin registered under ``executive.commands`` add its sub-command; a broken one is skipped."""
+    for ep in sorted(metadata.entry_points(group=COMMANDS_GROUP), key=lambda e: e.name):
+        try:
+            ep.load()(subparsers)
+        except Exception as exc:  # a broken plugin must not take the command line down
+            logging.getLogger("executive").warning("command plugin %r failed to load: %s: %s", ep.name,
+                                                   type(exc).__name__, exc)

@@ -19,7 +19,8 @@ from estimators.base import Estimator, EstimatorContext, PoseEstimate, RealignRe
 from executive import plugins
 from executive.flightlog import decode_batch, decode_pose, decode_realign, encode_command, load_steps, read_log
 from executive.mission.model import load_mission_text
-from executive.tick import Executive, StepRecord
+from executive.records import StepRecord
+from executive.tick import Executive
 from hal.backend import Clock, VehicleBackend
 from hal.types import AttitudeCommand, CameraCalibration, CameraFrame, CommandLimits, SensorBatch
 
@@ -146,7 +147,7 @@ def replay(path: Path, estimator_name: str | None = None, progress=None) -> Repl
     info, steps, _ = load_steps(path)
     if not info or not steps:
         raise ValueError(f"{path}: not a flight log (no /mission or no steps)")
-    from executive.flight import executive_params, make_controller, waypoint_targets
+    from executive.assembly import executive_params, make_controller, waypoint_targets
 
     mission = load_mission_text(info["mission_text"], info["mission_path"], Path(info["mission_path"]).parent)
     mission = dataclasses.replace(mission, seed=info["seed"])

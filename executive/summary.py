@@ -19,7 +19,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from executive.tick import StepRecord
+from executive.records import StepRecord
+from executive.vocabulary import State
 
 
 @dataclass
@@ -78,7 +79,7 @@ def phase_errors(recorder: FlightRecorder, use_truth: bool) -> dict[str, dict]:
     return {state: error_stats(np.array(errs)) for state, errs in per_phase.items()}
 
 
-_CONTROLLED = ("flight_hover", "flight_waypoint", "flight_realign", "land", "acquire")
+_CONTROLLED = (State.HOVER, State.WAYPOINT, State.REALIGN, State.LAND, State.ACQUIRE)
 
 
 def estimate_error(recorder: FlightRecorder) -> dict:
@@ -90,11 +91,11 @@ def estimate_error(recorder: FlightRecorder) -> dict:
 
 
 def outcome(final_state: str, degraded: bool, crashed: bool | None) -> str:
-    if crashed or final_state == "emergency":
+    if crashed or final_state == State.EMERGENCY:
         return "crashed"
-    if final_state == "abort":
+    if final_state == State.ABORT:
         return "aborted"
-    if final_state == "landed":
+    if final_state == State.LANDED:
         return "safe_landed" if degraded else "landed"
     return "aborted"
 
@@ -115,3 +116,36 @@ def estimate_rows(recorder: FlightRecorder) -> list[tuple[float, np.ndarray, np.
 def truth_rows(recorder: FlightRecorder) -> list[tuple[float, np.ndarray, np.ndarray]]:
     return [(t.t_s, t.r_I, Rotation.from_euler("ZYX", t.euler_rad[::-1]).as_matrix())
             for t in recorder.truth_at_pose]
+
+
+def flight_summary(mission, executive, recorder: FlightRecorder, truth, names: tuple[str, str], seed: int,
+                   wall_s: float) -> dict:
+    """summary.json of a flown mission (the keys in the module docstring)."""
+    sim_time = executive.now_s
+    crashed = window_passed = None
+    if truth is not None:
+        crashed = truth.latest().crashed
+        if any(w.openings for w in mission.world.walls):
+            window_passed = any(e.startswith("passed opening") for _, e in truth.events)
+    transitions = [t for rec in recorder.records for t in rec.transitions]
+    phases = phase_errors(recorder, use_truth=False)
+    return {
+        "mission": mission.name,
+        "outcome": outcome(executive.state, executive.ctx.progress.degraded, crashed),
+        "window_passed": window_passed,
+        "final_state": executive.state,
+        "states": [[0.0, str(State.PREFLIGHT)]] + [[round(t.t_s, 3), t.dest] for t in transitions],
+        "transitions": [[round(t.t_s, 3), t.source, t.dest, t.trigger, t.reason] for t in transitions],
+        "phases": phases,
+        "truth_phases": phase_errors(recorder, use_truth=True) if truth is not None else None,
+        "estimate_error": estimate_error(recorder) if truth is not None else None,
+        "max_error_m": max((p["max_m"] for p in phases.values() if p["max_m"] is not None), default=None),
+        "realign_count": executive.ctx.progress.realign_count,
+        "sim_time_s": round(sim_time, 3),
+        "wall_time_s": round(wall_s, 3),
+        "realtime_factor": round(sim_time / wall_s, 1) if wall_s > 0 else None,
+        "estimator": names[1],
+        "backend": names[0],
+        "seed": seed,
+        "events": [[round(t, 3), e] for t, e in truth.events] if truth is not None else [],
+    }

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import rerun as rr
 
-from executive.tick import StepRecord
+from executive.records import StepRecord
 from hal.sim.world import World
 
 QUALITY_LEVEL = {"good": 2.0, "poor": 1.0, "lost": 0.0}

@@ -105,6 +105,15 @@ class VehicleBackend(ABC):
         """Ground truth for tests, scoring and motion capture; raises NotSupported on real vehicles."""
         raise NotSupported(f"{type(self).__name__} has no evaluation channel (ground truth)")
 
+    def start_pose(self) -> tuple[tuple[float, float], float] | None:
+        """((x, y) in I, yaw) where the vehicle stands at the start, when the backend knows (a simulator);
+        None on a real vehicle, whose inertial frame starts where it stands."""
+        return None
+
+    def send_vision_pose(self, t_capture_s: float, r_I, R_IH, reset: bool) -> bool:
+        """Forward the estimator's pose to the autopilot (external vision); False when not supported or off."""
+        return False
+
     def supports_faults(self) -> bool:
         """True when named faults can be injected (simulators, emulators)."""
         return False

@@ -10,7 +10,10 @@ from estimators.base import Estimator, PoseEstimate, RealignResult, TrackingQual
 from executive.health import Geofence
 from executive.params import (FailsafeParams, HoverParams, LandParams, RealignParams, SafeThrustParams,
                               TakeoffParams)
-from executive.tick import Executive, ExecutiveParams, WaypointTarget
+from executive.controller import PositionController
+from executive.params import ExecutiveParams, WaypointTarget
+from executive.phases import SHIPPED
+from executive.tick import Executive
 from hal.backend import Clock, VehicleBackend
 from hal.types import (AttitudeCommand, AttitudeEstimate, CommandLimits, ImuSample, LinkHealth, SensorBatch)
 from hal.vehicle import VehicleParams
@@ -95,20 +98,25 @@ class ScriptedEstimator(Estimator):
         self.realign_calls += 1
         return RealignResult(True, 0.01, self.realign_delta.copy())
 
-    def restart_bootstrap(self) -> None:
+    def restart_bootstrap(self) -> bool:
         self.bootstrap_restarts += 1
+        return True
 
 
 @dataclass
-class RecordingController:
+class RecordingController(PositionController):
     """Commands a fixed thrust; remembers resets, shifts and the references it was given."""
 
     thrust_n: float = 11.77
-    dt_s: float = 0.05
+    period_s: float = 0.05
     resets: list = field(default_factory=list)
     shifts: list = field(default_factory=list)
     refs: list = field(default_factory=list)
     last_forces_I: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    @property
+    def dt_s(self) -> float:
+        return self.period_s
 
     def reset(self, r_I, yaw_rad) -> None:
         self.resets.append((np.array(r_I), yaw_rad))
@@ -136,13 +144,13 @@ def waypoints(*xyz: tuple[float, float, float], dwell_s: float = 0.0) -> list[Wa
 class Harness:
     """An Executive wired to the doubles, with helpers to put it in a state and tick."""
 
-    def __init__(self, wps: list[WaypointTarget] | None = None, **params) -> None:
+    def __init__(self, wps: list[WaypointTarget] | None = None, phases=SHIPPED, **params) -> None:
         self.backend = ScriptedBackend()
         self.estimator = ScriptedEstimator()
         self.controller = RecordingController()
         self.vehicle = VehicleParams()
         self.ex = Executive(self.backend, self.estimator, self.controller, self.vehicle, default_params(**params),
-                            wps if wps is not None else [])
+                            wps if wps is not None else [], phases=phases)
         self.visited: list[str] = []
 
     def tick(self, n: int = 1):
@@ -165,11 +173,14 @@ class Harness:
     def put(self, state: str, setpoint=(0.0, 0.0, -1.0)) -> None:
         """Jump to a state as if its entry effects had run: tracked, controller engaged, setpoint set."""
         self.backend.armed = True
-        self.ex.setpoint_r_I = np.array(setpoint, float)
-        self.ex.target_r_I = self.ex.setpoint_r_I.copy()
+        self.ctx.setpoint.hold(np.array(setpoint, float))
         self.ex.machine.set_state(state)
-        self.ex.phase_started_s = self.ex.now_s
-        self.ex.errors.clear()
+        self.ctx.phase_started_s = self.ex.now_s
+        self.ctx.errors.clear()
+
+    @property
+    def ctx(self):
+        return self.ex.ctx
 
     @property
     def state(self) -> str:

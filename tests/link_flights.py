@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from estimators.base import TrackingQuality
 from executive.assembly import make_estimator
-from executive.flight import executive_params, make_controller, waypoint_targets
+from executive.assembly import executive_params, make_controller, waypoint_targets
 from executive.tick import Executive
 from hal.linkbackend import LinkBackend
 

@@ -394,14 +394,14 @@ def test_integrator_stops_growing_when_held_back(profile: str, distance_m: float
     assert tilt == pytest.approx(VEHICLE.max_tilt_rad, rel=1e-9)
 
 
-def test_hold_integrators_freezes_them() -> None:
+def test_hold_freezes_the_integrators() -> None:
     ctrl = LqgController(VEHICLE, "default")
     ctrl.reset(np.zeros(3), 0.0)
-    ctrl.hold_integrators(True)
+    ctrl.hold(True)
     for _ in range(40):
         ctrl.step(np.array([0.05, -0.05, 0.02]), 0.0, np.zeros(3), 0.0)
     assert np.all(ctrl.integrators == 0.0)
-    ctrl.hold_integrators(False)
+    ctrl.hold(False)
     ctrl.step(np.array([0.05, -0.05, 0.02]), 0.0, np.zeros(3), 0.0)
     assert np.all(ctrl.integrators != 0.0)
 

@@ -1,4 +1,4 @@
-"""Estimator plugins: the motion-capture estimator's timing, error model, blind zone and drift."""
+"""Estimator plugins: the motion-capture estimator's timing, error model, blind zone and drift; the contract."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from hal.sim.backend import SimBackend, SimParams
 from hal.sim.dynamics import PhysicsParams
 from hal.sim.sensors import R_IH, WindParams
 from hal.types import AttitudeCommand
+from tests.estimator_contract import EstimatorContract
 
 IDEAL = PhysicsParams(drag_n_s_m=0.0, tilt_trim_error_rad=(0.0, 0.0), thrust_voltage_exponent=0.0)
 
@@ -116,3 +117,8 @@ def test_same_seed_same_poses():
     a = [(p.t_capture_s, None if p.r_I is None else tuple(p.r_I)) for p, _ in run(*setup(seed=9), 3.0)]
     b = [(p.t_capture_s, None if p.r_I is None else tuple(p.r_I)) for p, _ in run(*setup(seed=9), 3.0)]
     assert a == b
+
+
+class TestMocapContract(EstimatorContract):
+    def make(self, sim: SimBackend) -> MocapEstimator:
+        return MocapEstimator(None, EstimatorContext(sim.vehicle, 3, sim.camera_calibration(), sim.evaluation_channel()))

@@ -14,7 +14,9 @@ import pytest
 from estimators.base import TrackingQuality
 from executive.failsafe import FLAG_ACTIONS, Action, FailsafePolicy, required_action
 from executive.health import HealthFlags
-from executive.machine import TRANSITIONS, build_machine, live_transitions, mermaid
+from executive.machine import TRANSITIONS, Row, live_transitions, mermaid
+from executive.phases import SHIPPED, Phase, groups_of
+from executive.vocabulary import State
 from executive.params import RealignParams
 from tests.doubles import Harness, waypoints
 
@@ -29,7 +31,7 @@ def test_start_after_preflight_arms_and_calibrates_g():
     h.backend.specific_force_H = (0.0, 0.0, -9.79)
     h.run_for(0.1)
     assert h.state == "takeoff" and h.backend.armed
-    assert h.ex.g_cal == pytest.approx(9.81, abs=0.02)
+    assert h.ctx.g_cal == pytest.approx(9.81, abs=0.02)
 
 
 @pytest.mark.parametrize("fault", ["link", "battery"])
@@ -65,7 +67,7 @@ def test_takeoff_times_out_into_a_blind_landing():
     h.run_for(7.9)
     assert h.state == "takeoff"
     h.run_for(0.2)
-    assert h.state == "blindland" and h.ex.degraded
+    assert h.state == "blindland" and h.ctx.progress.degraded
 
 
 # -- map acquire ------------------------------------------------------------------------------------
@@ -79,7 +81,7 @@ def test_map_ready_needs_metric_scale_and_then_hovers_at_takeoff_height():
     h.estimator.flags = frozenset()
     h.tick()
     assert h.state == "flight_hover"
-    assert np.allclose(h.ex.target_r_I, (0.3, -0.2, -1.0))  # effect: climb to the takeoff height
+    assert np.allclose(h.ctx.setpoint.target_r_I, (0.3, -0.2, -1.0))  # effect: climb to the takeoff height
 
 
 def test_acquire_retries_then_gives_up_into_a_blind_landing():
@@ -111,13 +113,13 @@ def test_hover_converges_only_below_6_cm_rms_over_30_errors():
     assert h.state == "flight_hover"
     h.tick(1)  # 22 and 8: 5.99 cm
     assert h.state == "flight_waypoint"
-    assert np.allclose(h.ex.target_r_I, (1.0, 0.0, -1.0))  # effect: fly to the waypoint
+    assert np.allclose(h.ctx.setpoint.target_r_I, (1.0, 0.0, -1.0))  # effect: fly to the waypoint
 
 
 def test_converged_hover_realigns_when_far_enough_travelled():
     h = Harness(wps=waypoints((1.0, 0.0, -1.0)))
     h.put("flight_hover")
-    h.ex.distance_since_realign = 0.41
+    h.ctx.poses.distance_since_realign_m = 0.41
     converge(h)
     assert h.state == "flight_realign"
 
@@ -138,7 +140,7 @@ def test_hover_thrust_is_recorded_for_safe_thrust_when_converged():
     h.put("flight_hover")
     h.controller.thrust_n = 12.3
     converge(h, ticks=40)
-    assert h.ex.hover_thrusts and h.ex.mean_hover_thrust_n() == pytest.approx(12.3)
+    assert h.ctx.thrust.hover_samples and h.ctx.thrust.mean_n() == pytest.approx(12.3)
 
 
 # -- waypoints --------------------------------------------------------------------------------------
@@ -146,10 +148,10 @@ def test_waypoint_reached_below_10_cm_then_next_waypoint():
     h = Harness(wps=waypoints((1.0, 0.0, -1.0), (1.3, 0.0, -1.0)), realign=RealignParams(enabled=False))
     h.put("flight_waypoint", setpoint=(1.0, 0.0, -1.0))
     converge(h, at=(1.11, 0.0, -1.0))
-    assert h.state == "flight_waypoint" and h.ex.waypoint_index == 0  # guard false: 11 cm
+    assert h.state == "flight_waypoint" and h.ctx.progress.waypoint_index == 0  # guard false: 11 cm
     converge(h, at=(1.05, 0.0, -1.0))
-    assert h.state == "flight_waypoint" and h.ex.waypoint_index == 1
-    assert np.allclose(h.ex.setpoint_r_I, (1.3, 0.0, -1.0))
+    assert h.state == "flight_waypoint" and h.ctx.progress.waypoint_index == 1
+    assert np.allclose(h.ctx.setpoint.r_I, (1.3, 0.0, -1.0))
 
 
 def test_the_setpoint_travels_along_the_leg_at_the_cruise_speed():
@@ -158,14 +160,14 @@ def test_the_setpoint_travels_along_the_leg_at_the_cruise_speed():
     converge(h, at=(0.0, 0.0, -1.0))
     assert h.state == "flight_waypoint"
     h.run_for(2.0)
-    assert h.ex.setpoint_r_I == pytest.approx([1.0, 0.0, -1.0], abs=0.03)
+    assert h.ctx.setpoint.r_I == pytest.approx([1.0, 0.0, -1.0], abs=0.03)
     h.track((1.9, 0.0, -1.0))
     h.run_for(1.0)
     assert h.state == "flight_waypoint"  # guard false: within 10 cm of the setpoint, but not arrived
     h.track((2.0, 0.0, -1.0))
     h.run_for(2.5)
     assert h.state == "flight_realign"  # 2 m travelled: realign before going on
-    assert np.allclose(h.ex.setpoint_r_I, (2.0, 0.0, -1.0))
+    assert np.allclose(h.ctx.setpoint.r_I, (2.0, 0.0, -1.0))
 
 
 def test_waypoint_dwell_holds_before_accepting():
@@ -175,15 +177,15 @@ def test_waypoint_dwell_holds_before_accepting():
     h.run_for(3.0)
     assert h.state == "flight_waypoint"
     h.run_for(1.2)
-    assert h.state == "flight_hover" and h.ex.waypoint_index == 1  # last waypoint: hover
+    assert h.state == "flight_hover" and h.ctx.progress.waypoint_index == 1  # last waypoint: hover
 
 
 def test_reached_waypoint_realigns_when_due():
     h = Harness(wps=waypoints((1.0, 0.0, -1.0), (2.0, 0.0, -1.0)))
     h.put("flight_waypoint", setpoint=(1.0, 0.0, -1.0))
-    h.ex.distance_since_realign = 1.0
+    h.ctx.poses.distance_since_realign_m = 1.0
     converge(h, at=(1.0, 0.0, -1.0))
-    assert h.state == "flight_realign" and h.ex.waypoint_index == 1
+    assert h.state == "flight_realign" and h.ctx.progress.waypoint_index == 1
 
 
 def test_waypoint_timeout_lands():
@@ -193,7 +195,7 @@ def test_waypoint_timeout_lands():
     h.run_for(29.9)
     assert h.state == "flight_waypoint"
     h.run_for(0.2)
-    assert h.state == "land" and h.ex.degraded
+    assert h.state == "land" and h.ctx.progress.degraded
 
 
 # -- realign ----------------------------------------------------------------------------------------
@@ -204,10 +206,10 @@ def test_realign_waits_for_level_hover_then_shifts_setpoint_and_controller():
     converge(h, at=(1.08, 0.0, -1.0))
     assert h.state == "flight_realign" and h.estimator.realign_calls == 0
     converge(h, at=(1.0, 0.0, -1.0))
-    assert h.estimator.realign_calls == 1 and h.ex.realign_count == 1
+    assert h.estimator.realign_calls == 1 and h.ctx.progress.realign_count == 1
     assert np.allclose(h.controller.shifts[0], (0.02, -0.01, 0.0))
-    assert h.state == "flight_waypoint" and np.allclose(h.ex.setpoint_r_I, (2.0, 0.0, -1.0))
-    assert h.ex.distance_since_realign < 0.1
+    assert h.state == "flight_waypoint" and np.allclose(h.ctx.setpoint.r_I, (2.0, 0.0, -1.0))
+    assert h.ctx.poses.distance_since_realign_m < 0.1
 
 
 def test_realign_without_waypoints_left_returns_to_hover():
@@ -232,7 +234,7 @@ def test_poor_tracking_holds_position_during_a_waypoint():
     h.put("flight_waypoint", setpoint=(2.0, 0.0, -1.0))
     h.track((1.2, 0.0, -1.0), TrackingQuality.POOR)
     h.tick(2)
-    assert h.state == "flight_hover" and np.allclose(h.ex.setpoint_r_I, (1.2, 0.0, -1.0))
+    assert h.state == "flight_hover" and np.allclose(h.ctx.setpoint.r_I, (1.2, 0.0, -1.0))
 
 
 def test_lost_tracking_goes_to_safe_thrust_at_the_mean_hover_thrust():
@@ -242,7 +244,7 @@ def test_lost_tracking_goes_to_safe_thrust_at_the_mean_hover_thrust():
     converge(h, ticks=40)
     h.lose()
     h.tick(2)
-    assert h.state == "safethrust" and not h.ex.degraded  # a recovery would finish the mission normally
+    assert h.state == "safethrust" and not h.ctx.progress.degraded  # a recovery would finish the mission normally
     last = h.backend.writes[-1]
     assert (last.roll_rad, last.pitch_rad, last.yaw_rate_rad_s) == (0.0, 0.0, 0.0)
     assert last.thrust_n == pytest.approx(12.0)  # Eq. (7)
@@ -258,7 +260,7 @@ def test_safe_thrust_recovers_to_hover_when_tracking_returns():
     h.run_for(0.7)  # hysteresis: the policy relaxes after 0.5 s clear
     assert h.state == "flight_hover"
     assert np.allclose(h.controller.resets[-1][0], (0.4, 0.1, -1.1))
-    assert np.allclose(h.ex.setpoint_r_I, (0.4, 0.1, -1.1))
+    assert np.allclose(h.ctx.setpoint.r_I, (0.4, 0.1, -1.1))
 
 
 def test_long_tracking_loss_ends_in_a_blind_landing():
@@ -268,7 +270,7 @@ def test_long_tracking_loss_ends_in_a_blind_landing():
     h.run_for(2.9)
     assert h.state == "safethrust"
     h.run_for(0.2)
-    assert h.state == "blindland" and h.ex.degraded
+    assert h.state == "blindland" and h.ctx.progress.degraded
 
 
 def test_battery_low_lands_from_flight():
@@ -285,7 +287,7 @@ def test_battery_low_lands_from_flight():
     h.run_for(2.0)
     assert h.state == "flight_hover"
     h.run_for(2.0)  # the 2 s low-pass has come down below 10.8 V
-    assert h.state == "land" and h.ex.degraded
+    assert h.state == "land" and h.ctx.progress.degraded
 
 
 def test_stale_pose_goes_to_safe_thrust():
@@ -334,7 +336,7 @@ def test_mission_time_limit_forces_a_blind_landing():
     h.ex.observers.append(lambda record: entered.extend(t.dest for t in record.transitions))
     h.ex.run(max_time_s=5.0)
     assert entered[:3] == ["takeoff", "acquire", "flight_hover"]
-    assert "blindland" in entered and h.state == "landed" and h.ex.degraded
+    assert "blindland" in entered and h.state == "landed" and h.ctx.progress.degraded
 
 
 # -- operator commands ----------------------------------------------------------------------------
@@ -344,7 +346,7 @@ def test_operator_abort_lands_from_flight_and_lands_blind_from_safe_thrust():
     h.track(HOVER)
     h.ex.operator("abort", "gcs")
     h.tick()
-    assert h.state == "land" and h.ex.degraded
+    assert h.state == "land" and h.ctx.progress.degraded
     h = Harness()
     h.put("safethrust")
     h.lose()
@@ -359,12 +361,12 @@ def test_operator_pause_holds_until_resume():
     h.track((1.5, 0.0, -1.0))
     h.ex.operator("pause")
     h.tick()
-    assert h.state == "flight_hover" and np.allclose(h.ex.target_r_I, (1.5, 0.0, -1.0))
+    assert h.state == "flight_hover" and np.allclose(h.ctx.setpoint.target_r_I, (1.5, 0.0, -1.0))
     h.tick(60)
     assert h.state == "flight_hover"  # converged, but paused: no mission progress
     h.ex.operator("resume")
     h.tick(2)
-    assert h.state == "flight_waypoint" and np.allclose(h.ex.target_r_I, (2.0, 0.0, -1.0))
+    assert h.state == "flight_waypoint" and np.allclose(h.ctx.setpoint.target_r_I, (2.0, 0.0, -1.0))
 
 
 def test_unknown_operator_commands_are_refused():
@@ -378,7 +380,7 @@ def test_land_descends_at_the_set_rate_then_touches_down_on_the_imu():
     h.put("land", setpoint=(0.0, 0.0, -1.0))
     h.track((0.0, 0.0, -1.0))
     h.run_for(1.0)
-    assert h.ex.setpoint_r_I[2] == pytest.approx(-0.7, abs=0.02)  # 0.3 m/s down
+    assert h.ctx.setpoint.r_I[2] == pytest.approx(-0.7, abs=0.02)  # 0.3 m/s down
     h.track((0.0, 0.0, -0.2))  # below the blind height: final descent on the IMU
     h.backend.specific_force_H = (0.0, 0.0, -9.81 * 0.95)  # descending on 95 % of hover thrust
     h.run_for(1.0)
@@ -386,13 +388,13 @@ def test_land_descends_at_the_set_rate_then_touches_down_on_the_imu():
     h.backend.specific_force_H = (0.0, 0.0, -9.81)  # steady descent at hover thrust also reads g...
     h.run_for(1.0)
     assert h.state == "land"  # ...but keeps its speed: not landed
-    speed = h.ex.descent.v_down_m_s
+    speed = h.ctx.descent.v_down_m_s
     h.backend.specific_force_H = (0.0, 0.0, -9.81 - speed / 0.05)  # the impact stops it within one tick
     h.tick()
     h.backend.specific_force_H = (0.0, 0.0, -9.81)  # the ground holds it up
     h.run_for(1.0)
     assert h.state == "landed" and not h.backend.armed
-    assert not h.ex.degraded
+    assert not h.ctx.progress.degraded
 
 
 def test_a_vehicle_that_refuses_to_arm_aborts_without_a_crash():
@@ -405,7 +407,7 @@ def test_a_vehicle_that_refuses_to_arm_aborts_without_a_crash():
 
     h.backend.arm = refuse
     h.run_for(0.7)
-    assert h.state == "abort" and h.ex.finished and "refused to arm" in h.ex.refusal
+    assert h.state == "abort" and h.ex.finished and "refused to arm" in h.ctx.progress.refusal
 
 
 def test_blind_landing_touchdown_disarms():
@@ -444,7 +446,7 @@ def test_policy_escalates_at_once_and_relaxes_only_after_the_clear_time():
 def test_the_graph_is_drawn_from_the_live_machine_and_covers_the_table():
     h = Harness()
     rows = live_transitions(h.ex.machine)
-    expanded = sum(len(t["source"]) if isinstance(t["source"], list) else 1 for t in TRANSITIONS)
+    expanded = sum(len(row.sources(groups_of(SHIPPED))) for row in TRANSITIONS)
     assert len(rows) == expanded
     text = mermaid(h.ex.machine)
     assert text.startswith("stateDiagram-v2") and "flight_hover --> flight_realign: converged [realign_due]" in text
@@ -455,4 +457,55 @@ def test_state_names_do_not_collide_with_the_nesting_separator():
     assert set(h.ex.machine.get_nested_state_names()) >= {
         "preflight", "takeoff", "acquire", "flight", "flight_hover", "flight_waypoint", "flight_realign",
         "safethrust", "land", "blindland", "landed", "abort", "emergency"}
-    assert build_machine is not None
+
+
+# -- a new state is one new module -----------------------------------------------------------------------------
+def _inspection_wanted(ctx) -> bool:
+    return not ctx.params.land_at_end
+
+
+class Inspect(Phase):
+    """A toy state brought by this test alone: after a converged hover, hold 1 s for an inspection, then hover."""
+
+    state = "inspect"
+    airborne = tracked = True  # so the shipped failsafe rows apply here too
+    rows = (Row("converged", State.HOVER, "inspect", guard=_inspection_wanted),
+            Row("inspected", "inspect", State.HOVER))
+
+    def enter(self, ctx) -> None:
+        ctx.hold_here()
+
+    def expects_tracking(self, ctx) -> bool:
+        return True
+
+    def step(self, ctx, batch, elapsed_s):
+        command = ctx.control()
+        if elapsed_s >= 1.0:
+            ctx.fire("inspected", f"inspected for {elapsed_s:.1f} s")
+        return command
+
+
+def test_a_toy_phase_joins_the_machine_without_editing_any_other_module():
+    h = Harness(phases=SHIPPED + (Inspect,), land_at_end=False)
+    h.put("flight_hover")
+    h.track(HOVER)
+    while h.state == "flight_hover":
+        h.tick()
+    assert h.state == "inspect" and "inspect" in h.ex.machine.get_nested_state_names()
+    entered, refs = h.ex.now_s, len(h.controller.refs)
+    while h.state == "inspect":
+        h.tick()
+    assert h.ex.now_s - entered == pytest.approx(1.0)  # left on the tick 1 s after it entered
+    assert len(h.controller.refs) - refs == 20  # the toy phase controlled on the pose every tick
+    assert h.state == "flight_hover" and h.visited[-2:] == ["inspect", "flight_hover"]
+    h.lose()
+    h.put("inspect")
+    h.tick(2)
+    assert h.state == "safethrust"  # the shipped failsafe rows cover the toy state through its group
+
+
+def test_without_the_toy_phase_a_converged_hover_with_nothing_left_stays():
+    h = Harness(land_at_end=False)
+    h.put("flight_hover")
+    converge(h)
+    assert h.state == "flight_hover" and "inspect" not in h.ex.machine.get_nested_state_names()

@@ -37,7 +37,7 @@ from hal.mavlink import autopilot as ap
 from hal.mavlink.backend import MavlinkBackend, MavlinkParams
 from hal.mavlink.convert import (euler_from_quaternion, normalised_to_thrust, quaternion_from_euler, quaternion_norm,
                                  thrust_to_normalised)
-from hal.mavlink.gcs import GroundStationLink, command_for, statustext_chunks
+from executive.gcs import GroundStationLink, command_for, statustext_chunks
 from hal.mavlink.signing import SignatureVerifier, key_from_passphrase, signing_timestamp
 from hal.mavlink.vehicle_sim import VehicleSimParams
 from hal.types import AttitudeCommand
@@ -308,15 +308,22 @@ def test_bad_urls_and_a_silent_peer_fail_with_a_hal_error():
         MavlinkParams(setpoint_rate_hz=2.0).validate()
 
 
+def test_vision_poses_go_out_only_when_the_mission_asks():
+    b = backend("px4", seed=9)
+    try:
+        assert not b.send_vision_pose(0.5, np.zeros(3), np.eye(3), reset=False)
+        advance(b, 0.02)
+        assert not b.peer.vision_poses
+    finally:
+        b.close()
+
+
 def test_the_estimator_pose_goes_out_as_vision_position_estimate():
     b = backend("px4", seed=9, send_vision_pose=True)
     try:
         yaw = 0.4
         R = np.array([[math.cos(yaw), -math.sin(yaw), 0.0], [math.sin(yaw), math.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
-        pose = dataclasses.make_dataclass("Pose", ["t_capture_s", "r_I", "R_IH", "has_pose"])(
-            0.5, np.array([1.0, -2.0, -1.5]), R, True)
-        record = dataclasses.make_dataclass("Record", ["pose", "realign"])(pose, None)
-        b.vision_observer(record)
+        assert b.send_vision_pose(0.5, np.array([1.0, -2.0, -1.5]), R, reset=False)
         advance(b, 0.02)
         ((_, (x, y, z, roll, pitch, yaw_rx)),) = b.peer.vision_poses
         assert (x, y, z) == pytest.approx((1.0, -2.0, -1.5)) and (roll, pitch, yaw_rx) == pytest.approx((0, 0, yaw))
@@ -513,14 +520,14 @@ def test_only_correctly_signed_ground_station_commands_reach_the_executive(caplo
         assert gcs.wait(lambda: len(link.accepted) == 1)
         for _ in range(4):
             ex.step(t_end)
-        assert ex.paused
+        assert ex.ctx.progress.paused
         gcs.send(gcs.frame(gcs.pause(resume=True)))
         assert gcs.wait(lambda: len(link.accepted) == 2)
         gcs.send(pause)  # a recorded, accepted command played again
         assert gcs.wait(lambda: sum(link.rejections.values()) == 5)
         for _ in range(10):
             ex.step(t_end)
-        assert not ex.paused and ex.state.startswith("flight")
+        assert not ex.ctx.progress.paused and ex.state.startswith("flight")
         assert operator_transitions() == [] and not any("abort" in t.reason for r in records for t in r.transitions)
         assert link.rejections == {"unsigned": 1, "bad_signature": 1, "replay": 2, "stale": 1}
         assert "rejected (unsigned" in caplog.text and "rejected (replay" in caplog.text
@@ -680,8 +687,8 @@ def test_libmavsdk_vehicle_accepts_offboard_and_arming_and_streams_attitude(capl
         estimator, controller = ScriptedEstimator(), RecordingController(thrust_n=b.vehicle.hover_thrust_n)
         ex = Executive(b, estimator, controller, b.vehicle, default_params(), [])
         estimator.r_I, estimator.quality = np.array([0.0, 0.0, -1.0]), TrackingQuality.GOOD
-        ex.setpoint_r_I = np.array([0.0, 0.0, -1.0])
-        ex.target_r_I = ex.setpoint_r_I.copy()
+        ex.ctx.setpoint.r_I = np.array([0.0, 0.0, -1.0])
+        ex.ctx.setpoint.target_r_I = ex.ctx.setpoint.r_I.copy()
         ex.machine.set_state("flight_hover")
         records = [ex.tick() for _ in range(10)]
         assert all(r.batch.link.connected for r in records) and ex.state == "flight_hover"

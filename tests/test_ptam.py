@@ -32,73 +32,28 @@ from hal.sim.camera import CameraRenderer, Exposure, R_HC_DOWN
 from hal.sim.faults import FaultSpec
 from hal.sim.sensors import R_IH as euler_to_R
 from hal.types import AttitudeCommand
+from tests.estimator_contract import MapBuildingContract, SimPilot
 
 SIM_CAL = SimParams().camera.calibration()
 
 
 # -- harness ------------------------------------------------------------------------------------------
-class Flight:
-    """Blind takeoff (thrust ramp until the estimator tracks, as the executive does), then a PD loop on
-    the simulator's state through a list of (setpoint, duration) legs. Records every estimate."""
+class Flight(SimPilot):
+    """The PTAM estimator under the contract's pilot (blind takeoff, then PD legs on the simulator's state)."""
 
     def __init__(self, seed: int = 3, faults: tuple = (), params: PtamParams | None = None,
                  sim_params: SimParams | None = None, scramble_truth: bool = False) -> None:
-        self.sim = SimBackend(sim_params or SimParams(faults=faults), seed=seed)
-        if scramble_truth:
-            _scramble_evaluation_channel(self.sim)
-        context = EstimatorContext(vehicle=self.sim.vehicle, seed=seed, calibration=self.sim.camera_calibration())
-        self.estimator = PtamEstimator(params or PtamParams(), context)
-        self.scramble = scramble_truth
-        self.poses: list = []
-        self.truth: list = []
-        self.k = 0
+        def make(sim: SimBackend) -> PtamEstimator:
+            context = EstimatorContext(vehicle=sim.vehicle, seed=seed, calibration=sim.camera_calibration())
+            return PtamEstimator(params or PtamParams(), context)
 
-    def _command(self, target: np.ndarray) -> AttitudeCommand:
-        s = self.sim.body.state
-        m, g = self.sim.vehicle.mass_kg, self.sim.vehicle.g_m_s2
-        a = np.clip(2.0 * (target - np.array(s[0:3])) - 2.5 * np.array(s[3:6]), -3.0, 3.0)
-        force = m * (a - np.array([0.0, 0.0, g]))
-        thrust = float(np.linalg.norm(force))
-        z_b = -force / thrust
-        yaw = s[10]
-        y_b = np.cross(z_b, [math.cos(yaw), math.sin(yaw), 0.0])
-        y_b /= np.linalg.norm(y_b)
-        R = np.column_stack((np.cross(y_b, z_b), y_b, z_b))
-        return AttitudeCommand(math.atan2(R[2, 1], R[2, 2]), math.asin(-R[2, 0]), -yaw, thrust)
+        super().__init__(make, seed, sim_params or SimParams(faults=faults),
+                         prepare=_scramble_evaluation_channel if scramble_truth else None)
 
-    def _step(self, command: AttitudeCommand | None) -> None:
-        self.k += 1
-        if command is not None:
-            self.sim.write(command)
-        self.sim.clock().sleep_until(self.k * 0.05)
-        for pose in self.estimator.update(self.sim.read()):
-            self.poses.append(pose)
-            self.truth.append(None if self.scramble else self.sim.truth.at(pose.t_capture_s))
 
-    def takeoff(self, timeout_s: float = 6.0) -> None:
-        self.sim.arm()
-        for _ in range(10):
-            self._step(AttitudeCommand.idle())
-        t0 = self.k * 0.05
-        while self.k * 0.05 - t0 < timeout_s:
-            ratio = min(1.25, 0.6 + 0.25 * (self.k * 0.05 - t0))
-            self._step(AttitudeCommand(0.0, 0.0, 0.0, ratio * self.sim.vehicle.hover_thrust_n))
-            if self.poses and self.poses[-1].quality is TrackingQuality.GOOD:
-                return
-        raise AssertionError("the estimator never tracked during the blind takeoff")
-
-    def legs(self, plan: list[tuple[tuple[float, float, float], float]]) -> "Flight":
-        for target, duration in plan:
-            for _ in range(int(round(duration / 0.05))):
-                self._step(self._command(np.array(target, float)))
-        return self
-
-    def errors(self, qualities=(TrackingQuality.GOOD,)) -> np.ndarray:
-        return np.array([np.linalg.norm(p.r_I - t.r_I) for p, t in zip(self.poses, self.truth)
-                         if p.has_pose and p.quality in qualities])
-
-    def close(self) -> None:
-        self.estimator.close()
+class TestPtamContract(MapBuildingContract):
+    def make(self, sim: SimBackend) -> PtamEstimator:
+        return PtamEstimator(PtamParams(), EstimatorContext(sim.vehicle, 3, sim.camera_calibration()))
 
 
 def _scramble_evaluation_channel(sim: SimBackend) -> None:
@@ -564,13 +519,9 @@ def _write_euroc(root: Path, seconds: float, distortion: tuple[float, float, flo
 
 
 def _parse(argv):
-    import argparse
+    from executive.cli import build_parser
 
-    from estimators.ptam.cli import add_parsers
-
-    parser = argparse.ArgumentParser()
-    add_parsers(parser.add_subparsers(dest="command", required=True))
-    return parser.parse_args(argv)
+    return build_parser().parse_args(argv)
 
 
 def test_estimate_runs_offline_on_a_distorted_euroc_sequence_and_writes_tum(tmp_path, capsys):
@@ -593,8 +544,9 @@ def test_estimate_runs_offline_on_a_distorted_euroc_sequence_and_writes_tum(tmp_
     (["map", "/nonexistent/mission.yaml", "--out", "/tmp/map"], "file not found"),
 ])
 def test_cli_errors_are_one_line(argv, message, capsys):
-    args = _parse(argv)
-    assert args.func(args) == 1
+    from executive.cli import main
+
+    assert main(argv) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err and "Traceback" not in err
 
@@ -742,7 +694,7 @@ def test_bad_ground_under_a_hover_is_lost_then_relocalised_on_the_surviving_map(
 @pytest.mark.sitl
 def test_a_surveyed_map_lets_the_emav_mission_take_off_without_bootstrap(tmp_path):
     from executive.mission.model import load_mission
-    from estimators.ptam.survey import fly_survey
+    from executive.survey import fly_survey
 
     survey = fly_survey(load_mission(MISSIONS / "emav_window.yaml"), tmp_path / "patch", 1.0, 0.6)
     assert survey.keyframes >= 10

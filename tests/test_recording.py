@@ -14,11 +14,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from estimators.base import Estimator, EstimatorContext
+from estimators.mocap.estimator import MocapEstimator
 from executive.flight import Outputs, run_mission
-from executive.flightlog import decode_pose, load_steps
+from executive.flightlog import decode_pose, encode_pose, load_steps
 from executive.mission.model import load_mission
 from executive.plot import plot_log
-from executive.replay import replay
+from executive.replay import ReplayClock, ReplayEstimator, replay
+from hal.sim.backend import SimBackend
+from tests.estimator_contract import EstimatorContract, SimPilot
 
 REPO = Path(__file__).resolve().parents[1]
 MISSIONS = REPO / "missions"
@@ -185,3 +189,24 @@ def test_replay_re_runs_the_estimator_on_logged_frames(tmp_path):
     assert report.identical, report.first_difference
     with pytest.raises(ValueError, match="ground truth"):
         replay(log, estimator_name="mocap")
+
+
+class TestReplayEstimatorContract(EstimatorContract):
+    """The replay estimator hands back a recorded mocap flight of the same seed and plan, step by step."""
+
+    def make(self, sim: SimBackend) -> Estimator:
+        def mocap(s: SimBackend) -> MocapEstimator:
+            return MocapEstimator(None, EstimatorContext(s.vehicle, 3, s.camera_calibration(), s.evaluation_channel()))
+
+        recorded = SimPilot(mocap).takeoff().legs([((0.0, 0.0, -1.0), 2.0), ((0.3, 0.0, -1.0), 2.0)])
+        steps = [{"t_s": t, "poses": [encode_pose(p) for p in poses], "estimator_error": None, "realign": None}
+                 for t, poses in recorded.steps]
+        return _FollowingReplay(steps, ReplayClock([s["t_s"] for s in steps]))
+
+
+class _FollowingReplay(ReplayEstimator):
+    """A replay whose clock follows the batches it is given (the contract's pilot drives the sim, not the log)."""
+
+    def update(self, batch):
+        self._clock.sleep_until(batch.t_s)
+        return super().update(batch)

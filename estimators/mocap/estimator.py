@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from estimators.base import Estimator, EstimatorContext, PoseEstimate, RealignResult, TrackingQuality
+from estimators.base import Estimator, EstimatorContext, PoseEstimate, PoseFlag, RealignResult, TrackingQuality
 from hal.sim.sensors import R_IH
 from hal.types import SensorBatch
 
@@ -94,10 +94,10 @@ class MocapEstimator(Estimator):
         r_true = truth.r_I
         self._accumulate_drift(r_true)
         if self._in_dropout(t_c) or any(start <= t_c < start + d for start, d in p.outages_s):
-            return PoseEstimate(t_c, t_available, TrackingQuality.LOST, flags=frozenset({"dropout"}))
+            return PoseEstimate(t_c, t_available, TrackingQuality.LOST, flags=frozenset({PoseFlag.DROPOUT}))
         camera_height = truth.height_m - self._camera_below_body_m
         if camera_height < p.blind_height_m:
-            return PoseEstimate(t_c, t_available, TrackingQuality.LOST, flags=frozenset({"too_close"}))
+            return PoseEstimate(t_c, t_available, TrackingQuality.LOST, flags=frozenset({PoseFlag.TOO_CLOSE}))
         noise = self._rng.standard_normal(6)
         r_est = self.R_MI @ r_true + self.t_MI + p.position_noise_m * noise[:3]
         roll, pitch, yaw = (truth.euler_rad + p.attitude_noise_rad * noise[3:]).tolist()

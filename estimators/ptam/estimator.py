@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from estimators.base import (Estimator, EstimatorContext, EstimatorSnapshot, PoseEstimate, RealignResult,
-                             TrackingQuality)
+from estimators.base import (Estimator, EstimatorContext, EstimatorSnapshot, MapInfo, PoseEstimate, PoseFlag,
+                             RealignResult, TrackingQuality)
 from estimators.ptam.attitude import AttitudeFilter, AttitudeGains
 from estimators.ptam.bootstrap import Bootstrapper, BootstrapParams, CameraInI
 from estimators.ptam.camera import CameraModel
@@ -48,6 +48,15 @@ def _mapper_params(inertial_attitude: bool) -> MapperParams:
                    global_ba=replace(defaults.global_ba, constant_rotations=inertial_attitude))
 
 
+def _in_context(params: PtamParams, context: EstimatorContext) -> PtamParams:
+    """The parameters as this flight allows: no IMU without IMU data, no ground check off the ground, the
+    backend's start pose where it knows one."""
+    start_xy = params.start_xy_m if context.start_xy_m is None else tuple(context.start_xy_m)
+    start_yaw = params.start_yaw_rad if context.start_yaw_rad is None else float(context.start_yaw_rad)
+    return replace(params, use_imu=params.use_imu and context.has_imu, start_xy_m=start_xy, start_yaw_rad=start_yaw,
+                   ground_check=params.ground_check and context.starts_on_ground)
+
+
 class PtamEstimator(Estimator):
     """Keyframe-based monocular SLAM after Klein and Murray (2007) as adapted by Weiss et al. (2011)."""
 
@@ -56,9 +65,12 @@ class PtamEstimator(Estimator):
     Params = PtamParams
     needs_evaluation_channel = False
 
+    builds_maps = True
+
     def __init__(self, params: PtamParams | None, context: EstimatorContext) -> None:
-        self.params = params = params or PtamParams()
+        params = params or PtamParams()
         params.validate()
+        self.params = params = _in_context(params, context)
         if context.calibration is None:
             raise ValueError("the ptam estimator needs a camera calibration from the backend")
         cal = context.calibration
@@ -144,7 +156,7 @@ class PtamEstimator(Estimator):
         self.last_estimate = replace(last, r_I=r_after, R_IH=R_after)
         return RealignResult(True, correction.angle_rad, r_after - before)
 
-    def restart_bootstrap(self) -> None:
+    def restart_bootstrap(self) -> bool:
         """Discard the map and acquire a new one (the executive's acquire retry)."""
         self.map_snapshot = self.runner.reset()
         self.tracker.clear()
@@ -158,6 +170,14 @@ class PtamEstimator(Estimator):
         self.alignment = MapAlignment.identity()
         self.metric = False
         self.stored_map = False
+        return True
+
+    def map_info(self) -> MapInfo:
+        return MapInfo(self.map_snapshot.num_keyframes, self.map_snapshot.num_points)
+
+    def load_map(self, path: Path) -> None:
+        """Take off from a stored map (its directory or `map.json`); before the first update."""
+        self._load_stored_map(str(path))
 
     def snapshot(self) -> EstimatorSnapshot | None:
         """The tracked features of the newest frame and the map in I (for the viewer)."""
@@ -278,11 +298,11 @@ class PtamEstimator(Estimator):
     def _bootstrap(self, frame: CameraFrame, t_available: float) -> PoseEstimate:
         t = frame.t_capture_s
         ins = self._ins_camera()
-        flags = {"bootstrap", "no_metric_scale"}
+        flags = {PoseFlag.BOOTSTRAP, PoseFlag.NO_METRIC_SCALE}
         if self._too_close():
-            return self._estimate(t, t_available, TrackingQuality.LOST, None, flags | {"too_close"})
+            return self._estimate(t, t_available, TrackingQuality.LOST, None, flags | {PoseFlag.TOO_CLOSE})
         if self.bootstrapper.exhausted:
-            return self._estimate(t, t_available, TrackingQuality.LOST, None, flags | {"bootstrap_failed"})
+            return self._estimate(t, t_available, TrackingQuality.LOST, None, flags | {PoseFlag.BOOTSTRAP_FAILED})
         result = self.bootstrapper.feed(frame.image, t, ins)
         if result is None:
             return self._estimate(t, t_available, TrackingQuality.LOST, None, flags)
@@ -295,7 +315,7 @@ class PtamEstimator(Estimator):
         self._start_motion(pose, t, ins)
         self.frames_since_keyframe = 0
         quality = self.quality.update(True, len(result.point_ids), 1.0)
-        return self._estimate(t, t_available, quality, pose, {"bootstrap_done"})
+        return self._estimate(t, t_available, quality, pose, {PoseFlag.BOOTSTRAP_DONE})
 
     def _start_motion(self, pose_M: Pose, t_s: float, ins: CameraInI | None) -> None:
         """Seed the attitude filter (the INS tilt when there is one, vision's yaw) and the scale EKF."""
@@ -339,10 +359,10 @@ class PtamEstimator(Estimator):
         predicted = self._predict(t)
         result = self.tracker.track(frame.image, predicted, self.map_snapshot, hold_rotation=self.attitude is not None)
         pose = result.pose
-        flags: set[str] = set()
+        flags: set[PoseFlag] = set()
         if pose is not None and self._jumped(pose, predicted):
             pose = None
-            flags.add("inconsistent_motion")
+            flags.add(PoseFlag.INCONSISTENT_MOTION)
         quality = self.quality.update(pose is not None, result.inliers, result.ratio)
         if quality is TrackingQuality.LOST or pose is None:
             self._lose()
@@ -350,7 +370,7 @@ class PtamEstimator(Estimator):
         self._accept(pose, t, result.visual_R)
         if self._may_map(quality, result) and self._want_keyframe(frame.image, pose):
             self._submit_keyframe(frame, pose)
-            flags.add("keyframe")
+            flags.add(PoseFlag.KEYFRAME)
         self.frames_since_keyframe += 1
         return self._estimate(t, t_available, quality, pose, flags)
 
@@ -397,9 +417,9 @@ class PtamEstimator(Estimator):
 
     def _relocalise(self, frame: CameraFrame, t_available: float) -> PoseEstimate:
         t = frame.t_capture_s
-        flags = {"relocalising"}
+        flags = {PoseFlag.RELOCALISING}
         if not self.metric:
-            flags.add("no_metric_scale")
+            flags.add(PoseFlag.NO_METRIC_SCALE)
         if self.frame_index % self.params.relocalise_every_n_frames:
             return self._estimate(t, t_available, TrackingQuality.LOST, None, flags)
         hypothesis = self._dead_reckoned()
@@ -417,7 +437,7 @@ class PtamEstimator(Estimator):
             self.last_pose_M, self.last_t_s = recovery.pose, t
             self._accept(recovery.pose, t, None)
         quality = self.quality.update(True, len(recovery.point_ids), 1.0)
-        flags = {"relocalised", recovery.source.replace(" ", "_")}
+        flags = {PoseFlag.RELOCALISED, recovery.source}
         return self._estimate(t, t_available, quality, recovery.pose, flags)
 
     def _dead_reckoned(self) -> Pose | None:
@@ -485,14 +505,14 @@ class PtamEstimator(Estimator):
         return self.mount.body_from_camera(R_IC, p_C)
 
     def _estimate(self, t_capture: float, t_available: float, quality: TrackingQuality, pose_M: Pose | None,
-                  flags: set[str]) -> PoseEstimate:
+                  flags: set[PoseFlag]) -> PoseEstimate:
         flags = set(flags)
         if not self.metric or (self.ekf.initialized and self.ekf.scale_std > self.params.metric_scale_std):
-            flags.add("no_metric_scale")
+            flags.add(PoseFlag.NO_METRIC_SCALE)
         if self.stored_map:
-            flags.add("stored_map")
+            flags.add(PoseFlag.STORED_MAP)
         if self.runner.stopped:
-            flags.add("mapping_stopped")
+            flags.add(PoseFlag.MAPPING_STOPPED)
         r_I = R_IH = None
         if pose_M is not None and quality is not TrackingQuality.LOST:
             r_I, R_IH = self._body_in_I(pose_M)

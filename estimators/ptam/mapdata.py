@@ -118,10 +118,6 @@ class Map:
             self._set_point_id(kf_id, idx, pid)
         return pid
 
-    def add_observation(self, pid: int, kf_id: int, idx: int) -> None:
-        self.points[pid].observations[kf_id] = idx
-        self._set_point_id(kf_id, idx, pid)
-
     def append_keypoints(self, kf_id: int, uv: np.ndarray) -> np.ndarray:
         """Add keypoints (without points) to a keyframe; returns their indices."""
         kf = self.keyframes[kf_id]

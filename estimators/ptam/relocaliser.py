@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from estimators.base import PoseFlag
 from estimators.ptam import klt
 from estimators.ptam.camera import CameraModel
 from estimators.ptam.colmap import absolute_pose_ransac, refine_pose
@@ -45,7 +46,7 @@ class Recovery:
     point_ids: np.ndarray
     uv: np.ndarray
     keyframe_id: int
-    source: str
+    source: PoseFlag  # which hypothesis found the pose
 
 
 class Relocaliser:
@@ -65,7 +66,7 @@ class Relocaliser:
         self.attempts += 1
         if dead_reckoned is not None:
             kf = self.tracker.nearest_keyframe(snapshot, dead_reckoned, np.zeros(0, np.int64))
-            found = self._verify(image, snapshot, dead_reckoned, kf, "dead reckoning")
+            found = self._verify(image, snapshot, dead_reckoned, kf, PoseFlag.DEAD_RECKONING)
             if found is not None:
                 return found
         corners = detect_corners(image, 400, 10.0, 0.0003)
@@ -76,7 +77,7 @@ class Relocaliser:
         for kf in self._ranked(image, snapshot, dead_reckoned):
             pose = self._pose_from_matches(snapshot, kf, corners, descriptors)
             if pose is not None:
-                found = self._verify(image, snapshot, pose, kf, "appearance")
+                found = self._verify(image, snapshot, pose, kf, PoseFlag.APPEARANCE)
                 if found is not None:
                     return found
         return None
@@ -116,7 +117,7 @@ class Relocaliser:
         return found[0]
 
     def _verify(self, image: np.ndarray, snapshot: MapSnapshot, pose: Pose, kf: Keyframe | None,
-                source: str) -> Recovery | None:
+                source: PoseFlag) -> Recovery | None:
         """Search the keyframe's points from the hypothesis; accept a pose only with many inliers."""
         if kf is None:
             return None

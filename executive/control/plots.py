@@ -9,7 +9,8 @@ from pathlib import Path
 import control as ct
 import numpy as np
 
-from executive.control.design import AxisDesign, frequency_grid, step_figures
+from executive.control.analysis import frequency_grid, step_figures
+from executive.control.design import AxisDesign
 
 
 def _families(designs: dict[str, AxisDesign]) -> list[tuple[str, AxisDesign]]:
@@ -22,13 +23,22 @@ def write_plots(designs: dict[str, AxisDesign], directory: str | Path) -> list[P
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     profile = designs["x"].profile
-    paths = []
     families = _families(designs)
+    return [_nyquist(families, profile, out / "nyquist.png"), _bode(families, profile, out / "bode.png"),
+            _step(families, profile, out / "step.png"),
+            _pzmap(families, profile, designs["x"].plant.dt_s, out / "pzmap.png")]
+
+
+def _unit_circle() -> np.ndarray:
+    t = np.linspace(0, 2 * math.pi, 200)
+    return np.cos(t) + 1j * np.sin(t)
+
+
+def _nyquist(families: list[tuple[str, AxisDesign]], profile: str, path: Path) -> Path:
+    import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.5, 6))
     for label, d in families:
@@ -38,8 +48,8 @@ def write_plots(designs: dict[str, AxisDesign], directory: str | Path) -> list[P
         line, = ax.plot(L.real, L.imag, label=f"{label}: PM {d.figures.phase_margin_deg:.1f} deg, "
                                                f"GM {d.figures.gain_margin_db:.2f} dB")
         ax.plot(L.real, -L.imag, "--", color=line.get_color(), linewidth=0.8)
-    t = np.linspace(0, 2 * math.pi, 200)
-    ax.plot(np.cos(t), np.sin(t), ":", color="grey", linewidth=0.8)
+    circle = _unit_circle()
+    ax.plot(circle.real, circle.imag, ":", color="grey", linewidth=0.8)
     ax.plot([-1], [0], "r+", markersize=12)
     ax.set_xlim(-3, 1.5)
     ax.set_ylim(-2.5, 2.5)
@@ -49,7 +59,11 @@ def write_plots(designs: dict[str, AxisDesign], directory: str | Path) -> list[P
     ax.set_ylabel("Im L")
     ax.set_title(f"Nyquist, loop at the plant input ({profile})")
     ax.legend(loc="lower right", fontsize=8)
-    paths.append(_save(fig, out / "nyquist.png"))
+    return _save(fig, path)
+
+
+def _bode(families: list[tuple[str, AxisDesign]], profile: str, path: Path) -> Path:
+    import matplotlib.pyplot as plt
 
     fig, (ax_m, ax_p) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
     for label, d in families:
@@ -71,7 +85,11 @@ def write_plots(designs: dict[str, AxisDesign], directory: str | Path) -> list[P
         a.grid(True, which="both", alpha=0.3)
         a.legend(fontsize=8)
     ax_m.set_title(f"Bode, loop at the plant input ({profile})")
-    paths.append(_save(fig, out / "bode.png"))
+    return _save(fig, path)
+
+
+def _step(families: list[tuple[str, AxisDesign]], profile: str, path: Path) -> Path:
+    import matplotlib.pyplot as plt
 
     fig, (ax_y, ax_u) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
     for label, d in families:
@@ -89,11 +107,15 @@ def write_plots(designs: dict[str, AxisDesign], directory: str | Path) -> list[P
         a.grid(True, alpha=0.3)
         a.legend(fontsize=8)
     ax_y.set_title(f"1 m reference step on the design model ({profile})")
-    paths.append(_save(fig, out / "step.png"))
+    return _save(fig, path)
+
+
+def _pzmap(families: list[tuple[str, AxisDesign]], profile: str, dt: float, path: Path) -> Path:
+    import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.5, 6))
-    ax.plot(np.cos(t), np.sin(t), color="grey", linewidth=0.8)
-    dt = designs["x"].plant.dt_s
+    circle = _unit_circle()
+    ax.plot(circle.real, circle.imag, color="grey", linewidth=0.8)
     for wn in (1.0, 32.0):
         s = wn * np.exp(1j * np.linspace(math.pi / 2, 3 * math.pi / 2, 200))
         z = np.exp(s * dt)
@@ -114,8 +136,7 @@ def write_plots(designs: dict[str, AxisDesign], directory: str | Path) -> list[P
     ax.set_ylabel("Im z")
     ax.set_title(f"closed-loop poles and zeros; dotted: 1 and 32 rad/s ({profile})")
     ax.legend(fontsize=8, loc="lower left")
-    paths.append(_save(fig, out / "pzmap.png"))
-    return paths
+    return _save(fig, path)
 
 
 def _save(fig, path: Path) -> Path:

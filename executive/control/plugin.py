@@ -9,11 +9,12 @@ import numpy as np
 from executive.control.errors import ControlDesignError
 from executive.control.input_transform import forces_to_attitude, limit_forces, wrap_angle, yaw_rate_command
 from executive.control.runtime import AxisController
+from executive.controller import PositionController
 from hal.types import AttitudeCommand
 from hal.vehicle import VehicleParams
 
 
-class LqgController:
+class LqgController(PositionController):
     """Position controller of paper Section 6; step() is numpy-only, the design happens once at construction."""
 
     description = "discrete LQG/LTR position control per axis with integrator, feed-forward and Eq. (4)-(6) input transform"
@@ -101,7 +102,7 @@ class LqgController:
         for axis, value in zip(self.axes, delta_r_I):
             axis.shift(float(value))
 
-    def hold_integrators(self, hold: bool) -> None:
+    def hold(self, hold: bool) -> None:
         """Freeze (True) or release (False) the output-error integrators, e.g. while on the ground."""
         for axis in self.axes:
             axis.hold = bool(hold)
@@ -110,8 +111,3 @@ class LqgController:
     def integrators(self) -> np.ndarray:
         """Output-error integrator states (m s) of x, y, z, for logging and tests."""
         return np.array([a.xi for a in self.axes])
-
-    @property
-    def position_estimate_I(self) -> np.ndarray:
-        """Observer's current (delay-compensated) position estimate."""
-        return np.array([a.position_estimate for a in self.axes])

@@ -140,8 +140,3 @@ class AxisController:
         if g.u_ref_limits is not None:
             u_next = min(max(u_next, g.u_ref_limits[0]), g.u_ref_limits[1])
         self.u_ref = u_next
-
-    @property
-    def position_estimate(self) -> float:
-        """Current (undelayed) position estimate x_hat[0]."""
-        return float(self.x_hat[0])

@@ -32,7 +32,7 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Callable, Sequence
+from typing import Callable, Sequence
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -48,9 +48,6 @@ from hal.mavlink.vehicle_sim import LOOPBACK, VehiclePeer, VehicleSimParams
 from hal.sim.world import World
 from hal.types import AttitudeCommand, AttitudeEstimate, CommandLimits, ImuSample, LinkHealth, SensorBatch
 from hal.vehicle import VehicleParams
-
-if TYPE_CHECKING:
-    from executive.tick import StepRecord
 
 log = logging.getLogger("hal.mavlink")
 
@@ -335,8 +332,11 @@ class MavlinkBackend(LinkBackend):
         return LinkHealth(connected=connected, last_rx_s=last, rx_errors=self.stats.rx_errors)
 
     def send_vision_pose(self, t_capture_s: float, r_I: Sequence[float], R_IH: Sequence[Sequence[float]],
-                         reset: bool = False) -> None:
-        """VISION_POSITION_ESTIMATE of a pose in I (z down: MAVLink's local NED frame, no conversion)."""
+                         reset: bool = False) -> bool:
+        """VISION_POSITION_ESTIMATE of a pose in I (z down: MAVLink's local NED frame, no conversion), when the
+        `send_vision_pose` parameter is on; True when sent."""
+        if not self.params.send_vision_pose:
+            return False
         with self._lock:
             self._check_open()
             if reset:
@@ -345,17 +345,7 @@ class MavlinkBackend(LinkBackend):
             covariance = [math.nan] + [0.0] * 20  # "If unknown, assign NaN value to first element"
             self.mav.vision_position_estimate_send(int(round(t_capture_s * 1e6)), float(r_I[0]), float(r_I[1]),
                                                    float(r_I[2]), roll, pitch, yaw, covariance, self._vision_resets)
-
-    def vision_observer(self, record: StepRecord) -> None:
-        """An executive observer: forwards each step's newest good pose when `send_vision_pose` is on."""
-        pose = getattr(record, "pose", None)
-        if not self.params.send_vision_pose or pose is None or not pose.has_pose or pose.R_IH is None:
-            return
-        realign = getattr(record, "realign", None)
-        try:
-            self.send_vision_pose(pose.t_capture_s, pose.r_I, pose.R_IH, reset=bool(realign and realign.applied))
-        except HalError:
-            pass
+        return True
 
     # -- receiving -------------------------------------------------------------------------------------------
     def _service(self, t_s: float) -> None:

@@ -235,6 +235,9 @@ class SimBackend(VehicleBackend):
     def evaluation_channel(self) -> SimTruth:
         return self.truth
 
+    def start_pose(self) -> tuple[tuple[float, float], float]:
+        return tuple(self.params.start_xy_m), self.params.start_yaw_rad
+
     def supports_faults(self) -> bool:
         return True
 

@@ -1,4 +1,4 @@
-"""Recorded sequences in the EuRoC / ASL folder layout, and running the estimator over one offline.
+"""Reading recorded sequences in the EuRoC / ASL folder layout as sensor batches (`executive estimate`).
 
   DIR/mav0/cam0/data.csv      #timestamp [ns],filename
   DIR/mav0/cam0/data/*.png    the images (any size, 8-bit gray or colour)

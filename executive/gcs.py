@@ -38,18 +38,18 @@ import math
 import threading
 import time
 from collections import Counter
-from typing import TYPE_CHECKING, Callable
+from typing import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from executive.records import StepRecord
+from executive.vocabulary import (FAILSAFE_STATES, FAILSAFE_TRIGGERS, GROUND_STATES, OPERATOR_TRIGGERS,
+                                  OperatorCommand, State)
 from hal.backend import HalError
 from hal.mavlink.signing import SignatureVerifier, check_key, frame_signature_fields, signing_timestamp
 from hal.mavlink.transport import Transport, open_transport
 
-if TYPE_CHECKING:
-    from executive.tick import StepRecord
-
-log = logging.getLogger("hal.mavlink.gcs")
+log = logging.getLogger("executive.gcs")
 
 MAV_TYPE_QUADROTOR = 2
 MAV_AUTOPILOT_GENERIC = 0
@@ -57,21 +57,18 @@ MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY = 3
 MAV_CMD_NAV_LAND = 21
 MAV_CMD_DO_PAUSE_CONTINUE = 193
 STATUSTEXT_CHARS = 50
-MISSION_STATES = ("preflight", "takeoff", "acquire", "flight_hover", "flight_waypoint", "flight_realign",
-                  "safethrust", "land", "blindland", "landed", "abort", "emergency")
-GROUND_STATES = ("preflight", "landed", "abort")
-FAILSAFE_STATES = ("safethrust", "blindland")
+MISSION_STATES = tuple(s for s in State if s is not State.FLIGHT)  # HEARTBEAT custom_mode = index here
 
 
-def command_for(command: int, param1: float) -> tuple[str | None, int]:
+def command_for(command: int, param1: float) -> tuple[OperatorCommand | None, int]:
     """(operator command or None, MAV_RESULT) of a MAVLink command: the table in the module docstring."""
     if command == MAV_CMD_NAV_LAND:
-        return "abort", mavlink.MAV_RESULT_ACCEPTED
+        return OperatorCommand.ABORT, mavlink.MAV_RESULT_ACCEPTED
     if command == MAV_CMD_DO_PAUSE_CONTINUE:
         if param1 == 0.0:
-            return "pause", mavlink.MAV_RESULT_ACCEPTED
+            return OperatorCommand.PAUSE, mavlink.MAV_RESULT_ACCEPTED
         if param1 == 1.0:
-            return "resume", mavlink.MAV_RESULT_ACCEPTED
+            return OperatorCommand.RESUME, mavlink.MAV_RESULT_ACCEPTED
         return None, mavlink.MAV_RESULT_DENIED
     return None, mavlink.MAV_RESULT_UNSUPPORTED
 
@@ -89,9 +86,9 @@ def statustext_chunks(text: str, chunk_id: int) -> list[tuple[bytes, int, int]]:
 
 
 def transition_severity(trigger: str, dest: str) -> int:
-    if dest == "emergency":
+    if dest == State.EMERGENCY:
         return mavlink.MAV_SEVERITY_CRITICAL
-    if trigger.startswith("fs_") or trigger.startswith("op_") or dest in FAILSAFE_STATES:
+    if trigger in FAILSAFE_TRIGGERS or trigger in OPERATOR_TRIGGERS or dest in FAILSAFE_STATES:
         return mavlink.MAV_SEVERITY_WARNING
     return mavlink.MAV_SEVERITY_INFO
 
@@ -132,7 +129,7 @@ class GroundStationLink:
         self.parser = mavlink.MAVLink(None)  # no key here: signatures are checked by `verifier`, first
         self.parser.robust_parsing = True
         self._lock = threading.RLock()
-        self._state = "preflight"
+        self._state = str(State.PREFLIGHT)
         self._armed = False
         self._next_telemetry_t = -math.inf
         self._last_position: tuple[float, tuple[float, float, float]] | None = None
@@ -210,7 +207,7 @@ class GroundStationLink:
 
     def _heartbeat(self) -> None:
         state = self._state
-        if state == "emergency":
+        if state == State.EMERGENCY:
             status = MAV_STATE_EMERGENCY
         elif state in FAILSAFE_STATES:
             status = MAV_STATE_CRITICAL

@@ -1,0 +1,35 @@
+"""Realign (paper Section 8): once hovering level, rotate the map back onto gravity, then go on."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from executive.context import MissionContext
+from executive.phases.base import TrackedPhase
+from executive.vocabulary import State, Trigger
+from hal.types import AttitudeCommand
+
+
+class Realign(TrackedPhase):
+    state = State.REALIGN
+
+    def decide(self, ctx: MissionContext, command: AttitudeCommand, arrived: bool, elapsed_s: float) -> None:
+        if ctx.errors.full and ctx.errors.rms() < ctx.params.hover.converged_rms_m:
+            self._realign(ctx)
+        elif elapsed_s > ctx.params.realign.timeout_s:
+            ctx.fire(Trigger.REALIGNED, f"realign skipped: not level within {ctx.params.realign.timeout_s:.0f} s")
+
+    @staticmethod
+    def _realign(ctx: MissionContext) -> None:
+        """Ask the estimator; a jump of the pose moves the controller and the setpoint with it."""
+        result = ctx.realign_result = ctx.estimator.realign()
+        delta = np.asarray(result.delta_r_I, float)
+        if result.applied:
+            ctx.controller.shift(delta)
+            ctx.setpoint.shift(delta)
+            ctx.progress.realign_count += 1
+        ctx.poses.distance_since_realign_m = 0.0
+        ctx.fire(Trigger.REALIGNED, f"map realigned to gravity: {math.degrees(result.rotation_rad):.2f} deg removed"
+                 if result.applied else f"realign not applied: {result.reason}")

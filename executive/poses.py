@@ -1,0 +1,52 @@
+"""The estimator's output as the executive keeps it: the newest estimate, the newest pose, distance flown."""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from estimators.base import PoseEstimate, TrackingQuality
+
+
+class PoseFeed:
+    """The newest estimate of any quality, the newest with a pose, and what the phases derive from them."""
+
+    def __init__(self) -> None:
+        self.latest: PoseEstimate | None = None  # newest estimate of any quality
+        self.good: PoseEstimate | None = None  # newest estimate with a pose
+        self.fresh = False  # a pose arrived in this step
+        self.failed = False  # the estimator raised in this step
+        self.distance_since_realign_m = 0.0
+        self._heights: deque[tuple[float, float]] = deque(maxlen=40)  # (t, z) of recent poses
+
+    def take(self, poses: list[PoseEstimate], airborne: bool) -> None:
+        """The poses of one step, oldest first; the distance counts only while airborne."""
+        self.failed = False
+        self.fresh = False
+        for pose in poses:
+            self.latest = pose
+            if pose.has_pose:
+                if self.good is not None and airborne:
+                    self.distance_since_realign_m += float(np.linalg.norm(pose.r_I - self.good.r_I))
+                self.good = pose
+                self.fresh = True
+                self._heights.append((pose.t_capture_s, float(pose.r_I[2])))
+
+    def is_good(self, now_s: float, stale_s: float) -> bool:
+        """The newest estimate is GOOD and no older than `stale_s` since capture."""
+        p = self.latest
+        return (p is not None and p.has_pose and p.quality is TrackingQuality.GOOD
+                and now_s - p.t_capture_s <= stale_s)
+
+    def height_m(self) -> float:
+        """Height of the newest pose above the ground (0 before any pose)."""
+        return -float(self.good.r_I[2]) if self.good is not None else 0.0
+
+    def descent_rate_m_s(self, now_s: float) -> float:
+        """Downward speed from the poses of the last half second (0 without a recent pose)."""
+        recent = [(t, z) for t, z in self._heights if t >= now_s - 0.6]
+        if len(recent) < 2 or recent[-1][0] - recent[0][0] < 0.2:
+            return 0.0
+        (t0, z0), (t1, z1) = recent[0], recent[-1]
+        return (z1 - z0) / (t1 - t0)

@@ -1,0 +1,116 @@
+"""The guards and effects the transition table names: plain functions of the mission context.
+
+Guards only look; effects change the context or the vehicle. Entering a phase also runs that
+phase's `enter` (executive.phases); an effect here belongs to one transition, not to a state.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from executive.context import MissionContext
+from hal.backend import HalError
+
+log = logging.getLogger("executive")
+
+
+# -- guards -------------------------------------------------------------------------------------------
+def preflight_ok(ctx: MissionContext) -> bool:
+    """A link, a battery above the low mark and a running estimator; the refusal says what is missing."""
+    batch, health = ctx.batch, ctx.params.failsafe.health
+    problems = []
+    if batch is None or not batch.link.connected:
+        problems.append("no link to the vehicle")
+    elif batch.battery_v is not None and batch.battery_v < health.battery_low_v:
+        problems.append(f"battery {batch.battery_v:.2f} V below {health.battery_low_v} V")
+    if ctx.poses.failed:
+        problems.append("the estimator failed to start")
+    ctx.progress.refusal = "; ".join(problems)
+    return not problems
+
+
+def pose_good(ctx: MissionContext) -> bool:
+    return ctx.pose_good()
+
+
+def map_metric(ctx: MissionContext) -> bool:
+    return ctx.map_metric()
+
+
+def acquire_retry_left(ctx: MissionContext) -> bool:
+    return ctx.progress.acquire_attempts < ctx.params.takeoff.acquire_retries
+
+
+def realign_due(ctx: MissionContext) -> bool:
+    realign = ctx.params.realign
+    return realign.enabled and ctx.poses.distance_since_realign_m >= realign.distance_m
+
+
+def waypoints_left(ctx: MissionContext) -> bool:
+    return ctx.progress.waypoint_index < len(ctx.waypoints)
+
+
+def more_waypoints(ctx: MissionContext) -> bool:
+    return ctx.progress.waypoint_index + 1 < len(ctx.waypoints)
+
+
+def plan_lands(ctx: MissionContext) -> bool:
+    return ctx.params.land_at_end and not waypoints_left(ctx)
+
+
+# -- effects ------------------------------------------------------------------------------------------
+def begin_takeoff(ctx: MissionContext) -> None:
+    """Calibrate g from the resting accelerometer (touchdown detection needs it), then arm."""
+    if ctx.preflight_imu:
+        ctx.g_cal = float(np.linalg.norm(np.mean(np.array(ctx.preflight_imu), axis=0)))
+    try:
+        ctx.backend.arm()
+    except HalError as exc:
+        ctx.progress.refusal = f"the vehicle refused to arm: {exc}"
+        log.error("t=%.2f %s", ctx.now_s, ctx.progress.refusal)
+
+
+def refuse_takeoff(ctx: MissionContext) -> None:
+    log.error("t=%.2f takeoff refused: %s", ctx.now_s, ctx.progress.refusal)
+
+
+def engage_controller(ctx: MissionContext) -> None:
+    """Hand over to closed-loop control at the current pose, holding position there."""
+    pose = ctx.poses.good
+    ctx.controller.reset(pose.r_I, pose.yaw_rad)
+    ctx.setpoint.yaw_rad = pose.yaw_rad
+    ctx.hold_here()
+
+
+def hover_at_takeoff(ctx: MissionContext) -> None:
+    """Climb (at the cruise speed) to the takeoff height above where tracking began."""
+    pose = ctx.poses.good
+    ctx.setpoint.target_r_I = np.array([pose.r_I[0], pose.r_I[1], -ctx.params.takeoff_height_m])
+
+
+def retry_acquire(ctx: MissionContext) -> None:
+    ctx.progress.acquire_attempts += 1
+    ctx.estimator.restart_bootstrap()
+
+
+def fly_to_waypoint(ctx: MissionContext) -> None:
+    """Start a leg: the setpoint travels from where it is to the waypoint at the cruise speed."""
+    ctx.setpoint.target_r_I = ctx.waypoints[ctx.progress.waypoint_index].r_I.copy()
+
+
+def waypoint_done(ctx: MissionContext) -> None:
+    ctx.progress.waypoint_index += 1
+
+
+def hold_here(ctx: MissionContext) -> None:
+    ctx.hold_here()
+
+
+def note_degraded(ctx: MissionContext) -> None:
+    ctx.progress.degraded = True
+
+
+def cut_motors(ctx: MissionContext) -> None:
+    ctx.backend.disarm()
