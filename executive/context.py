@@ -14,13 +14,15 @@ import numpy as np
 
 from estimators.base import Estimator, PoseFlag, RealignResult
 from executive.controller import PositionController
-from executive.descent import BlindDescent, TouchdownDetector
+from executive.coast import InertialCoast
+from executive.descent import BlindDescent, DescentLimits, TouchdownDetector
 from executive.failsafe import Action
 from executive.health import HealthFlags
 from executive.hover_thrust import HoverThrust
 from executive.params import ExecutiveParams, WaypointTarget
 from executive.poses import PoseFeed
 from executive.setpoint import ErrorWindow, Setpoint
+from executive.vertical import VerticalEstimator
 from executive.vocabulary import Trigger
 from hal.backend import VehicleBackend
 from hal.types import AttitudeCommand, SensorBatch
@@ -39,6 +41,8 @@ class Progress:
     degraded: bool = False  # a failsafe or a timeout changed the plan
     paused: bool = False  # the operator asked to hold position
     refusal: str = ""  # why the vehicle may not take off, if it may not
+    controller_failed: bool = False  # the controller raised or gave a non-finite command: never used again
+    executive_failed: bool = False  # a phase raised: only the blind landing is trusted from here on
 
 
 class MissionContext:
@@ -62,6 +66,8 @@ class MissionContext:
         self.thrust = HoverThrust(vehicle.hover_thrust_n, self.dt_s)
         self.progress = Progress()
         self.g_cal = vehicle.g_m_s2  # resting accelerometer magnitude, from preflight
+        self.vertical = VerticalEstimator(vehicle.g_m_s2)
+        self.coast: InertialCoast | None = None  # attitude of the blind phases (brake, then trim)
         self.preflight_imu: list[tuple[float, float, float]] = []
         self.phase_started_s = 0.0
         self.dwell_since: float | None = None
@@ -86,11 +92,19 @@ class MissionContext:
             self.setpoint.hold(self.poses.good.r_I)
 
     def control(self) -> AttitudeCommand:
-        """Closed-loop position control towards the setpoint; records the error window."""
+        """Closed-loop position control towards the setpoint; records the error window. A controller that
+        raises or answers a non-finite command is failed for good: the blind attitude flies this step."""
         pose = self.poses.good
         fresh = self.poses.fresh and pose is not None
-        command = self.controller.step(pose.r_I if fresh else None, pose.yaw_rad if fresh else None,
-                                       self.setpoint.r_I, self.setpoint.yaw_rad)
+        if self.progress.controller_failed:
+            return self.blind_attitude(self.thrust.mean_n())
+        try:
+            command = self.controller.step(pose.r_I if fresh else None, pose.yaw_rad if fresh else None,
+                                           self.setpoint.r_I, self.setpoint.yaw_rad)
+        except (ArithmeticError, ValueError, RuntimeError, TypeError) as exc:
+            log.error("t=%.2f controller failed (%s: %s): blind from here on", self.now_s, type(exc).__name__, exc)
+            self.progress.controller_failed = True
+            return self.blind_attitude(self.thrust.mean_n())
         if fresh:
             self.errors.add(float(np.linalg.norm(pose.r_I - self.setpoint.r_I)))
         self.thrust.add_recent(command.thrust_n)
@@ -100,19 +114,43 @@ class MissionContext:
     def level(thrust_n: float) -> AttitudeCommand:
         return AttitudeCommand(0.0, 0.0, 0.0, thrust_n)
 
-    def blind_descent(self, rate_m_s: float, hold_ratio: float | None = None) -> AttitudeCommand | None:
-        """Level, open-loop descent (IMU vertical speed, or a fixed thrust ratio) until touchdown."""
+    def start_coasting(self) -> None:
+        """At a pose loss: brake the velocity of the last poses over the attitude of the last hover."""
+        if self.coast is not None:
+            return
+        st = self.params.safe_thrust
+        yaw = self.poses.good.yaw_rad if self.poses.good is not None else 0.0
+        self.coast = InertialCoast(self.poses.velocity_I(self.now_s), self.thrust.trim_rad(), yaw, self.vehicle,
+                                   st.brake_time_constant_s, st.brake_max_tilt_rad)
+
+    def blind_attitude(self, thrust_n: float) -> AttitudeCommand:
+        """The attitude of the blind phases: coasting (brake, trim) when it was started, else level."""
+        if self.coast is None:
+            return self.level(thrust_n)
+        return self.coast.command(self.now_s, thrust_n)
+
+    def hold_height_thrust(self) -> float:
+        """Thrust that holds the height on the vertical filter, never above the hover estimate (Eq. 7)."""
+        hover = self.thrust.mean_n()
+        st = self.params.safe_thrust
+        ratio = 1.0 + st.descent_gain * self.vertical.v_down_m_s
+        return hover * min(1.0, max(st.floor_thrust_ratio, ratio))
+
+    def blind_descent(self, rate_m_s: float) -> AttitudeCommand | None:
+        """Level (coasting) descent on the vertical filter that cannot climb, until the ground proves touchdown."""
         batch, hover = self.batch, self.thrust.mean_n()
-        land = self.params.land
+        land, st = self.params.land, self.params.safe_thrust
         if self.descent is None:
-            self.descent = BlindDescent(self.g_cal, hover, rate_m_s, self.params.safe_thrust.descent_gain,
-                                        v_down_m_s=self.poses.descent_rate_m_s(self.now_s), hold_ratio=hold_ratio)
-            self.touchdown = TouchdownDetector(self.g_cal, land.touchdown_window_s, land.touchdown_accel_tol)
-        thrust = self.descent.update(batch.imu, batch.attitude)
-        if self.touchdown.update(self.now_s, batch.imu, thrust / hover, self.descent.v_down_m_s):
-            self.fire(Trigger.TOUCHDOWN, "specific force at g with thrust below hover: on the ground")
+            self.descent = BlindDescent(hover, rate_m_s, st.descent_gain,
+                                        DescentLimits(ceiling_drop_per_s=st.ceiling_drop_per_s,
+                                                      floor_ratio=st.floor_thrust_ratio))
+            self.touchdown = TouchdownDetector(land.touchdown_window_s, land.touchdown_accel_tol_g,
+                                               land.touchdown_thrust_ratio, self.g_cal)
+        thrust = self.descent.update(self.now_s, self.vertical.v_down_m_s)
+        accels = [(s.t_s, self.vertical.vertical_accel(s, batch.attitude)) for s in batch.imu]
+        if self.touchdown.update(self.now_s, accels, thrust / self.descent.hover_thrust_n,
+                                 self.vertical.v_down_m_s):
+            self.fire(Trigger.TOUCHDOWN, f"on the ground: no motion and no acceleration at "
+                                         f"{thrust / self.descent.hover_thrust_n:.2f} of hover thrust")
             return None
-        if self.now_s - self.phase_started_s > land.max_descent_s:
-            self.fire(Trigger.TOUCHDOWN, f"descent longer than {land.max_descent_s:.0f} s: motors cut")
-            return None
-        return self.level(thrust)
+        return self.blind_attitude(thrust)

@@ -1,14 +1,16 @@
-"""Blind vertical flight from the IMU alone: vertical speed by integration, touchdown detection.
+"""Blind vertical flight: a level descent that cannot climb, and a touchdown that the ground must prove.
 
-Used when no pose is available near or on the way to the ground: the blind landing after
-safe thrust, and the last centimetres of a normal landing, where the camera is too close
-to the floor for the map (paper Section 7).
+Used when no pose is available near or on the way to the ground: the blind landing after safe
+thrust, and the last centimetres of a normal landing, where the camera is too close to the floor
+for the map (paper Section 7). The vertical speed comes from the baro-inertial filter
+(executive.vertical), never from an open-loop integral of the accelerometer.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
+from dataclasses import dataclass
 
 from hal.types import AttitudeEstimate, ImuSample
 
@@ -23,56 +25,83 @@ def specific_force_down(sample: ImuSample, attitude: AttitudeEstimate | None) ->
     return -sp * fx + cp * sr * fy + cp * cr * fz
 
 
-class TouchdownDetector:
-    """Landed: the specific force stays at g although the thrust is below hover thrust, and the vertical
-    speed integrated from the IMU (which feels the impact) is about zero. A steady descent at hover
-    thrust also reads g, but keeps its speed."""
+@dataclass(frozen=True)
+class DescentLimits:
+    """Thrust bounds of a blind descent, as fractions of the hover-thrust estimate."""
 
-    def __init__(self, g_cal_m_s2: float, window_s: float, tol: float, still_m_s: float = 0.1) -> None:
-        self.g_cal = g_cal_m_s2
-        self.still_m_s = still_m_s
-        self.window_s = window_s
-        self.tol = tol
-        self._samples: deque[tuple[float, float]] = deque()
-        self._low_thrust_since: float | None = None
-
-    def update(self, now_s: float, imu: tuple[ImuSample, ...], thrust_ratio: float, v_down_m_s: float) -> bool:
-        """Feed new IMU samples, the commanded thrust over hover thrust and the vertical speed; True once landed."""
-        for s in imu:
-            self._samples.append((s.t_s, math.sqrt(s.accel_H[0] ** 2 + s.accel_H[1] ** 2 + s.accel_H[2] ** 2)))
-        while self._samples and self._samples[0][0] < now_s - self.window_s:
-            self._samples.popleft()
-        if thrust_ratio > 1.0 - 2.0 * self.tol or abs(v_down_m_s) > self.still_m_s:
-            self._low_thrust_since = None
-            return False
-        if self._low_thrust_since is None:
-            self._low_thrust_since = now_s
-        if now_s - self._low_thrust_since < self.window_s or not self._samples:
-            return False
-        mean_force = sum(f for _, f in self._samples) / len(self._samples)
-        return mean_force >= self.g_cal * (1.0 - self.tol)
+    ceiling_ratio: float = 0.99  # never at or above the hover estimate: the descent cannot climb on it
+    ceiling_drop_per_s: float = 0.02  # the ceiling falls while the vehicle does not descend, never rises
+    floor_ratio: float = 0.7
 
 
 class BlindDescent:
-    """Level descent at a set rate: vertical speed from integrated specific force, thrust around hover."""
+    """Level descent at a set rate on the filter's vertical speed, thrust between a falling ceiling and a floor.
 
-    def __init__(self, g_cal_m_s2: float, hover_thrust_n: float, rate_m_s: float, gain: float,
-                 v_down_m_s: float = 0.0, hold_ratio: float | None = None) -> None:
-        self.g_cal = g_cal_m_s2
+    The ceiling starts just below the hover estimate and drops while the vehicle is not descending, so a
+    hover estimate that is too high, or a vertical speed that reads wrong, cannot hold it in the air.
+    """
+
+    def __init__(self, hover_thrust_n: float, rate_m_s: float, gain: float, limits: DescentLimits) -> None:
         self.hover_thrust_n = hover_thrust_n
         self.rate_m_s = rate_m_s
         self.gain = gain
-        self.v_down_m_s = v_down_m_s
-        self.hold_ratio = hold_ratio  # a fixed fraction of hover thrust: the last centimetres of a landing
+        self.limits = limits
+        self.ceiling_ratio = limits.ceiling_ratio
         self._last_t: float | None = None
 
-    def update(self, imu: tuple[ImuSample, ...], attitude: AttitudeEstimate | None) -> float:
-        """Integrate the new IMU samples; return the thrust to command (N)."""
-        for s in imu:
-            if self._last_t is not None:
-                self.v_down_m_s += (specific_force_down(s, attitude) + self.g_cal) * (s.t_s - self._last_t)
-            self._last_t = s.t_s
-        if self.hold_ratio is not None:
-            return self.hover_thrust_n * self.hold_ratio
-        ratio = 1.0 + self.gain * (self.v_down_m_s - self.rate_m_s)
-        return self.hover_thrust_n * min(1.2, max(0.7, ratio))
+    def update(self, now_s: float, v_down_m_s: float) -> float:
+        """The thrust to command (N) for the vertical speed now."""
+        lim = self.limits
+        dt = 0.0 if self._last_t is None else max(0.0, now_s - self._last_t)
+        self._last_t = now_s
+        if v_down_m_s < 0.5 * self.rate_m_s:
+            self.ceiling_ratio = max(lim.floor_ratio, self.ceiling_ratio - lim.ceiling_drop_per_s * dt)
+        ratio = 1.0 + self.gain * (v_down_m_s - self.rate_m_s)
+        return self.hover_thrust_n * min(self.ceiling_ratio, max(lim.floor_ratio, ratio))
+
+
+class TouchdownDetector:
+    """Landed: with thrust commanded well below hover the vehicle does not accelerate down and does not move,
+    over a window of fresh IMU data. In the air that thrust would accelerate it down by a tenth of g and more;
+    on the ground the ground holds it. A gap in the data (a link drop) restarts the window."""
+
+    def __init__(self, window_s: float, accel_tol_g: float, max_thrust_ratio: float, g_m_s2: float,
+                 still_m_s: float = 0.1, max_gap_s: float = 0.03) -> None:
+        self.window_s = window_s
+        self.accel_tol_m_s2 = accel_tol_g * g_m_s2
+        self.max_thrust_ratio = max_thrust_ratio
+        self.still_m_s = still_m_s
+        self.max_gap_s = max_gap_s
+        self._accels: deque[tuple[float, float]] = deque()
+        self._since: float | None = None
+        self._last_sample_t: float | None = None
+
+    def update(self, now_s: float, accels: list[tuple[float, float]], thrust_ratio: float,
+               v_down_m_s: float) -> bool:
+        """Feed (t, bias-free downward acceleration) of the new IMU samples, the commanded thrust over hover
+        thrust and the vertical speed; True once landed."""
+        for t, a in accels:
+            if self._last_sample_t is not None and t - self._last_sample_t > self.max_gap_s:
+                self._restart()
+            self._last_sample_t = t
+            self._accels.append((t, a))
+        if self._last_sample_t is None or now_s - self._last_sample_t > self.max_gap_s + 0.05:
+            self._restart()  # no fresh data this step: nothing may be concluded across the gap
+            return False
+        if thrust_ratio > self.max_thrust_ratio or abs(v_down_m_s) > self.still_m_s:
+            self._since = None
+            return False
+        if self._since is None:
+            self._since = now_s
+        while self._accels and self._accels[0][0] < self._since:
+            self._accels.popleft()
+        if now_s - self._since < self.window_s or not self._accels:
+            return False
+        if self._accels[-1][0] - self._accels[0][0] < self.window_s - 2.0 * self.max_gap_s:
+            return False
+        mean = sum(a for _, a in self._accels) / len(self._accels)
+        return abs(mean) <= self.accel_tol_m_s2
+
+    def _restart(self) -> None:
+        self._accels.clear()
+        self._since = None

@@ -7,6 +7,7 @@ to stay clear for `clear_s`. Time is an argument, as in PX4's failsafe framework
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 
 from executive.health import HealthFlags
@@ -19,7 +20,7 @@ class Action(enum.IntEnum):
     HOLD = 1  # stop mission progress, hover in place (poor tracking)
     LAND = 2  # controlled descent with the pose
     SAFE_THRUST = 3  # no usable pose: level attitude at the mean hover thrust, Eq. (7)
-    BLIND_LAND = 4  # no pose for good: rate-limited open-loop descent
+    BLIND_LAND = 4  # no pose (or no controller) for good: a descent on the vertical filter that cannot climb
     DISARM = 5  # the vehicle is tumbling: stop the motors
 
 
@@ -32,6 +33,8 @@ FLAG_ACTIONS: dict[str, Action] = {
     "estimator_lost": Action.SAFE_THRUST,
     "pose_stale": Action.SAFE_THRUST,
     "estimator_exception": Action.SAFE_THRUST,
+    "controller_fault": Action.BLIND_LAND,
+    "executive_fault": Action.BLIND_LAND,
     "attitude_excessive": Action.DISARM,
 }
 assert set(FLAG_ACTIONS) == set(HealthFlags.names()), "every health flag needs an action"
@@ -52,18 +55,24 @@ class FailsafeDecision:
 
 
 class FailsafePolicy:
-    """Stateful policy: severe actions latch until their cause has been clear for `clear_s`."""
+    """Stateful policy: severe actions latch until their cause has been clear for `clear_s`; a hold that lasts
+    longer than `hold_timeout_s` escalates to a landing (poor tracking must not hover until the battery ends)."""
 
-    def __init__(self, clear_s: float = 0.5) -> None:
+    def __init__(self, clear_s: float = 0.5, hold_timeout_s: float = math.inf) -> None:
         if clear_s < 0:
             raise ValueError(f"clear_s: must be >= 0, got {clear_s}")
+        if not hold_timeout_s > 0:
+            raise ValueError(f"hold_timeout_s: must be > 0, got {hold_timeout_s}")
         self.clear_s = clear_s
+        self.hold_timeout_s = hold_timeout_s
         self.action = Action.NONE
         self.reasons: tuple[str, ...] = ()
         self._calm_since: float | None = None
+        self._hold_since: float | None = None
 
     def update(self, now_s: float, flags: HealthFlags) -> FailsafeDecision:
         wanted, reasons = required_action(flags)
+        wanted, reasons = self._escalate(now_s, wanted, reasons)
         previous = self.action
         if wanted >= self.action:
             self.action, self._calm_since = wanted, None
@@ -75,3 +84,13 @@ class FailsafePolicy:
             if now_s - self._calm_since >= self.clear_s:
                 self.action, self.reasons, self._calm_since = wanted, reasons, None
         return FailsafeDecision(self.action, self.reasons, self.action != previous)
+
+    def _escalate(self, now_s: float, wanted: Action, reasons: tuple[str, ...]) -> tuple[Action, tuple[str, ...]]:
+        if wanted is not Action.HOLD:
+            self._hold_since = None
+            return wanted, reasons
+        if self._hold_since is None:
+            self._hold_since = now_s
+        if now_s - self._hold_since > self.hold_timeout_s:
+            return Action.LAND, reasons + (f"held {self.hold_timeout_s:.0f} s",)
+        return wanted, reasons

@@ -22,6 +22,8 @@ class HealthFlags:
     battery_critical: bool = False
     geofence_breach: bool = False
     attitude_excessive: bool = False  # the onboard attitude estimate says the vehicle is tumbling
+    controller_fault: bool = False  # the controller raised or answered a non-finite command (latched)
+    executive_fault: bool = False  # a phase of the executive raised (latched)
 
     @classmethod
     def names(cls) -> tuple[str, ...]:
@@ -89,9 +91,11 @@ class BatteryFilter:
 
 def check_health(now_s: float, batch: SensorBatch, latest: PoseEstimate | None, last_good: PoseEstimate | None,
                  estimator_failed: bool, expect_tracking: bool, params: HealthParams, fence: Geofence,
-                 battery_v: float | None = None) -> HealthFlags:
+                 battery_v: float | None = None, controller_failed: bool = False,
+                 executive_failed: bool = False) -> HealthFlags:
     """Flags from the newest inputs: `latest` estimate of any quality, `last_good` the newest with a pose,
-    `battery_v` the filtered pack voltage (the batch's raw reading when not given)."""
+    `battery_v` the filtered pack voltage (the batch's raw reading when not given); the executive's own
+    component failures are latched by the caller."""
     lost = expect_tracking and (latest is None or latest.quality is TrackingQuality.LOST)
     stale = expect_tracking and (last_good is None or now_s - last_good.t_capture_s > params.pose_stale_s)
     volts = batch.battery_v if battery_v is None else battery_v
@@ -109,4 +113,6 @@ def check_health(now_s: float, batch: SensorBatch, latest: PoseEstimate | None, 
         battery_critical=volts is not None and volts < params.battery_critical_v,
         geofence_breach=last_good is not None and not fence.contains(last_good.r_I),
         attitude_excessive=tilt > params.max_tilt_rad,
+        controller_fault=controller_failed,
+        executive_fault=executive_failed,
     )

@@ -1,4 +1,8 @@
-"""The hover-thrust estimate, Eq. (7): the mean thrust of past hover periods, used for safe thrust."""
+"""The hover command, Eq. (7): the mean thrust of past hover periods, and the mean attitude they needed.
+
+Safe thrust applies both: the thrust that held the vehicle up and the attitude (trim, wind) that held
+it in place, instead of a level attitude that drifts off with the onboard trim error.
+"""
 
 from __future__ import annotations
 
@@ -6,17 +10,23 @@ from collections import deque
 
 import numpy as np
 
+from hal.types import AttitudeCommand
+
+KEPT = 2000  # hover samples averaged (about 100 s at 20 Hz)
+
 
 class HoverThrust:
-    """Mean thrust while hovering converged; before any, the mean of the last 2 s of control, else m g."""
+    """Mean thrust and attitude while hovering converged; before any, the thrust of the last 2 s, else m g."""
 
     def __init__(self, model_hover_n: float, dt_s: float) -> None:
         self.model_hover_n = model_hover_n
-        self.hover_samples: list[float] = []  # Eq. (7): thrust while hovering converged
+        self.hover_samples: deque[float] = deque(maxlen=KEPT)  # Eq. (7): thrust while hovering converged
+        self._attitudes: deque[tuple[float, float]] = deque(maxlen=KEPT)
         self.recent: deque[float] = deque(maxlen=int(2.0 / dt_s))
 
-    def add_hover(self, thrust_n: float) -> None:
-        self.hover_samples.append(thrust_n)
+    def add_hover(self, command: AttitudeCommand) -> None:
+        self.hover_samples.append(command.thrust_n)
+        self._attitudes.append((command.roll_rad, command.pitch_rad))
 
     def add_recent(self, thrust_n: float) -> None:
         self.recent.append(thrust_n)
@@ -24,7 +34,14 @@ class HoverThrust:
     def mean_n(self) -> float:
         """Eq. (7): the mean thrust of past hover periods (else of the last 2 s, else m g)."""
         if self.hover_samples:
-            return float(np.mean(self.hover_samples[-2000:]))
+            return float(np.mean(self.hover_samples))
         if self.recent:
             return float(np.mean(self.recent))
         return self.model_hover_n
+
+    def trim_rad(self) -> tuple[float, float]:
+        """(roll, pitch) that held the hover, on average; level before any hover."""
+        if not self._attitudes:
+            return 0.0, 0.0
+        roll, pitch = np.mean(np.array(self._attitudes), axis=0)
+        return float(roll), float(pitch)

@@ -76,6 +76,7 @@ TRANSITIONS: tuple[Row, ...] = (
     Row(T.TIMEOUT, S.SAFETHRUST, S.BLINDLAND, effects=(r.note_degraded,)),
     Row(T.FS_LAND, G.TRACKED, S.LAND, effects=(r.note_degraded,)),
     Row(T.LOST, S.LAND, S.BLINDLAND, effects=(r.note_degraded,)),
+    Row(T.RECOVERED, S.BLINDLAND, S.LAND, guard=r.map_metric, effects=(r.engage_controller,)),
     Row(T.FS_BLINDLAND, (G.TRACKED, S.SAFETHRUST, S.LAND), S.BLINDLAND, effects=(r.note_degraded,)),
     Row(T.FS_DISARM, (G.AIRBORNE, S.PREFLIGHT), S.EMERGENCY, effects=(r.cut_motors,)),
     # operator commands (a ground station: abort lands now, pause holds position until resume)

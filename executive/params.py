@@ -21,18 +21,23 @@ def _positive(obj, *names: str) -> None:
 
 @dataclass(frozen=True)
 class TakeoffParams:
-    """Blind takeoff: level attitude, thrust ramped open-loop until the estimator tracks."""
+    """Blind takeoff: level attitude, thrust ramped open loop until lift-off, then a climb on the vertical
+    filter to a blind hover just above where the camera can track, until the estimator tracks."""
 
     preflight_s: float = 0.5  # listen to the sensors on the ground before arming
     start_thrust_ratio: float = 0.6  # of m g
-    ramp_ratio_per_s: float = 0.25  # of m g per second
+    ramp_ratio_per_s: float = 0.25  # of m g per second, until lift-off
     max_thrust_ratio: float = 1.25  # never ramp beyond this
+    liftoff_height_m: float = 0.05  # climbed this far (vertical filter): airborne, the ramp stops
+    blind_hover_height_m: float = 0.5  # climb no higher without a pose (paper: tracking from ~0.15 m)
+    climb_rate_m_s: float = 0.3
     timeout_s: float = 8.0
     acquire_timeout_s: float = 10.0  # map acquire: wait this long for a metric map...
     acquire_retries: int = 2  # ...this many times (asking the estimator to re-bootstrap between)
 
     def validate(self) -> None:
-        _positive(self, "preflight_s", "start_thrust_ratio", "ramp_ratio_per_s", "timeout_s", "acquire_timeout_s")
+        _positive(self, "preflight_s", "start_thrust_ratio", "ramp_ratio_per_s", "liftoff_height_m",
+                  "blind_hover_height_m", "climb_rate_m_s", "timeout_s", "acquire_timeout_s")
         if not self.start_thrust_ratio < 1.0 < self.max_thrust_ratio:
             raise ValueError("max_thrust_ratio: need start_thrust_ratio < 1 < max_thrust_ratio")
         if self.acquire_retries < 0:
@@ -64,44 +69,55 @@ class RealignParams:
 
 @dataclass(frozen=True)
 class LandParams:
-    """Descent at a set rate, then a blind final phase near the ground, touchdown from the IMU."""
+    """Descent at a set rate on the pose, then blind near the ground; touchdown proven by the IMU."""
 
     descent_rate_m_s: float = 0.3
     blind_below_m: float = 0.3  # below this height the camera is expected to lose the map
-    final_thrust_ratio: float = 0.95  # of the mean hover thrust, in the blind final descent
-    touchdown_window_s: float = 0.25
-    touchdown_accel_tol: float = 0.015  # |specific force| within this fraction of g while thrust is low
-    max_descent_s: float = 30.0
+    touchdown_window_s: float = 0.5  # of fresh IMU data with low thrust, no motion and no acceleration
+    touchdown_accel_tol_g: float = 0.05  # |downward acceleration| below this fraction of g
+    touchdown_thrust_ratio: float = 0.88  # thrust at most this share of hover (in the air: >= 0.12 g down)
 
     def validate(self) -> None:
-        _positive(self, "descent_rate_m_s", "blind_below_m", "touchdown_window_s", "touchdown_accel_tol",
-                  "max_descent_s")
-        if not 0.5 < self.final_thrust_ratio < 1.0:
-            raise ValueError(f"final_thrust_ratio: must be in (0.5, 1), got {self.final_thrust_ratio}")
+        _positive(self, "descent_rate_m_s", "blind_below_m", "touchdown_window_s", "touchdown_accel_tol_g")
+        if not 0.5 < self.touchdown_thrust_ratio < 0.95:
+            raise ValueError(f"touchdown_thrust_ratio: must be in (0.5, 0.95), got {self.touchdown_thrust_ratio}")
+        if not self.touchdown_accel_tol_g < 1.0 - self.touchdown_thrust_ratio:
+            raise ValueError("touchdown_accel_tol_g: must be below 1 - touchdown_thrust_ratio, or the air would "
+                             "pass for the ground")
 
 
 @dataclass(frozen=True)
 class SafeThrustParams:
-    """Safe thrust, Eq. (7): level attitude at the mean hover thrust; blind landing after `timeout_s`."""
+    """Safe thrust, Eq. (7): the mean hover thrust (never more) with the attitude of the last hover, the
+    velocity known at the loss braked; a blind landing after `timeout_s`."""
 
     timeout_s: float = 3.0
     blind_descent_rate_m_s: float = 0.3
-    descent_gain: float = 0.5  # thrust fraction per m/s of vertical speed error, blind descent
+    descent_gain: float = 0.5  # thrust fraction per m/s of vertical speed error, blind flight
+    brake_time_constant_s: float = 0.8  # the velocity at the loss decays this fast
+    brake_max_tilt_rad: float = 0.14  # about 8 deg
+    ceiling_drop_per_s: float = 0.02  # blind descent: thrust ceiling fall while not descending
+    floor_thrust_ratio: float = 0.7
 
     def validate(self) -> None:
-        _positive(self, "timeout_s", "blind_descent_rate_m_s", "descent_gain")
+        _positive(self, "timeout_s", "blind_descent_rate_m_s", "descent_gain", "brake_time_constant_s",
+                  "brake_max_tilt_rad", "ceiling_drop_per_s")
+        if not 0.5 <= self.floor_thrust_ratio < 0.95:
+            raise ValueError(f"floor_thrust_ratio: must be in [0.5, 0.95), got {self.floor_thrust_ratio}")
 
 
 @dataclass(frozen=True)
 class FailsafeParams:
-    """Health-check thresholds and the policy's hysteresis."""
+    """Health-check thresholds and the policy's hysteresis and escalation."""
 
     clear_s: float = 0.5  # a fault must stay clear this long before the action relaxes
+    hold_timeout_s: float = 10.0  # a hold (poor tracking) lasting longer becomes a landing on the pose
     health: HealthParams = field(default_factory=HealthParams)
 
     def validate(self) -> None:
         if self.clear_s < 0:
             raise ValueError(f"clear_s: must be >= 0, got {self.clear_s}")
+        _positive(self, "hold_timeout_s")
         self.health.validate()
 
 

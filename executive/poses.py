@@ -18,7 +18,7 @@ class PoseFeed:
         self.fresh = False  # a pose arrived in this step
         self.failed = False  # the estimator raised in this step
         self.distance_since_realign_m = 0.0
-        self._heights: deque[tuple[float, float]] = deque(maxlen=40)  # (t, z) of recent poses
+        self._recent: deque[tuple[float, np.ndarray]] = deque(maxlen=40)  # (t_capture, r_I) of recent poses
 
     def take(self, poses: list[PoseEstimate], airborne: bool) -> None:
         """The poses of one step, oldest first; the distance counts only while airborne."""
@@ -31,7 +31,7 @@ class PoseFeed:
                     self.distance_since_realign_m += float(np.linalg.norm(pose.r_I - self.good.r_I))
                 self.good = pose
                 self.fresh = True
-                self._heights.append((pose.t_capture_s, float(pose.r_I[2])))
+                self._recent.append((pose.t_capture_s, pose.r_I))
 
     def is_good(self, now_s: float, stale_s: float) -> bool:
         """The newest estimate is GOOD and no older than `stale_s` since capture."""
@@ -43,10 +43,10 @@ class PoseFeed:
         """Height of the newest pose above the ground (0 before any pose)."""
         return -float(self.good.r_I[2]) if self.good is not None else 0.0
 
-    def descent_rate_m_s(self, now_s: float) -> float:
-        """Downward speed from the poses of the last half second (0 without a recent pose)."""
-        recent = [(t, z) for t, z in self._heights if t >= now_s - 0.6]
+    def velocity_I(self, now_s: float) -> np.ndarray:
+        """Velocity from the poses of the last 0.6 s (zero without two of them 0.2 s apart)."""
+        recent = [(t, r) for t, r in self._recent if t >= now_s - 0.6]
         if len(recent) < 2 or recent[-1][0] - recent[0][0] < 0.2:
-            return 0.0
-        (t0, z0), (t1, z1) = recent[0], recent[-1]
-        return (z1 - z0) / (t1 - t0)
+            return np.zeros(3)
+        (t0, r0), (t1, r1) = recent[0], recent[-1]
+        return (r1 - r0) / (t1 - t0)

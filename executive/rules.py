@@ -64,7 +64,7 @@ def plan_lands(ctx: MissionContext) -> bool:
 def begin_takeoff(ctx: MissionContext) -> None:
     """Calibrate g from the resting accelerometer (touchdown detection needs it), then arm."""
     if ctx.preflight_imu:
-        ctx.g_cal = float(np.linalg.norm(np.mean(np.array(ctx.preflight_imu), axis=0)))
+        ctx.g_cal = ctx.vertical.g = float(np.linalg.norm(np.mean(np.array(ctx.preflight_imu), axis=0)))
     try:
         ctx.backend.arm()
     except HalError as exc:

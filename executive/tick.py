@@ -11,7 +11,7 @@ import logging
 import math
 from typing import Iterable
 
-from estimators.base import Estimator, PoseEstimate
+from estimators.base import Estimator, PoseEstimate, TrackingQuality
 from executive.context import MissionContext
 from executive.controller import PositionController
 from executive.failsafe import Action, FailsafePolicy
@@ -23,7 +23,7 @@ from executive.phases import SHIPPED, Phase, groups_of
 from executive.records import Observer, StepRecord, Transition
 from executive.vocabulary import FINAL_STATES, OperatorCommand, State, Trigger
 from hal.backend import HalError, VehicleBackend
-from hal.types import AttitudeCommand, SensorBatch
+from hal.types import AttitudeCommand, LinkHealth, SensorBatch
 from hal.vehicle import VehicleParams
 
 log = logging.getLogger("executive")
@@ -49,7 +49,7 @@ class Executive:
         self.snapshots = snapshots  # put the estimator's read-only snapshot into each record
         self.clock = backend.clock()
         self.dt_s = controller.dt_s
-        self.policy = FailsafePolicy(params.failsafe.clear_s)
+        self.policy = FailsafePolicy(params.failsafe.clear_s, params.failsafe.hold_timeout_s)
         self.battery = BatteryFilter(params.failsafe.health.battery_filter_s)
         self.inbox = OperatorInbox()
         self._model = _Model()
@@ -81,17 +81,23 @@ class Executive:
         return self.state in FINAL_STATES
 
     def run(self, max_time_s: float) -> None:
-        """Tick until a final state, with the mission time limit enforced."""
+        """Tick until a final state, with the mission time limit enforced (see `step`)."""
         t_end = self.now_s + max_time_s
-        while not self.finished:
+        while not self.finished and self.now_s < t_end + self.RUN_GRACE_S:
             self.step(t_end)
+        if not self.finished:
+            log.error("t=%.2f the run ends %.0f s after the mission time limit in %s: the vehicle was never seen to "
+                      "land", self.now_s, self.RUN_GRACE_S, self.state)
+
+    RUN_GRACE_S = 120.0  # after the time limit, how long a landing may take before the run (not the motors) stops
 
     def step(self, t_end_s: float) -> StepRecord:
-        """One tick under the time limit: past it, a blind landing; a minute later, motors off."""
-        if self.now_s >= t_end_s + 60.0:
-            self.fire(Trigger.FS_DISARM, "no touchdown 60 s after the mission time limit")
-        elif self.now_s >= t_end_s and self.state != State.BLINDLAND:
-            self.fire(Trigger.FS_BLINDLAND, f"mission time limit reached at {self.now_s:.1f} s")
+        """One tick under the time limit: past it, land (on the pose if there is one, else blind). The motors
+        are never cut in the air for the clock; the blind landing cannot climb and ends on the ground."""
+        if self.now_s >= t_end_s and self.state not in (State.LAND, State.BLINDLAND):
+            reason = f"mission time limit reached at {self.now_s:.1f} s"
+            if not (self.ctx.map_metric() and self.fire(Trigger.FS_LAND, reason)):
+                self.fire(Trigger.FS_BLINDLAND, reason)
         return self.tick()
 
     def fire(self, trigger: str, reason: str) -> bool:
@@ -123,29 +129,80 @@ class Executive:
         """One step of the executive."""
         ctx = self.ctx
         self.now_s = ctx.now_s = self.clock.now()
-        batch = ctx.batch = self.backend.read()
+        batch = ctx.batch = self._read()
         poses = self._update_estimator(batch)
+        self._update_vertical(batch, poses)
         ctx.flags = check_health(self.now_s, batch, ctx.poses.latest, ctx.poses.good, ctx.poses.failed,
                                  self.phase.expects_tracking(ctx), self.params.failsafe.health,
-                                 self.params.geofence, battery_v=self.battery.update(self.now_s, batch.battery_v))
+                                 self.params.geofence, battery_v=self.battery.update(self.now_s, batch.battery_v),
+                                 controller_failed=ctx.progress.controller_failed,
+                                 executive_failed=ctx.progress.executive_failed)
         decision = self.policy.update(self.now_s, ctx.flags)
         ctx.action = decision.action
         self._apply_failsafe(decision.action, decision.reasons)
         self._apply_operator()
-        elapsed = self.now_s - ctx.phase_started_s + 1e-9  # ticks land on multiples of dt
-        command = self.phase.step(ctx, batch, elapsed)
+        command = self._phase_step(batch)
         self._write(command)
         self._forward_vision_pose(poses)
         record = self._record(batch, poses, command)
         ctx.realign_result = self._estimator_error = None
         self._transitions = []
-        for observer in self.observers:
-            observer(record)
+        self._notify(record)
         # Next deadline on the dt grid; ticks missed while something blocked are skipped, not run back to back.
         behind = math.floor((self.clock.now() - self._t0) / self.dt_s + 1e-9)
         self._tick_index = max(self._tick_index + 1, behind + 1)
         self.clock.sleep_until(self._t0 + self._tick_index * self.dt_s)
         return record
+
+    def _read(self) -> SensorBatch:
+        """The HAL's batch; a backend that raises is a link that is down for this step."""
+        try:
+            return self.backend.read()
+        except Exception as exc:  # a fault of the link is a health flag, never a crash
+            log.error("t=%.2f the backend could not be read (%s: %s)", self.now_s, type(exc).__name__, exc)
+            last = self.ctx.batch
+            return SensorBatch(self.now_s, (), (), None, None,
+                               LinkHealth(False, last.link.last_rx_s if last is not None else 0.0),
+                               last.armed if last is not None else False)
+
+    def _update_vertical(self, batch: SensorBatch, poses: list[PoseEstimate]) -> None:
+        """The vertical filter: IMU, barometer, the good poses; at rest on the ground before takeoff."""
+        vertical = self.ctx.vertical
+        vertical.predict(batch.imu, batch.attitude)
+        vertical.update_baro(batch.baro)
+        for pose in poses:
+            if pose.has_pose and pose.quality is TrackingQuality.GOOD:
+                vertical.update_height(float(pose.r_I[2]))
+        if self.state == State.PREFLIGHT and batch.imu:
+            vertical.update_at_rest()
+
+    def _phase_step(self, batch: SensorBatch) -> AttitudeCommand | None:
+        """The active phase's command; a phase that raises fails the executive over to the blind landing."""
+        elapsed = self.now_s - self.ctx.phase_started_s + 1e-9  # ticks land on multiples of dt
+        try:
+            return self.phase.step(self.ctx, batch, elapsed)
+        except Exception as exc:  # never out of the loop with the vehicle in the air
+            if not self.ctx.progress.executive_failed:
+                log.error("t=%.2f phase %s raised %s: %s; blind landing", self.now_s, self.state,
+                          type(exc).__name__, exc)
+            self.ctx.progress.executive_failed = True
+            if self.state == State.BLINDLAND:  # the last resort failed too: the autopilot's own landing flies
+                log.error("t=%.2f no command from the blind landing: the autopilot's loss-of-offboard landing "
+                          "takes over", self.now_s)
+                return None
+            if self.state in FINAL_STATES or self.state == State.PREFLIGHT:
+                return None
+            return self.ctx.level(self.ctx.thrust.mean_n())  # Eq. (7) for this step; blind landing from the next
+
+    def _notify(self, record: StepRecord) -> None:
+        """Hand the record to every observer; one that raises is dropped with a log line, the flight goes on."""
+        for observer in list(self.observers):
+            try:
+                observer(record)
+            except Exception as exc:
+                log.error("t=%.2f observer %s raised %s: %s; dropped", self.now_s, type(observer).__name__,
+                          type(exc).__name__, exc)
+                self.observers.remove(observer)
 
     def _update_estimator(self, batch: SensorBatch) -> list[PoseEstimate]:
         try:

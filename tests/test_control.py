@@ -14,7 +14,7 @@ from executive.control import cli_design
 from executive.control.design import (AxisPlant, axis_plant, delay_samples, design_all, design_axis, solve_dlqe,
                                       solve_dlqr, synthesize)
 from executive.control.errors import ControlDesignError
-from executive.control.input_transform import (attitude_to_forces, forces_to_attitude, limit_forces,
+from executive.input_transform import (attitude_to_forces, forces_to_attitude, limit_forces,
                                                yaw_rate_command)
 from executive.control.plugin import LqgController
 from executive.control.profiles import AxisWeights

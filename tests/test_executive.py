@@ -329,14 +329,37 @@ def test_tumbling_disarms():
     assert h.state == "emergency" and not h.backend.armed
 
 
-def test_mission_time_limit_forces_a_blind_landing():
+def impact(h: Harness) -> None:
+    """The ground stops the falling vehicle within one tick, then holds it up."""
+    h.backend.specific_force_H = (0.0, 0.0, -9.81 - h.ctx.vertical.v_down_m_s / h.ex.dt_s)
+    h.tick()
+    h.backend.specific_force_H = (0.0, 0.0, -9.81)
+
+
+def test_mission_time_limit_lands_on_the_pose_when_there_is_one():
     h = Harness(land_at_end=False)
     h.track(HOVER)
     entered = []
     h.ex.observers.append(lambda record: entered.extend(t.dest for t in record.transitions))
     h.ex.run(max_time_s=5.0)
-    assert entered[:3] == ["takeoff", "acquire", "flight_hover"]
-    assert "blindland" in entered and h.state == "landed" and h.ctx.progress.degraded
+    assert entered[:4] == ["takeoff", "acquire", "flight_hover", "land"]
+    assert "blindland" not in entered and h.ctx.progress.degraded
+
+
+def test_mission_time_limit_without_a_pose_lands_blind_and_never_cuts_the_motors_for_the_clock():
+    h = Harness(land_at_end=False)
+    h.put("safethrust")
+    h.lose()
+    h.ex.step(t_end_s=0.0)
+    assert h.state == "blindland" and h.backend.armed
+    h.backend.specific_force_H = (0.0, 0.0, -9.81 * 0.9)  # still in the air: the low thrust accelerates it down
+    for _ in range(40):
+        h.ex.step(t_end_s=0.0)
+    assert h.state == "blindland" and h.backend.armed
+    impact(h)
+    for _ in range(40):
+        h.ex.step(t_end_s=0.0)
+    assert h.state == "landed" and not h.backend.armed
 
 
 # -- operator commands ----------------------------------------------------------------------------
@@ -381,20 +404,18 @@ def test_land_descends_at_the_set_rate_then_touches_down_on_the_imu():
     h.track((0.0, 0.0, -1.0))
     h.run_for(1.0)
     assert h.ctx.setpoint.r_I[2] == pytest.approx(-0.7, abs=0.02)  # 0.3 m/s down
-    h.track((0.0, 0.0, -0.2))  # below the blind height: final descent on the IMU
-    h.backend.specific_force_H = (0.0, 0.0, -9.81 * 0.95)  # descending on 95 % of hover thrust
-    h.run_for(1.0)
-    assert h.state == "land" and h.backend.armed
-    h.backend.specific_force_H = (0.0, 0.0, -9.81)  # steady descent at hover thrust also reads g...
-    h.run_for(1.0)
-    assert h.state == "land"  # ...but keeps its speed: not landed
-    speed = h.ctx.descent.v_down_m_s
-    h.backend.specific_force_H = (0.0, 0.0, -9.81 - speed / 0.05)  # the impact stops it within one tick
+    h.track((0.0, 0.0, -0.2))  # below the blind height: final descent on the vertical filter
     h.tick()
-    h.backend.specific_force_H = (0.0, 0.0, -9.81)  # the ground holds it up
+    h.lose()  # the camera is too close to the floor
+    h.backend.specific_force_H = (0.0, 0.0, -9.81 * 0.9)  # in the air the low thrust accelerates it down...
     h.run_for(1.0)
+    assert h.state == "land" and h.backend.armed  # ...so it is not on the ground
+    impact(h)
+    h.run_for(1.5)
     assert h.state == "landed" and not h.backend.armed
     assert not h.ctx.progress.degraded
+    thrusts = [c.thrust_n / h.ctx.thrust.mean_n() for c in h.backend.writes[-30:]]
+    assert max(thrusts) < 1.0  # the blind descent never commands the hover thrust
 
 
 def test_a_vehicle_that_refuses_to_arm_aborts_without_a_crash():

@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from executive.control.errors import ControlDesignError
-from executive.control.input_transform import forces_to_attitude, limit_forces, wrap_angle, yaw_rate_command
+from executive.input_transform import forces_to_attitude, limit_forces, wrap_angle, yaw_rate_command
 from executive.control.runtime import AxisController
 from executive.controller import PositionController
 from hal.types import AttitudeCommand

@@ -16,6 +16,6 @@ class Hover(TrackedPhase):
         rms = ctx.errors.rms()
         converged = arrived and ctx.errors.full and rms < ctx.params.hover.converged_rms_m
         if converged:
-            ctx.thrust.add_hover(command.thrust_n)  # Eq. (7) samples
+            ctx.thrust.add_hover(command)  # Eq. (7) samples
         if converged and ctx.action is Action.NONE and not ctx.progress.paused:
             ctx.fire(Trigger.CONVERGED, f"hover RMS {rms:.3f} m over {len(ctx.errors)} errors")

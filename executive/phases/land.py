@@ -26,10 +26,18 @@ class Land(Phase):
 
     def step(self, ctx: MissionContext, batch: SensorBatch, elapsed_s: float) -> AttitudeCommand | None:
         p = ctx.params.land
+        if not batch.armed and batch.link.connected:
+            ctx.fire(Trigger.TOUCHDOWN, "the autopilot disarmed: it landed by itself")
+            return None
         if ctx.descent is None and ctx.estimated_height_m() > p.blind_below_m:
             if ctx.flags.pose_stale:
                 ctx.fire(Trigger.LOST, f"no pose at {ctx.estimated_height_m():.2f} m during the landing")
                 return ctx.blind_descent(ctx.params.safe_thrust.blind_descent_rate_m_s)
             ctx.setpoint.r_I = ctx.setpoint.r_I + np.array([0.0, 0.0, p.descent_rate_m_s * ctx.dt_s])
             return ctx.control()
-        return ctx.blind_descent(p.descent_rate_m_s, hold_ratio=p.final_thrust_ratio)
+        if ctx.descent is None:
+            ctx.start_coasting()  # below the map: hold the attitude of the hover, brake what is left
+        return ctx.blind_descent(p.descent_rate_m_s)
+
+    def exit(self, ctx: MissionContext) -> None:
+        ctx.coast = None

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from estimators.base import RealignResult
 from executive.context import MissionContext
 from executive.phases.base import TrackedPhase
 from executive.vocabulary import State, Trigger
@@ -24,11 +25,16 @@ class Realign(TrackedPhase):
     @staticmethod
     def _realign(ctx: MissionContext) -> None:
         """Ask the estimator; a jump of the pose moves the controller and the setpoint with it."""
-        result = ctx.realign_result = ctx.estimator.realign()
+        try:
+            result = ctx.estimator.realign()
+        except Exception as exc:  # an estimator fault: no realign this time, the pose health decides the rest
+            result = RealignResult(False, 0.0, np.zeros(3), f"the estimator raised {type(exc).__name__}: {exc}")
+        ctx.realign_result = result
         delta = np.asarray(result.delta_r_I, float)
         if result.applied:
             ctx.controller.shift(delta)
             ctx.setpoint.shift(delta)
+            ctx.vertical.shift(float(delta[2]))
             ctx.progress.realign_count += 1
         ctx.poses.distance_since_realign_m = 0.0
         ctx.fire(Trigger.REALIGNED, f"map realigned to gravity: {math.degrees(result.rotation_rad):.2f} deg removed"

@@ -1,4 +1,5 @@
-"""Blind takeoff (paper Section 7): level attitude, thrust ramped open loop until the estimator tracks."""
+"""Blind takeoff (paper Section 7): thrust ramped open loop until lift-off, then a climb on the vertical filter
+to a blind hover just above where the camera tracks, never higher, until the estimator tracks."""
 
 from __future__ import annotations
 
@@ -12,6 +13,10 @@ class Takeoff(Phase):
     state = State.TAKEOFF
     airborne = True
 
+    def enter(self, ctx: MissionContext) -> None:
+        self.start_height_m = ctx.vertical.height_m
+        self.liftoff_thrust_n: float | None = None
+
     def step(self, ctx: MissionContext, batch: SensorBatch, elapsed_s: float) -> AttitudeCommand | None:
         p = ctx.params.takeoff
         if ctx.progress.refusal:
@@ -23,5 +28,21 @@ class Takeoff(Phase):
         if elapsed_s > p.timeout_s:
             ctx.fire(Trigger.TIMEOUT, f"no tracking {p.timeout_s:.1f} s into the blind takeoff")
             return ctx.blind_descent(ctx.params.safe_thrust.blind_descent_rate_m_s)
-        ratio = min(p.max_thrust_ratio, p.start_thrust_ratio + p.ramp_ratio_per_s * elapsed_s)
-        return ctx.level(ratio * ctx.vehicle.hover_thrust_n)
+        climbed = ctx.vertical.height_m - self.start_height_m
+        if self.liftoff_thrust_n is None:
+            ratio = min(p.max_thrust_ratio, p.start_thrust_ratio + p.ramp_ratio_per_s * elapsed_s)
+            thrust = ratio * ctx.vehicle.hover_thrust_n
+            if climbed < p.liftoff_height_m:
+                return ctx.level(thrust)
+            self.liftoff_thrust_n = thrust  # the ramp lifted it: a little above the hover thrust
+        return ctx.level(self._climb_thrust(ctx, climbed))
+
+    def _climb_thrust(self, ctx: MissionContext, climbed_m: float) -> float:
+        """Climb at the set rate towards the blind hover height (or the geofence ceiling), then hold it."""
+        p = ctx.params.takeoff
+        top = min(p.blind_hover_height_m, ctx.params.takeoff_height_m, ctx.params.geofence.max_height_m)
+        v_up_wanted = max(0.0, min(p.climb_rate_m_s, 1.5 * (top - climbed_m)))
+        v_up = -ctx.vertical.v_down_m_s
+        ratio = 1.0 + ctx.params.safe_thrust.descent_gain * (v_up_wanted - v_up)
+        ceiling = 1.0 if climbed_m < top else 0.98  # above the blind hover height: never more than to stay
+        return self.liftoff_thrust_n * min(ceiling, max(0.8, ratio))

@@ -1,5 +1,7 @@
 """Input transformation of the paper's Eqs. (4)-(6): net forces in I <-> roll*, pitch*, thrust*.
 
+The vehicle model every position controller and the executive's blind phases use.
+
 Frame I has z pointing down, Tait-Bryan ZYX angles (R_IH = Rz(psi) Ry(theta) Rx(phi)); the net force
 F* is m times the commanded acceleration, so hover is F* = 0 and I_Fz > 0 pushes towards the ground.
 """

@@ -1,0 +1,51 @@
+"""Short-term inertial coasting after a pose loss: brake the velocity known at the loss, then hold the trim.
+
+Level attitude blind drifts off at the onboard trim error (paper Eq. 7 keeps only the thrust). At the loss
+the velocity is known from the last poses; the brake commands the deceleration that takes it to zero with
+a time constant, propagating the velocity on the commanded accelerations (a model, not an integral of the
+accelerometer), over the attitude that held the last hover (trim and wind).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from executive.input_transform import forces_to_attitude
+from hal.types import AttitudeCommand
+from hal.vehicle import VehicleParams
+
+
+class InertialCoast:
+    """Brake a horizontal velocity v_I (m/s) over the hover trim (roll, pitch), at the yaw of the last pose."""
+
+    def __init__(self, v_I: np.ndarray, trim_rad: tuple[float, float], yaw_rad: float, vehicle: VehicleParams,
+                 time_constant_s: float, max_tilt_rad: float) -> None:
+        self.v_xy = np.array([float(v_I[0]), float(v_I[1])])
+        self.trim_rad = trim_rad
+        self.yaw_rad = yaw_rad
+        self.vehicle = vehicle
+        self.time_constant_s = time_constant_s
+        self.max_accel_m_s2 = vehicle.g_m_s2 * math.tan(max_tilt_rad)
+        self._last_t: float | None = None
+
+    @property
+    def braking(self) -> bool:
+        return float(np.linalg.norm(self.v_xy)) > 0.02
+
+    def command(self, now_s: float, thrust_n: float) -> AttitudeCommand:
+        """The attitude command for a vertical thrust `thrust_n` (the tilt is compensated)."""
+        dt = 0.0 if self._last_t is None else max(0.0, now_s - self._last_t)
+        self._last_t = now_s
+        accel = np.zeros(2)
+        if self.braking:
+            accel = -self.v_xy / self.time_constant_s
+            norm = float(np.linalg.norm(accel))
+            if norm > self.max_accel_m_s2:
+                accel *= self.max_accel_m_s2 / norm
+            self.v_xy = self.v_xy + accel * dt
+        m, g = self.vehicle.mass_kg, self.vehicle.g_m_s2
+        force = np.array([m * accel[0], m * accel[1], m * g - thrust_n])
+        roll, pitch, thrust = forces_to_attitude(force, self.yaw_rad, self.vehicle, limit=False)
+        return AttitudeCommand(self.trim_rad[0] + roll, self.trim_rad[1] + pitch, 0.0, thrust)
