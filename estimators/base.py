@@ -89,6 +89,7 @@ class Estimator(ABC):
     description: ClassVar[str] = ""
     Params: ClassVar[type | None] = None
     needs_evaluation_channel: ClassVar[bool] = False
+    supported_faults: ClassVar[tuple[str, ...]] = ()  # the names inject_fault accepts
 
     @abstractmethod
     def update(self, batch: SensorBatch) -> list[PoseEstimate]:
@@ -101,6 +102,11 @@ class Estimator(ABC):
     def snapshot(self) -> EstimatorSnapshot | None:
         """Tracked features and map for visualisation (read-only; None when there is nothing to show)."""
         return None
+
+    def inject_fault(self, name: str) -> None:
+        """Make one of `supported_faults` happen now (fault injection in tests and campaigns). Default: none."""
+        raise NotImplementedError(f"{type(self).__name__} cannot inject the fault {name!r} "
+                                  f"(it supports: {', '.join(self.supported_faults) or 'none'})")
 
     def close(self) -> None:
         """Stop background work. Idempotent."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from executive import plugins
+from executive.estimator_faults import FaultyEstimator
 from executive.mission.model import Mission
 from estimators.base import Estimator, EstimatorContext
 from hal.backend import NotSupported, VehicleBackend
@@ -41,4 +42,5 @@ def make_estimator(mission: Mission, backend: VehicleBackend, name: str | None =
     context = EstimatorContext(vehicle=mission.vehicle, seed=mission.seed if seed is None else seed,
                                calibration=backend.camera_calibration(), evaluation=evaluation,
                                live=not backend.clock().simulated)
-    return cls(_params_for(mission, "estimator", name, cls), context)
+    estimator = cls(_params_for(mission, "estimator", name, cls), context)
+    return FaultyEstimator(estimator, mission.estimator_faults) if mission.estimator_faults else estimator

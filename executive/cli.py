@@ -118,9 +118,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_graph)
 
     from estimators.ptam.cli import add_parsers
+    from executive.campaign import cli as cli_campaign
     from executive.control import cli_design
 
     cli_design.add_parser(sub)
+    cli_campaign.add_parser(sub)
     add_parsers(sub)
     return parser
 

@@ -21,6 +21,7 @@ from executive.mission.model import Mission, load_mission
 from executive.summary import (FlightRecorder, estimate_error, estimate_rows, outcome, phase_errors,
                                truth_rows, tum_lines)
 from executive.tick import Executive, ExecutiveParams, WaypointTarget
+from executive.truth_figures import TruthWatch, truth_keys
 from hal.backend import NotSupported
 
 
@@ -119,6 +120,9 @@ def run_mission(mission: Mission, backend_name: str | None = None, estimator_nam
     executive = Executive(backend, estimator, controller, mission.vehicle, executive_params(mission),
                           waypoint_targets(mission), observers=[recorder] + list(observers or []) + closing,
                           snapshots=outputs.rerun_mode is not None)
+    watch = TruthWatch(truth, mission.failsafe.health.pose_stale_s) if truth is not None else None
+    if watch is not None:
+        executive.observers.append(watch)
     if outputs.gcs_url is not None:
         from hal.mavlink.gcs import GroundStationLink
 
@@ -167,6 +171,7 @@ def run_mission(mission: Mission, backend_name: str | None = None, estimator_nam
         "seed": seed,
         "events": [[round(t, 3), e] for t, e in truth.events] if truth is not None else [],
     }
+    summary.update(truth_keys(watch, summary["outcome"], mission.geofence, mission.max_time_s))
     return FlightResult(summary, recorder, executive)
 
 
@@ -181,6 +186,8 @@ def write_outputs(result: FlightResult, out_dir: Path) -> None:
 def print_summary(s: dict, out_dir: Path, args: argparse.Namespace) -> None:
     window = {True: "passed", False: "NOT passed", None: "n/a"}[s["window_passed"]]
     print(f"mission {s['mission']}: {s['outcome']} (final state {s['final_state']}), window {window}")
+    if s["truth_outcome"] is not None:
+        print(f"  truth: {s['truth_outcome']}" + (" (MISREPORTED by the executive)" if s["misreported"] else ""))
     print(f"  {s['sim_time_s']:.1f} s simulated in {s['wall_time_s']:.1f} s wall ({s['realtime_factor']}x), "
           f"{s['realign_count']} realigns, backend {s['backend']}, estimator {s['estimator']}, seed {s['seed']}")
     print("  states: " + " -> ".join(state for _, state in s["states"]))

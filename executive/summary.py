@@ -9,6 +9,16 @@ Keys of summary.json (stable; other tools read them):
   truth_phases: the same with ground truth minus setpoint (sim only)
   estimate_error: {x_rms_m, y_rms_m, z_rms_m, abs_rms_m, max_m, samples} estimate minus truth (sim only)
   max_error_m, realign_count, sim_time_s, wall_time_s, realtime_factor, estimator, backend, seed, mission
+Keys judged from ground truth (executive/truth_figures.py; all null without an evaluation channel):
+  truth_outcome: landed | crashed | airborne_at_end | flyaway | timeout | error (executive/truth_outcome.py)
+  misreported: true when `outcome` claims what the truth contradicts (landed/safe_landed/aborted claim
+    "at rest on the ground", crashed claims "vehicle lost")
+  good_pose_max_error_m: largest |estimate - truth| over the poses reported GOOD (null: none reported)
+  confident_wrong_pose: good_pose_max_error_m > 0.10
+  tracking_rms_m: RMS of |truth - setpoint| over the controlled states (acquire, flight_*, land)
+  time_lost_s: airborne time with no GOOD pose captured within failsafe.health.pose_stale_s
+  max_height_m: highest truth height; crash_r_I: truth [x, y, z] at the first crashed step (or null);
+  truth_end_r_I: truth [x, y, z] after the run
 """
 
 from __future__ import annotations

@@ -421,6 +421,32 @@ def test_a_dead_mapper_process_leaves_tracking_on_the_last_map(tmp_path, caplog)
     assert np.sqrt(np.mean(flight.errors() ** 2)) < 0.03
 
 
+def test_an_injected_mapper_death_in_deterministic_mode_tracks_on_the_last_map(caplog):
+    """inject_fault("mapper_death") stops the inline mapper as a dead mapper process is handled."""
+    flight = Flight(seed=3)
+    flight.takeoff()
+    flight.legs([((0.0, 0.0, -1.0), 1.0)])
+    flight.estimator.inject_fault("mapper_death")
+    before = flight.poses[-1].keyframes
+    flight.legs([((0.6, 0.0, -1.0), 3.0)])
+    after = flight.poses[-30:]
+    assert flight.estimator.runner.stopped and flight.estimator.runner.pending == 0
+    assert all(p.quality is TrackingQuality.GOOD and "mapping_stopped" in p.flags for p in after)
+    assert {p.keyframes for p in flight.poses[-60:]} == {before}  # nothing new is mapped
+    assert sum("mapper stopped" in r.getMessage() for r in caplog.records) == 1
+    with pytest.raises(RuntimeError, match="stopped"):
+        flight.estimator.restart_bootstrap()
+    flight.close()
+    assert np.sqrt(np.mean(flight.errors() ** 2)) < 0.03
+
+
+def test_an_estimator_without_the_fault_says_so():
+    flight = Flight(seed=3)
+    with pytest.raises(NotImplementedError, match="link_drop"):
+        flight.estimator.inject_fault("link_drop")
+    flight.close()
+
+
 def _mapper_runner():
     from estimators.ptam.mapping import ProcessMapping
 

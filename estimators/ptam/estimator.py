@@ -55,6 +55,7 @@ class PtamEstimator(Estimator):
                    "IMU scale EKF, realign, relocalisation, stored maps")
     Params = PtamParams
     needs_evaluation_channel = False
+    supported_faults = ("mapper_death",)
 
     def __init__(self, params: PtamParams | None, context: EstimatorContext) -> None:
         self.params = params = params or PtamParams()
@@ -188,6 +189,12 @@ class PtamEstimator(Estimator):
                     log.error("ptam: map not saved to %s: %s", self.params.save_map_path, exc)
         finally:
             self.runner.close()
+
+    def inject_fault(self, name: str) -> None:
+        """`mapper_death`: the mapper stops for good, handled as a dead mapper process (mapping_stopped)."""
+        if name != "mapper_death":
+            super().inject_fault(name)
+        self.runner.kill()
 
     # -- maps ------------------------------------------------------------------------------------------
     def save_map(self, path: str | Path) -> Path:

@@ -81,6 +81,10 @@ class MappingRunner(ABC):
         """The mapper is gone (its process died): tracking goes on with the last map, nothing new is mapped."""
         return False
 
+    @abstractmethod
+    def kill(self) -> None:
+        """Stop the mapper for good, as if its process died (fault injection); queued jobs are lost."""
+
     def close(self) -> None:
         """Stop background work (idempotent)."""
 
@@ -92,8 +96,25 @@ class DeterministicMapping(MappingRunner):
         self.core = core
         self.latency_frames = max(1, latency_frames)
         self._jobs: list[tuple[int, Job]] = []
+        self._dead = False
+
+    @property
+    def stopped(self) -> bool:
+        return self._dead
+
+    def kill(self) -> None:
+        if not self._dead:
+            self._dead = True
+            self._jobs.clear()
+            log.error("the ptam mapper stopped: tracking goes on with the last map, no new keyframes")
+
+    def _check_alive(self) -> None:
+        if self._dead:
+            raise RuntimeError("the ptam mapper has stopped")
 
     def submit(self, job: Job, frame_index: int) -> None:
+        if self._dead:
+            return
         self._jobs.append((frame_index + self.latency_frames, job))
 
     def poll(self, frame_index: int) -> MapSnapshot | None:
@@ -115,14 +136,17 @@ class DeterministicMapping(MappingRunner):
         return snapshot
 
     def install(self, the_map: Map) -> MapSnapshot:
+        self._check_alive()
         self.flush()
         return self.core.install(the_map)
 
     def reset(self) -> MapSnapshot:
+        self._check_alive()
         self.flush()
         return self.core.reset()
 
     def the_map(self) -> Map:
+        self._check_alive()
         self.flush()
         return self.core.map
 
@@ -284,6 +308,12 @@ class ProcessMapping(MappingRunner):
     @property
     def stopped(self) -> bool:
         return self._mapper_died()
+
+    def kill(self) -> None:
+        if self._process.is_alive():
+            self._process.kill()
+            self._process.join(timeout=10.0)
+        self._mapper_died()
 
     def _raise_errors(self) -> None:
         if self._errors:

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from executive import plugins
+from executive.estimator_faults import EstimatorFault
 from executive.health import Geofence
 from executive.params import (FailsafeParams, HoverParams, LandParams, RealignParams, SafeThrustParams,
                               TakeoffParams)
@@ -73,6 +74,7 @@ class Mission:
     failsafe: FailsafeParams = field(default_factory=FailsafeParams)
     geofence: Geofence = field(default_factory=Geofence)
     max_time_s: float = 300.0
+    estimator_faults: tuple[EstimatorFault, ...] = ()  # applied around the estimator (executive/estimator_faults.py)
 
     def validate(self) -> None:
         if not self.max_time_s > 0:
