@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
 from collections import Counter
 from pathlib import Path
@@ -88,14 +89,16 @@ def fly_all(plan, out: Path, args: argparse.Namespace) -> int:
         concurrency = start_ray(args.address, args.workers)
         t0 = time.perf_counter()
         flown = 0
-        bar = tqdm(total=len(ids), initial=len(done), unit="case", smoothing=0.05, dynamic_ncols=True)
+        tty = sys.stderr.isatty()
+        bar = tqdm(total=len(ids), initial=len(done), unit="case", smoothing=0.05, dynamic_ncols=True,
+                   mininterval=0.5 if tty else 30.0)
 
         def on_row(row: dict) -> None:
             nonlocal flown
             store.add(row)
             flown += 1
             counts[row["truth_outcome"]] += 1
-            bar.set_postfix_str(" ".join(f"{o} {counts[o]}" for o in TRUTH_OUTCOMES if counts[o]))
+            bar.set_postfix_str(" ".join(f"{o} {counts[o]}" for o in TRUTH_OUTCOMES if counts[o]), refresh=False)
             bar.update(1)
 
         try:
