@@ -40,7 +40,8 @@ def load_bases(campaign: Campaign) -> list[BaseMission]:
         path = Path(choice.path)
         mission = load_mission(path)
         if mission.backend.name != "sim":
-            raise ValueError(f"{path}: a campaign's base mission must use the sim backend, not {mission.backend.name!r}")
+            raise ValueError(f"{path}: a campaign's base mission must use the sim backend, "
+                             f"not {mission.backend.name!r}")
         bases.append(BaseMission(path, yaml.safe_load(path.read_text(encoding="utf-8")), mission))
     return bases
 

@@ -1,6 +1,7 @@
 """Cases on Ray: one task per case, each writing its own run folder; rows stream back as tasks finish.
 
-Local by default (`ray.init` with this machine's cores, or `workers`), a cluster with `address`.
+Local by default (a new Ray instance on this machine's cores, or `workers`, even when a `ray start`
+cluster runs here), a cluster with `address`.
 Ray's usage statistics are off and it runs no dashboard; locally every Ray server listens on the
 loopback interface only (Ray's single-machine mode) and the workers import this very source tree.
 At most two tasks per worker are in flight, so a Ctrl-C cancels little and loses nothing finished.
@@ -31,8 +32,8 @@ def start_ray(address: str | None, workers: int | None) -> int:
         return workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
     workers = workers or os.cpu_count() or 1
     path = os.pathsep.join(p for p in (str(PROJECT_ROOT), os.environ.get("PYTHONPATH", "")) if p)
-    ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING,
-             _node_ip_address="127.0.0.1",
+    ray.init(address="local", num_cpus=workers, include_dashboard=False, log_to_driver=False,
+             logging_level=logging.WARNING, _node_ip_address="127.0.0.1",
              runtime_env={"env_vars": {"PYTHONPATH": path, "RAY_USAGE_STATS_ENABLED": "0"}})
     return workers
 
