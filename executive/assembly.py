@@ -12,6 +12,7 @@ import numpy as np
 from estimators.base import Estimator, EstimatorContext
 from executive import plugins
 from executive.controller import PositionController
+from executive.estimator_faults import FaultyEstimator
 from executive.mission.model import Mission
 from executive.params import ExecutiveParams, WaypointTarget
 from hal.backend import NotSupported, VehicleBackend
@@ -52,7 +53,8 @@ def make_estimator(mission: Mission, backend: VehicleBackend, name: str | None =
                                calibration=backend.camera_calibration(), evaluation=evaluation,
                                live=not backend.clock().simulated, start_xy_m=None if start is None else start[0],
                                start_yaw_rad=None if start is None else start[1])
-    return cls(_params_for(mission, "estimator", name, cls), context)
+    estimator = cls(_params_for(mission, "estimator", name, cls), context)
+    return FaultyEstimator(estimator, mission.estimator_faults) if mission.estimator_faults else estimator
 
 
 def make_controller(mission: Mission) -> PositionController:

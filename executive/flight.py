@@ -18,6 +18,7 @@ from executive.flightlog import FlightLogWriter
 from executive.mission.model import Mission, load_mission
 from executive.summary import FlightRecorder, estimate_rows, flight_summary, truth_rows, tum_lines
 from executive.tick import Executive
+from executive.truth_figures import TruthWatch, truth_keys
 from hal.backend import NotSupported
 
 
@@ -113,6 +114,9 @@ def run_mission(mission: Mission, backend_name: str | None = None, estimator_nam
     executive = Executive(backend, estimator, controller, mission.vehicle, executive_params(mission),
                           waypoint_targets(mission), observers=[recorder] + list(observers or []) + closing,
                           snapshots=outputs.rerun_mode is not None)
+    watch = TruthWatch(truth, mission.failsafe.health.pose_stale_s) if truth is not None else None
+    if watch is not None:
+        executive.observers.append(watch)
     closing += _ground_station(outputs, executive)
     wall0 = time.perf_counter()
     try:
@@ -123,6 +127,7 @@ def run_mission(mission: Mission, backend_name: str | None = None, estimator_nam
         for observer in closing:
             observer.close()
     summary = flight_summary(mission, executive, recorder, truth, names, seed, time.perf_counter() - wall0)
+    summary.update(truth_keys(watch, summary["outcome"], mission.geofence, mission.max_time_s))
     return FlightResult(summary, recorder, executive)
 
 
@@ -137,6 +142,8 @@ def write_outputs(result: FlightResult, out_dir: Path) -> None:
 def print_summary(s: dict, out_dir: Path, args: argparse.Namespace) -> None:
     window = {True: "passed", False: "NOT passed", None: "n/a"}[s["window_passed"]]
     print(f"mission {s['mission']}: {s['outcome']} (final state {s['final_state']}), window {window}")
+    if s["truth_outcome"] is not None:
+        print(f"  truth: {s['truth_outcome']}" + (" (MISREPORTED by the executive)" if s["misreported"] else ""))
     print(f"  {s['sim_time_s']:.1f} s simulated in {s['wall_time_s']:.1f} s wall ({s['realtime_factor']}x), "
           f"{s['realign_count']} realigns, backend {s['backend']}, estimator {s['estimator']}, seed {s['seed']}")
     print("  states: " + " -> ".join(state for _, state in s["states"]))

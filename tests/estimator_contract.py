@@ -133,6 +133,8 @@ class EstimatorContract:
         assert isinstance(est.map_info(), MapInfo)
         snapshot = est.snapshot()
         assert snapshot is None or isinstance(snapshot, EstimatorSnapshot)
+        with pytest.raises(CapabilityMissing):
+            est.inject_fault("no_such_fault")
         if not type(est).builds_maps:
             with pytest.raises(CapabilityMissing):
                 est.save_map(tmp_path / "map")
