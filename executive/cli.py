@@ -118,6 +118,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_graph)
 
     _add_map_and_estimate(sub)
+    from executive.campaign import cli as cli_campaign
+
+    cli_campaign.add_parser(sub)
     from executive.plugins import add_command_parsers
 
     add_command_parsers(sub)
