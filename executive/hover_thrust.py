@@ -12,11 +12,13 @@ import numpy as np
 
 from hal.types import AttitudeCommand
 
-KEPT = 2000  # hover samples averaged (about 100 s at 20 Hz)
+KEPT = 400  # hover samples averaged: the last 20 s of hovering at 20 Hz (the battery sags over a flight)
+TRIM_SAMPLES = 20  # fewer hover samples than this (1 s) give no trim: one command is mostly noise
 
 
 class HoverThrust:
-    """Mean thrust and attitude while hovering converged; before any, the thrust of the last 2 s, else m g."""
+    """Mean thrust and attitude while hovering converged (any tracked phase at its setpoint with the error RMS
+    below the hover threshold); before any, the thrust of the last 2 s, else m g."""
 
     def __init__(self, model_hover_n: float, dt_s: float) -> None:
         self.model_hover_n = model_hover_n
@@ -41,7 +43,7 @@ class HoverThrust:
 
     def trim_rad(self) -> tuple[float, float]:
         """(roll, pitch) that held the hover, on average; level before any hover."""
-        if not self._attitudes:
+        if len(self._attitudes) < TRIM_SAMPLES:
             return 0.0, 0.0
         roll, pitch = np.mean(np.array(self._attitudes), axis=0)
         return float(roll), float(pitch)

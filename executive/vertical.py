@@ -169,3 +169,25 @@ class VerticalEstimator:
         self.x = self.x + k * innovation
         self.P = self.P - np.outer(k, h @ self.P)
         self.P = 0.5 * (self.P + self.P.T)
+
+
+class VerticalSpeedLoop:
+    """Thrust for a wanted vertical speed on the filter: the hover thrust as feed-forward, proportional action on
+    the speed error and an integral that learns the true hover thrust (the battery, the model's error)."""
+
+    def __init__(self, hover_n: float, gain_per_m_s: float, integral_per_m: float, min_n: float,
+                 max_n: float) -> None:
+        self.hover_n = hover_n
+        self.gain = gain_per_m_s
+        self.integral_gain = integral_per_m
+        self.min_n, self.max_n = min_n, max_n
+        self._last_t: float | None = None
+
+    def thrust(self, now_s: float, v_up_wanted: float, v_up: float) -> float:
+        dt = 0.0 if self._last_t is None else max(0.0, now_s - self._last_t)
+        self._last_t = now_s
+        error = v_up_wanted - v_up
+        thrust = self.hover_n * (1.0 + self.gain * error)
+        if self.min_n < thrust < self.max_n:  # no windup against the bounds
+            self.hover_n += self.hover_n * self.integral_gain * error * dt
+        return min(self.max_n, max(self.min_n, thrust))

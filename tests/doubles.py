@@ -15,7 +15,8 @@ from executive.params import ExecutiveParams, WaypointTarget
 from executive.phases import SHIPPED
 from executive.tick import Executive
 from hal.backend import Clock, VehicleBackend
-from hal.types import (AttitudeCommand, AttitudeEstimate, CommandLimits, ImuSample, LinkHealth, SensorBatch)
+from hal.types import (AttitudeCommand, AttitudeEstimate, BaroSample, CommandLimits, ImuSample, LinkHealth,
+                       SensorBatch)
 from hal.vehicle import VehicleParams
 
 
@@ -30,12 +31,59 @@ class ManualClock(Clock):
         self.t = max(self.t, t_s)
 
 
+@dataclass
+class VerticalWorld:
+    """A vertical point mass for the blind phases: the thrust that last got through the link against gravity
+    (no drag), the ground at height 0. The IMU reads thrust / m in the air and g on the ground, plus a bias;
+    the barometer reads the height plus an offset and noise."""
+
+    height_m: float = 0.0
+    v_up_m_s: float = 0.0
+    thrust_n: float = 0.0  # applied: the last command that arrived
+    mass_kg: float = 1.2
+    g: float = 9.81
+    accel_bias_m_s2: float = 0.0  # added to the accelerometer's z (body down)
+    baro: bool = True
+    baro_offset_m: float = 120.0
+    baro_noise_m: float = 0.05
+    max_height_m: float = 0.0
+    max_impact_m_s: float = 0.0
+    left_ground_after_landing: bool = False
+    rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(1))
+    _landed_once: bool = False
+
+    @property
+    def on_ground(self) -> bool:
+        return self.height_m <= 0.0 and self.v_up_m_s <= 0.0
+
+    def step(self, dt: float, armed: bool) -> float:
+        """Advance dt; returns the specific force along body z (negative up)."""
+        thrust = self.thrust_n if armed else 0.0
+        if self.on_ground and thrust <= self.mass_kg * self.g:
+            self.height_m, self.v_up_m_s = 0.0, 0.0
+            return -self.g + self.accel_bias_m_s2
+        if self._landed_once and self.height_m <= 0.0:
+            self.left_ground_after_landing = True
+        self.v_up_m_s += (thrust / self.mass_kg - self.g) * dt
+        self.height_m += self.v_up_m_s * dt
+        if self.height_m <= 0.0:
+            self.max_impact_m_s = max(self.max_impact_m_s, -self.v_up_m_s)
+            self.height_m, self.v_up_m_s = 0.0, 0.0
+            self._landed_once = True
+        self.max_height_m = max(self.max_height_m, self.height_m)
+        return -thrust / self.mass_kg + self.accel_bias_m_s2
+
+    def altitude_m(self) -> float:
+        return self.height_m + self.baro_offset_m + self.baro_noise_m * float(self.rng.standard_normal())
+
+
 class ScriptedBackend(VehicleBackend):
-    """IMU at 200 Hz reading `specific_force_H`; link, battery and attitude as the test sets them."""
+    """IMU at 200 Hz reading `specific_force_H` (or, with a `world`, what the world's motion makes it read);
+    link, battery and attitude as the test sets them. Commands written while the link is down are lost."""
 
     description = "test double"
 
-    def __init__(self) -> None:
+    def __init__(self, world: VerticalWorld | None = None) -> None:
         self._clock = ManualClock()
         self.connected = True
         self.battery_v = 12.0
@@ -43,6 +91,7 @@ class ScriptedBackend(VehicleBackend):
         self.roll_rad = 0.0
         self.armed = False
         self.writes: list[AttitudeCommand] = []
+        self.world = world
         self._last_read = 0.0
 
     def clock(self) -> Clock:
@@ -51,15 +100,27 @@ class ScriptedBackend(VehicleBackend):
     def read(self) -> SensorBatch:
         t = self._clock.t
         n = int(round((t - self._last_read) * 200))
-        imu = tuple(ImuSample(self._last_read + (i + 1) / 200, self.specific_force_H, (0.0, 0.0, 0.0))
-                    for i in range(n))
+        imu, baro = [], []
+        for i in range(n):
+            t_i = self._last_read + (i + 1) / 200
+            force = self.specific_force_H
+            if self.world is not None:
+                force = (0.0, 0.0, self.world.step(1 / 200, self.armed))
+                if self.world.baro and i % 4 == 3:
+                    baro.append(BaroSample(t_i, self.world.altitude_m()))
+            imu.append(ImuSample(t_i, force, (0.0, 0.0, 0.0)))
         self._last_read = t
-        return SensorBatch(t_s=t, imu=imu, frames=(), attitude=AttitudeEstimate(t, self.roll_rad, 0.0, 0.0),
+        if not self.connected:
+            imu, baro = [], []
+        return SensorBatch(t_s=t, imu=tuple(imu), frames=(), attitude=AttitudeEstimate(t, self.roll_rad, 0.0, 0.0),
                            battery_v=self.battery_v,
-                           link=LinkHealth(self.connected, t if self.connected else 0.0), armed=self.armed)
+                           link=LinkHealth(self.connected, t if self.connected else 0.0), armed=self.armed,
+                           baro=tuple(baro))
 
     def write(self, cmd: AttitudeCommand) -> None:
         self.writes.append(cmd)
+        if self.world is not None and self.connected:
+            self.world.thrust_n = cmd.thrust_n
 
     def arm(self) -> None:
         self.armed = True
@@ -144,8 +205,9 @@ def waypoints(*xyz: tuple[float, float, float], dwell_s: float = 0.0) -> list[Wa
 class Harness:
     """An Executive wired to the doubles, with helpers to put it in a state and tick."""
 
-    def __init__(self, wps: list[WaypointTarget] | None = None, phases=SHIPPED, **params) -> None:
-        self.backend = ScriptedBackend()
+    def __init__(self, wps: list[WaypointTarget] | None = None, phases=SHIPPED, world: VerticalWorld | None = None,
+                 **params) -> None:
+        self.backend = ScriptedBackend(world)
         self.estimator = ScriptedEstimator()
         self.controller = RecordingController()
         self.vehicle = VehicleParams()

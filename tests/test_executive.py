@@ -18,7 +18,8 @@ from executive.machine import TRANSITIONS, Row, live_transitions, mermaid
 from executive.phases import SHIPPED, Phase, groups_of
 from executive.vocabulary import State
 from executive.params import RealignParams
-from tests.doubles import Harness, waypoints
+from tests.doubles import Harness, RecordingController, VerticalWorld, waypoints
+from hal.types import AttitudeCommand
 
 HOVER = (0.0, 0.0, -1.0)
 
@@ -530,3 +531,166 @@ def test_without_the_toy_phase_a_converged_hover_with_nothing_left_stays():
     h.put("flight_hover")
     converge(h)
     assert h.state == "flight_hover" and "inspect" not in h.ex.machine.get_nested_state_names()
+
+
+# -- fault behaviours (issue 13): the world decides, never the executive's own report ------------------------
+MG = 1.2 * 9.81
+
+
+def airborne(height_m: float = 1.0, **world) -> Harness:
+    """A harness over a vertical world, hovering at height_m on the hover thrust."""
+    h = Harness(world=VerticalWorld(height_m=height_m, thrust_n=MG, **world))
+    h.ctx.thrust.hover_samples.extend([MG] * 40)
+    h.ctx.vertical.x[0] = -height_m
+    return h
+
+
+def fly_until_landed(h: Harness, seconds: float) -> None:
+    """Tick; the executive may say landed only with the world on the ground, motors then off."""
+    for _ in range(int(round(seconds / h.ex.dt_s))):
+        h.tick()
+        if h.state == "landed":
+            assert h.backend.world.on_ground, f"landed declared {h.backend.world.height_m:.2f} m up"
+            assert not h.backend.armed
+            return
+    raise AssertionError(f"no touchdown in {seconds} s: {h.state} at {h.backend.world.height_m:.2f} m")
+
+
+def test_a_link_drop_in_the_blind_landing_never_passes_for_a_touchdown():
+    """Class 1: while the link is down no IMU arrives; the old detector fired one step after it came back."""
+    h = airborne(1.0)
+    h.put("blindland")
+    h.lose()
+    h.run_for(1.0)
+    h.backend.connected = False
+    h.run_for(2.0)
+    h.backend.connected = True
+    fly_until_landed(h, 20.0)
+    assert h.backend.world.max_impact_m_s < 1.0
+
+
+def test_a_blind_descent_cannot_climb_on_an_accelerometer_bias_or_a_high_hover_estimate():
+    """Class 2: with +0.3 m/s^2 of accelerometer bias and a hover estimate 2 % high the old descent climbed."""
+    h = airborne(1.0, accel_bias_m_s2=0.3)
+    h.ctx.thrust.hover_samples.clear()
+    h.ctx.thrust.hover_samples.extend([1.02 * MG] * 40)
+    h.put("blindland")
+    h.lose()
+    fly_until_landed(h, 30.0)
+    world = h.backend.world
+    assert world.max_height_m < 1.05 and world.max_impact_m_s < 1.0
+    thrust_ratios = [c.thrust_n / (1.02 * MG) for c in h.backend.writes]
+    assert max(thrust_ratios) < 1.0  # never the hover estimate or more
+
+
+def test_a_blind_landing_takes_a_metric_pose_that_comes_back():
+    """Class 2: the blind descent ignored a good pose that was available."""
+    h = airborne(1.0)
+    h.put("blindland")
+    h.lose()
+    h.run_for(1.0)
+    h.track((0.0, 0.0, -h.backend.world.height_m))
+    h.run_for(1.0)
+    assert h.state == "land" and "land" in h.visited
+
+
+def test_on_the_ground_the_thrust_never_creeps_back_up_to_a_lift_off():
+    """Class 3: a touchdown the detector missed let the integrated speed drift and the thrust creep up."""
+    h = airborne(0.3, accel_bias_m_s2=-0.2, baro=False)
+    h.put("blindland")
+    h.lose()
+    fly_until_landed(h, 30.0)
+    assert not h.backend.world.left_ground_after_landing
+
+
+def test_safe_thrust_brakes_the_velocity_at_the_loss_over_the_hover_trim():
+    """Class 4: level-attitude safe thrust drifted on at the speed of the loss into the wall."""
+    h = Harness(wps=waypoints((3.0, 0.0, -1.0)))
+    h.ctx.thrust.add_hover(AttitudeCommand(0.02, -0.01, 0.0, MG))
+    for _ in range(30):
+        h.ctx.thrust.add_hover(AttitudeCommand(0.02, -0.01, 0.0, MG))
+    h.put("flight_waypoint")
+    for k in range(12):  # flying +x at 0.5 m/s
+        h.track((0.5 * k * h.ex.dt_s, 0.0, -1.0))
+        h.tick()
+    h.lose()
+    h.run_for(0.4)
+    assert h.state == "safethrust"
+    braking = h.backend.writes[-1]
+    assert braking.pitch_rad > -0.01 + 0.02  # nose up against +x, beyond the trim
+    h.run_for(2.5)
+    settled = h.backend.writes[-1]
+    assert settled.roll_rad == pytest.approx(0.02, abs=1e-3) and settled.pitch_rad == pytest.approx(-0.01, abs=1e-3)
+
+
+def test_a_hold_on_a_poor_pose_lands_on_it_after_the_hold_timeout():
+    """Class 8: a POOR pose held the vehicle for 220 s until the mission time limit started a blind landing."""
+    h = Harness(wps=waypoints((1.0, 0.0, -1.0)))
+    h.put("flight_waypoint")
+    h.track(HOVER, TrackingQuality.POOR)
+    h.run_for(9.5)
+    assert h.state == "flight_hover"
+    h.run_for(1.0)
+    assert h.state == "land" and h.ctx.progress.degraded
+
+
+def test_a_takeoff_without_tracking_climbs_no_higher_than_the_blind_hover_height():
+    """Class 7: on low-detail ground the open-loop ramp kept climbing, to 5.5 m in a 2.5 m building."""
+    h = Harness(world=VerticalWorld())
+    h.lose()
+    fly_until_landed(h, 30.0)
+    world = h.backend.world
+    assert 0.2 < world.max_height_m < h.ctx.params.takeoff.blind_hover_height_m + 0.15
+    assert "blindland" in h.visited and world.max_impact_m_s < 1.0
+
+
+class _Raising(RecordingController):
+    def step(self, *args):
+        raise RuntimeError("controller exploded")
+
+
+class _NonFinite(RecordingController):
+    def step(self, *args):
+        return AttitudeCommand(0.0, 0.0, 0.0, float("inf"))
+
+
+@pytest.mark.parametrize("controller", [_Raising, _NonFinite])
+def test_a_controller_that_fails_hands_over_to_the_blind_landing_and_never_leaves_the_loop(controller):
+    """Class 9: an exception in controller.step, or a non-finite command, ended the run armed in the air."""
+    h = airborne(1.0)
+    h.ex.controller = h.ctx.controller = controller()
+    h.put("flight_hover")
+    h.track(HOVER)
+    h.tick()
+    assert h.ctx.progress.controller_failed and h.backend.armed
+    h.tick()
+    assert h.state == "blindland"
+    h.lose()
+    fly_until_landed(h, 30.0)
+
+
+def test_a_realign_that_raises_is_not_applied_and_the_flight_goes_on():
+    """Class 9: an exception in estimator.realign ended the run."""
+    h = Harness(wps=waypoints((1.0, 0.0, -1.0)))
+
+    def explode():
+        raise RuntimeError("realign exploded")
+
+    h.estimator.realign = explode
+    h.put("flight_realign")
+    converge(h)
+    assert h.state == "flight_waypoint" and h.ctx.progress.realign_count == 0
+
+
+def test_a_phase_that_raises_fails_over_to_the_blind_landing():
+    """Class 9: anything else a phase raises stays inside the tick."""
+    h = airborne(1.0)
+    h.put("flight_hover")
+    h.track(HOVER)
+    h.ctx.setpoint.r_I = None  # a broken setpoint: the hover phase raises
+    h.tick()
+    assert h.ctx.progress.executive_failed and h.backend.writes[-1].thrust_n == pytest.approx(MG)
+    h.tick()
+    assert h.state == "blindland"
+    h.lose()
+    fly_until_landed(h, 30.0)

@@ -60,6 +60,8 @@ class TrackedPhase(Phase):
     def step(self, ctx: MissionContext, batch: SensorBatch, elapsed_s: float) -> AttitudeCommand:
         arrived = ctx.setpoint.advance()
         command = ctx.control()
+        if arrived and ctx.errors.full and ctx.errors.rms() < ctx.params.hover.converged_rms_m:
+            ctx.thrust.add_hover(command)  # hovering converged: an Eq. (7) sample, and one of the trim
         self.decide(ctx, command, arrived, elapsed_s)
         return command
 

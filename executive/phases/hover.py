@@ -15,7 +15,5 @@ class Hover(TrackedPhase):
     def decide(self, ctx: MissionContext, command: AttitudeCommand, arrived: bool, elapsed_s: float) -> None:
         rms = ctx.errors.rms()
         converged = arrived and ctx.errors.full and rms < ctx.params.hover.converged_rms_m
-        if converged:
-            ctx.thrust.add_hover(command)  # Eq. (7) samples
         if converged and ctx.action is Action.NONE and not ctx.progress.paused:
             ctx.fire(Trigger.CONVERGED, f"hover RMS {rms:.3f} m over {len(ctx.errors)} errors")
