@@ -44,12 +44,13 @@ from estimators.ptam.ba import adjust
 from estimators.ptam.camera import CameraModel
 from estimators.ptam.estimator import PtamEstimator
 from estimators.ptam.features import detect_corners
-from estimators.ptam.frames import Pose, so3_exp
+from estimators.ptam.frames import Pose
 from estimators.ptam.mapdata import Keyframe, Map, MapPoint
 from estimators.ptam.mapper import MapperCore, MapperParams
 from estimators.ptam.params import PtamParams
 from estimators.ptam.relocaliser import Relocaliser, RelocaliserParams
 from estimators.ptam.tracker import Tracker, TrackerParams
+from hal.frames import so3_exp
 from hal.sim.backend import SimBackend, SimParams
 from hal.sim.camera import CameraRenderer, Exposure
 from hal.types import AttitudeCommand

@@ -19,7 +19,7 @@ from estimators.base import EstimatorContext, TrackingQuality
 from estimators.ptam.bootstrap import Bootstrapper, BootstrapParams, CameraInI
 from estimators.ptam.camera import CameraModel, to_colmap
 from estimators.ptam.features import detect_corners, distinctive
-from estimators.ptam.frames import MapAlignment, Mount, so3_exp, so3_log
+from estimators.ptam.frames import MapAlignment, Mount
 from estimators.ptam.estimator import PtamEstimator
 from estimators.ptam.mapper import MapperParams
 from estimators.ptam.params import PtamParams
@@ -27,10 +27,10 @@ from estimators.ptam.quality import QualityMonitor, QualityParams
 from estimators.ptam.realign import gravity_correction
 from estimators.ptam.scale_ekf import ScaleEkf, ScaleEkfParams
 from estimators.ptam.store import MapStoreError, load_map, save_map
+from hal.frames import R_IH as euler_to_R, so3_exp, so3_log
 from hal.sim.backend import SimBackend, SimParams
 from hal.sim.camera import CameraRenderer, Exposure, R_HC_DOWN
 from hal.sim.faults import FaultSpec
-from hal.sim.sensors import R_IH as euler_to_R
 from hal.types import AttitudeCommand
 
 SIM_CAL = SimParams().camera.calibration()

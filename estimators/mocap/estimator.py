@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from estimators.base import Estimator, EstimatorContext, PoseEstimate, RealignResult, TrackingQuality
-from hal.sim.sensors import R_IH
+from hal.frames import R_IH, rotation_about
 from hal.types import SensorBatch
 
 
@@ -43,13 +43,6 @@ class MocapParams:
         for i, (start, duration) in enumerate(self.outages_s):
             if start < 0 or duration <= 0:
                 raise ValueError(f"outages_s[{i}]: needs start >= 0 and duration > 0, got {[start, duration]}")
-
-
-def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rodrigues rotation about a unit axis."""
-    x, y, z = axis
-    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
 
 
 class MocapEstimator(Estimator):
@@ -121,7 +114,7 @@ class MocapEstimator(Estimator):
             horizontal = math.hypot(d[0], d[1])
             if dist > 0.0 and horizontal > 1e-9:
                 axis = np.array([-d[1], d[0], 0.0]) / horizontal
-                R_new = _rotation(axis, math.radians(self.params.map_drift_deg_per_m) * dist) @ self.R_MI
+                R_new = rotation_about(axis, math.radians(self.params.map_drift_deg_per_m) * dist) @ self.R_MI
                 self.t_MI = self.t_MI + (self.R_MI - R_new) @ r_I
                 self.R_MI = R_new
         self._last_r_I = r_I.copy()

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from estimators.ptam.frames import orthonormalize, so3_exp, so3_log
+from hal.frames import orthonormalize, so3_exp, so3_log
 
 E_Z = np.array([0.0, 0.0, 1.0])
 

@@ -22,10 +22,11 @@ from estimators.ptam.ba import BaOptions, adjust
 from estimators.ptam.camera import CameraModel
 from estimators.ptam.colmap import two_view
 from estimators.ptam.features import detect_corners
-from estimators.ptam.frames import Pose, rotation_angle
+from estimators.ptam.frames import Pose
 from estimators.ptam.mapdata import NO_POINT, Keyframe, Map
 from estimators.ptam.tracker import plane_homography, apply_homography
 from estimators.ptam.triangulation import TriangulationChecks, triangulate
+from hal.frames import rotation_angle
 
 E_Z = np.array([0.0, 0.0, 1.0])
 

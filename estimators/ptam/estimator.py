@@ -23,7 +23,7 @@ from estimators.ptam.attitude import AttitudeFilter, AttitudeGains
 from estimators.ptam.bootstrap import Bootstrapper, BootstrapParams, CameraInI
 from estimators.ptam.camera import CameraModel
 from estimators.ptam.features import texture_fraction
-from estimators.ptam.frames import MapAlignment, Mount, Pose, rotation_angle
+from estimators.ptam.frames import MapAlignment, Mount, Pose
 from estimators.ptam.imu import Strapdown
 from estimators.ptam.mapdata import EMPTY_SNAPSHOT, MapSnapshot
 from estimators.ptam.mapper import KeyframeRequest, MapperCore, MapperParams
@@ -34,6 +34,7 @@ from estimators.ptam.realign import gravity_correction
 from estimators.ptam.relocaliser import Relocaliser, RelocaliserParams
 from estimators.ptam.scale_ekf import ScaleEkf, ScaleEkfParams
 from estimators.ptam.tracker import Tracker, TrackerParams, grid_cells
+from hal.frames import rotation_angle
 from hal.types import CameraFrame, ImuSample, SensorBatch
 
 COVERAGE_GRID = (8, 5)

@@ -7,70 +7,9 @@ the map-to-inertial similarity (scale, R_IM, t_IM) kept by the estimator.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
-
-
-def skew(w: np.ndarray) -> np.ndarray:
-    """The cross-product matrix [w]x."""
-    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-
-
-def so3_exp(w: np.ndarray) -> np.ndarray:
-    """Rotation matrix of the rotation vector w (Rodrigues)."""
-    angle = float(np.linalg.norm(w))
-    if angle < 1e-12:
-        return np.eye(3) + skew(w)
-    K = skew(np.asarray(w, float) / angle)
-    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
-
-
-def so3_log(R: np.ndarray) -> np.ndarray:
-    """Rotation vector of a rotation matrix."""
-    cos_angle = max(-1.0, min(1.0, (float(np.trace(R)) - 1.0) / 2.0))
-    angle = math.acos(cos_angle)
-    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if angle < 1e-9:
-        return 0.5 * v
-    if math.pi - angle < 1e-6:
-        w, V = np.linalg.eigh(0.5 * (R + R.T))
-        axis = V[:, int(np.argmax(w))]
-        return axis * angle
-    return v * (angle / (2.0 * math.sin(angle)))
-
-
-def rotation_angle(R: np.ndarray) -> float:
-    """Angle of a rotation matrix, radians."""
-    return float(np.linalg.norm(so3_log(R)))
-
-
-def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The smallest rotation taking direction a onto direction b."""
-    a = np.asarray(a, float) / np.linalg.norm(a)
-    b = np.asarray(b, float) / np.linalg.norm(b)
-    axis = np.cross(a, b)
-    s = float(np.linalg.norm(axis))
-    c = float(np.dot(a, b))
-    if s < 1e-12:
-        if c > 0:
-            return np.eye(3)
-        perp = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
-        return so3_exp(math.pi * perp / np.linalg.norm(perp))
-    return so3_exp(axis / s * math.atan2(s, c))
-
-
-def orthonormalize(R: np.ndarray) -> np.ndarray:
-    """The nearest rotation matrix (SVD), to stop round-off from accumulating."""
-    U, _, Vt = np.linalg.svd(R)
-    D = np.diag([1.0, 1.0, float(np.linalg.det(U @ Vt))])
-    return U @ D @ Vt
-
-
-def R_z(yaw: float) -> np.ndarray:
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,7 @@ from collections import deque
 
 import numpy as np
 
-from estimators.ptam.frames import R_z, orthonormalize, rotation_between, so3_exp
+from hal.frames import R_z, orthonormalize, rotation_between, so3_exp
 from hal.types import ImuSample
 
 E_Z = np.array([0.0, 0.0, 1.0])

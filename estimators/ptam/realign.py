@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from estimators.ptam.frames import rotation_angle, rotation_between
+from hal.frames import rotation_angle, rotation_between
 
 E_Z = np.array([0.0, 0.0, 1.0])
 

@@ -18,9 +18,10 @@ import numpy as np
 from estimators.ptam import klt
 from estimators.ptam.camera import CameraModel
 from estimators.ptam.colmap import absolute_pose_ransac, refine_pose
-from estimators.ptam.frames import Pose, rotation_angle
+from estimators.ptam.frames import Pose
 from estimators.ptam.mapdata import Keyframe, MapSnapshot
 from estimators.ptam.triangulation import reprojection_errors
+from hal.frames import rotation_angle
 
 
 @dataclass(frozen=True)

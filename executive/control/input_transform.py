@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 
+from hal.frames import wrap_angle
 from hal.vehicle import VehicleParams
 
 
@@ -63,11 +64,6 @@ def attitude_to_forces(roll_rad: float, pitch_rad: float, yaw_rad: float, thrust
         -thrust_n * (s_psi * s_theta * c_phi - c_psi * s_phi),
         -thrust_n * c_theta * c_phi + vehicle.mass_kg * vehicle.g_m_s2,
     ])
-
-
-def wrap_angle(angle_rad: float) -> float:
-    """Angle wrapped to [-pi, pi)."""
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def yaw_rate_command(yaw_err_rad: float, rate_rad_s: float, threshold_rad: float) -> float:

@@ -7,8 +7,9 @@ import math
 import numpy as np
 
 from executive.control.errors import ControlDesignError
-from executive.control.input_transform import forces_to_attitude, limit_forces, wrap_angle, yaw_rate_command
+from executive.control.input_transform import forces_to_attitude, limit_forces, yaw_rate_command
 from executive.control.runtime import AxisController
+from hal.frames import wrap_angle
 from hal.types import AttitudeCommand
 from hal.vehicle import VehicleParams
 

@@ -39,9 +39,9 @@ from hal.asctec import codec_ll as ll
 from hal.asctec import scaling
 from hal.asctec.scaling import ThrustCurve
 from hal.backend import HalError
+from hal.frames import R_IH
 from hal.linkfaults import LinkFaultInjection
 from hal.sim.backend import SimBackend, SimParams
-from hal.sim.sensors import R_IH
 from hal.sim.world import World
 from hal.types import AttitudeCommand, AttitudeEstimate, CameraFrame, ImuSample
 from hal.vehicle import VehicleParams

@@ -20,6 +20,8 @@ import bisect
 import math
 from dataclasses import dataclass
 
+from hal.frames import wrap_angle
+
 G_M_S2 = 9.81  # the scale g the AscTec firmware uses for its 1/10000 g and mg units
 
 # Stick commands (CTRL_INPUT and HLI_CMD_LL), section 1.7 and 2.4 of the protocol notes.
@@ -51,10 +53,6 @@ def clamp(value: float, lo: float, hi: float) -> float:
 def to_count(value: float, lo: int, hi: int) -> int:
     """Round to the nearest count and saturate to [lo, hi], as a fixed-width register would."""
     return int(clamp(round(value), lo, hi))
-
-
-def wrap_pi(angle_rad: float) -> float:
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
 _DEFAULT_MAX_THRUST_N = 36.0
@@ -163,7 +161,7 @@ def ll_angles_counts(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple
 def ll_angles_si(nick: int, roll: int, yaw: int) -> tuple[float, float, float]:
     """(roll_rad, pitch_rad, yaw_rad) in H, yaw wrapped to [-pi, pi)."""
     k = math.radians(1.0 / LL_ANGLE_COUNTS_PER_DEG)
-    return -roll * k, -nick * k, wrap_pi(yaw * k)
+    return -roll * k, -nick * k, wrap_angle(yaw * k)
 
 
 def ll_rates_counts(p: float, q: float, r: float) -> tuple[int, int, int]:
@@ -220,4 +218,4 @@ def hl_imu_si(acc: tuple[int, int, int], angvel: tuple[int, int, int], roll: int
     kang = math.radians(HL_ANGLE_DEG_PER_COUNT)
     return ((acc[0] * ka, -acc[1] * ka, -acc[2] * ka),
             (angvel[0] * kw, -angvel[1] * kw, -angvel[2] * kw),
-            (roll * kang, -pitch * kang, wrap_pi(-yaw * kang)))
+            (roll * kang, -pitch * kang, wrap_angle(-yaw * kang)))

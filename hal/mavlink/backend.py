@@ -41,8 +41,9 @@ from hal.backend import HalError, WallClock
 from hal.linkbackend import LinkBackend
 from hal.mavlink import autopilot as ap
 from hal.mavlink.autopilot import AutopilotRules, rules_for
+from hal.frames import wrap_angle
 from hal.mavlink.convert import (UINT16_UNKNOWN, VehicleTime, battery_status_volts, euler_from_matrix,
-                                 milli_g_to_m_s2, mrad_s_to_rad_s, wrap_angle)
+                                 milli_g_to_m_s2, mrad_s_to_rad_s)
 from hal.mavlink.transport import Transport, UdpTransport, open_transport
 from hal.mavlink.vehicle_sim import LOOPBACK, VehiclePeer, VehicleSimParams
 from hal.sim.world import World

@@ -18,11 +18,6 @@ STANDARD_GRAVITY_M_S2 = 9.80665  # the "G" of MAVLink's milli-G fields (ArduPilo
 UINT16_UNKNOWN = 65535  # "UINT16_MAX: not sent" (SYS_STATUS.voltage_battery, BATTERY_STATUS.voltages)
 
 
-def wrap_angle(angle_rad: float) -> float:
-    """The same angle in [-pi, pi)."""
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def quaternion_from_euler(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, float, float, float]:
     """(w, x, y, z) of R = Rz(yaw) Ry(pitch) Rx(roll), the body-to-NED rotation."""
     cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)

@@ -41,8 +41,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from hal.backend import HalError
 from hal.linkfaults import LinkFaultInjection
 from hal.mavlink import autopilot as ap
+from hal.frames import wrap_angle
 from hal.mavlink.convert import (euler_from_quaternion, m_s2_to_milli_g, normalised_to_thrust, quaternion_norm,
-                                 rad_s_to_mrad_s, wrap_angle)
+                                 rad_s_to_mrad_s)
 from hal.mavlink.transport import UdpTransport
 from hal.sim.backend import SimBackend, SimParams
 from hal.sim.world import World

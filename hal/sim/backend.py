@@ -19,7 +19,8 @@ from hal.sim.camera import CameraParams, CameraRenderer, Exposure, R_HC_DOWN
 from hal.sim.dynamics import Battery, PhysicsParams, PointMassVehicle
 from hal.sim.faults import REGION_KINDS, TIMED_KINDS, FaultSchedule, FaultSpec
 from hal.sim.ground import GroundRegion, GroundSpec, GroundTexture
-from hal.sim.sensors import Gusts, ImuModel, ImuParams, NormalStream, WindParams, R_IH, body_rates, specific_force_H
+from hal.frames import R_IH, wrap_angle
+from hal.sim.sensors import Gusts, ImuModel, ImuParams, NormalStream, WindParams, body_rates, specific_force_H
 from hal.sim.world import World
 from hal.types import (AttitudeCommand, AttitudeEstimate, CameraCalibration, CameraFrame, CommandLimits,
                        ImuSample, LinkHealth, SensorBatch, TruthState)
@@ -397,7 +398,7 @@ class SimBackend(VehicleBackend):
         self._att_latest = AttitudeEstimate(
             t_s=t, roll_rad=s[6] - trim[0] + p.attitude_noise_rad * n[0],
             pitch_rad=s[8] - trim[1] + p.attitude_noise_rad * n[1],
-            yaw_rad=_wrap(s[10] + p.yaw_drift_rad_s * t + p.attitude_noise_rad * n[2]))
+            yaw_rad=wrap_angle(s[10] + p.yaw_drift_rad_s * t + p.attitude_noise_rad * n[2]))
 
     def _capture_frame(self) -> None:
         """Queue a frame; its pixels are rendered from this instant's state only if someone looks."""
@@ -440,6 +441,3 @@ class SimBackend(VehicleBackend):
             regions.append(GroundRegion(f.kind.removesuffix("_region"), x0, y0, x1, y1, f.cell_m))
         return replace(ground, regions=tuple(regions))
 
-
-def _wrap(angle: float) -> float:
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi

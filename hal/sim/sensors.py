@@ -97,18 +97,6 @@ def specific_force_H(roll: float, pitch: float, yaw: float, f_I: tuple[float, fl
             (cy * sp * cr + sy * sr) * x + (sy * sp * cr - cy * sr) * y + cp * cr * z)
 
 
-def R_IH(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """Rotation from the body frame H to the inertial frame I: Rz(yaw) Ry(pitch) Rx(roll)."""
-    cr, sr = math.cos(roll), math.sin(roll)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    return np.array([
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ])
-
-
 class ImuModel:
     """Specific force and rates in H with white noise and random-walk biases."""
 
