@@ -13,7 +13,7 @@ import numpy as np
 import rerun as rr
 
 from executive.tick import StepRecord
-from hal.sim.world import World
+from hal.world import World
 
 QUALITY_LEVEL = {"good": 2.0, "poor": 1.0, "lost": 0.0}
 

@@ -32,7 +32,7 @@ from hal.asctec.transport import SerialTransport
 from hal.backend import HalError, NotSupported, WallClock
 from hal.sim.backend import SimBackend, SimParams
 from hal.sim.faults import FaultSpec
-from hal.sim.world import World
+from hal.world import World
 from hal.types import AttitudeCommand
 from hal.vehicle import VehicleParams
 from tests.hal_contract import LinkContract, advance, fly

@@ -11,10 +11,9 @@ import pytest
 from hal.sim.backend import SimBackend, SimParams
 from hal.sim.dynamics import PhysicsParams
 from hal.sim.faults import FaultSpec
-from hal.sim.ground import GroundSpec
 from hal.sim.sensors import ImuParams, WindParams
-from hal.sim.world import Opening, Wall, World
 from hal.types import AttitudeCommand
+from hal.world import GroundSpec, Opening, Wall, World
 
 CALM = WindParams(gust_std_m_s=0.0)
 IDEAL = PhysicsParams(drag_n_s_m=0.0, tilt_trim_error_rad=(0.0, 0.0), thrust_voltage_exponent=0.0)

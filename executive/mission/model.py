@@ -14,7 +14,7 @@ from executive.health import Geofence
 from executive.params import (FailsafeParams, HoverParams, LandParams, RealignParams, SafeThrustParams,
                               TakeoffParams)
 from executive.mission.schema import PluginSection, load_file, load_text
-from hal.sim.world import World
+from hal.world import World
 from hal.vehicle import VehicleParams
 
 

@@ -37,7 +37,7 @@ from hal.asctec.transport import SUPPORTED_BAUD, SerialTransport
 from hal.lockstep import LockstepClock
 from hal.backend import HalError, WallClock
 from hal.linkbackend import LinkBackend
-from hal.sim.world import World
+from hal.world import World
 from hal.types import AttitudeCommand, AttitudeEstimate, CommandLimits, ImuSample, LinkHealth, SensorBatch
 from hal.vehicle import VehicleParams
 

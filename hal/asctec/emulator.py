@@ -42,7 +42,7 @@ from hal.backend import HalError
 from hal.frames import R_IH
 from hal.linkfaults import LinkFaultInjection
 from hal.sim.backend import SimBackend, SimParams
-from hal.sim.world import World
+from hal.world import World
 from hal.types import AttitudeCommand, AttitudeEstimate, CameraFrame, ImuSample
 from hal.vehicle import VehicleParams
 

@@ -46,7 +46,7 @@ from hal.mavlink.convert import (UINT16_UNKNOWN, VehicleTime, battery_status_vol
                                  milli_g_to_m_s2, mrad_s_to_rad_s)
 from hal.mavlink.transport import Transport, UdpTransport, open_transport
 from hal.mavlink.vehicle_sim import LOOPBACK, VehiclePeer, VehicleSimParams
-from hal.sim.world import World
+from hal.world import World
 from hal.types import AttitudeCommand, AttitudeEstimate, CommandLimits, ImuSample, LinkHealth, SensorBatch
 from hal.vehicle import VehicleParams
 

@@ -46,7 +46,7 @@ from hal.mavlink.convert import (euler_from_quaternion, m_s2_to_milli_g, normali
                                  rad_s_to_mrad_s)
 from hal.mavlink.transport import UdpTransport
 from hal.sim.backend import SimBackend, SimParams
-from hal.sim.world import World
+from hal.world import World
 from hal.types import AttitudeCommand, AttitudeEstimate, CameraFrame, ImuSample
 from hal.vehicle import VehicleParams
 

@@ -14,17 +14,17 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from hal.backend import Clock, HalError, VehicleBackend
+from hal.frames import R_IH, wrap_angle
 from hal.lockstep import RealtimePacer
 from hal.sim.camera import CameraParams, CameraRenderer, Exposure, R_HC_DOWN
 from hal.sim.dynamics import Battery, PhysicsParams, PointMassVehicle
 from hal.sim.faults import REGION_KINDS, TIMED_KINDS, FaultSchedule, FaultSpec
-from hal.sim.ground import GroundRegion, GroundSpec, GroundTexture
-from hal.frames import R_IH, wrap_angle
+from hal.sim.ground import GroundTexture
 from hal.sim.sensors import Gusts, ImuModel, ImuParams, NormalStream, WindParams, body_rates, specific_force_H
-from hal.sim.world import World
 from hal.types import (AttitudeCommand, AttitudeEstimate, CameraCalibration, CameraFrame, CommandLimits,
                        ImuSample, LinkHealth, SensorBatch, TruthState)
 from hal.vehicle import VehicleParams
+from hal.world import GroundRegion, GroundSpec, World
 
 
 @dataclass(frozen=True)

@@ -2,55 +2,20 @@
 
 The default ground is a non-repeating mosaic of real photographs that ship inside
 scikit-image (gravel, grass, brick): random crops, rotations and flips, feather-blended,
-so no two places look alike (repetition would be a failure mode of its own).
+so no two places look alike (repetition would be a failure mode of its own). What the ground looks
+like is described by `hal.world.GroundSpec`; this module rasterises it.
 """
 
 from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-SKIMAGE_TEXTURES = ("gravel", "grass", "brick")
-
-
-@dataclass(frozen=True)
-class GroundRegion:
-    """An axis-aligned rectangle of the ground painted with a special pattern (a fault)."""
-
-    kind: str  # "textureless" | "checker"
-    x_min_m: float
-    y_min_m: float
-    x_max_m: float
-    y_max_m: float
-    cell_m: float = 0.1  # checker cell size
-
-
-@dataclass(frozen=True)
-class GroundSpec:
-    """What the ground looks like: a mosaic of skimage photos or an image file, over an extent."""
-
-    texture: str = field(default="mosaic", metadata={"file": True, "builtin": ("mosaic",) + SKIMAGE_TEXTURES})
-    """"mosaic", one of SKIMAGE_TEXTURES, or an image file stretched over the extent."""
-    x_min_m: float = -6.0
-    y_min_m: float = -6.0
-    size_m: float = 12.0
-    resolution_m_px: float = 0.003
-    seed: int = 0
-    regions: tuple[GroundRegion, ...] = ()
-
-    def validate(self) -> None:
-        if not self.size_m > 0:
-            raise ValueError(f"size_m: must be > 0, got {self.size_m}")
-        if not 0 < self.resolution_m_px <= self.size_m / 64:
-            raise ValueError(f"resolution_m_px: must be in (0, size_m / 64], got {self.resolution_m_px}")
-        if self.size_m / self.resolution_m_px > 16384:
-            raise ValueError(f"resolution_m_px: {self.size_m / self.resolution_m_px:.0f} px a side is over 16384")
-
+from hal.world import SKIMAGE_TEXTURES, GroundSpec
 
 class GroundTexture:
     """A mip-mapped raster of the ground with its pixel-to-world mapping."""

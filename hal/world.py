@@ -1,17 +1,53 @@
-"""Walls and circular openings (the EMAV window): collision and pass-through geometry.
+"""The world model: the ground's look, walls and circular openings (the EMAV window), with their geometry.
 
-A wall is a vertical slab standing on the ground between two footprint points; heights
-are measured up from the ground (h = -z_I). The vehicle is a sphere for collisions.
+Shared by the simulator (collisions, pass-through, the camera's ground), the missions that describe
+a world and the rerun viewer that draws it. A wall is a vertical slab standing on the ground
+between two footprint points; heights are measured up from the ground (h = -z_I). The vehicle is a
+sphere for collisions.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from hal.sim.ground import GroundSpec
+SKIMAGE_TEXTURES = ("gravel", "grass", "brick")
+
+
+@dataclass(frozen=True)
+class GroundRegion:
+    """An axis-aligned rectangle of the ground painted with a special pattern (a fault)."""
+
+    kind: str  # "textureless" | "checker"
+    x_min_m: float
+    y_min_m: float
+    x_max_m: float
+    y_max_m: float
+    cell_m: float = 0.1  # checker cell size
+
+
+@dataclass(frozen=True)
+class GroundSpec:
+    """What the ground looks like: a mosaic of skimage photos or an image file, over an extent."""
+
+    texture: str = field(default="mosaic", metadata={"file": True, "builtin": ("mosaic",) + SKIMAGE_TEXTURES})
+    """"mosaic", one of SKIMAGE_TEXTURES, or an image file stretched over the extent."""
+    x_min_m: float = -6.0
+    y_min_m: float = -6.0
+    size_m: float = 12.0
+    resolution_m_px: float = 0.003
+    seed: int = 0
+    regions: tuple[GroundRegion, ...] = ()
+
+    def validate(self) -> None:
+        if not self.size_m > 0:
+            raise ValueError(f"size_m: must be > 0, got {self.size_m}")
+        if not 0 < self.resolution_m_px <= self.size_m / 64:
+            raise ValueError(f"resolution_m_px: must be in (0, size_m / 64], got {self.resolution_m_px}")
+        if self.size_m / self.resolution_m_px > 16384:
+            raise ValueError(f"resolution_m_px: {self.size_m / self.resolution_m_px:.0f} px a side is over 16384")
 
 
 @dataclass(frozen=True)
