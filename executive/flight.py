@@ -197,7 +197,7 @@ def print_summary(s: dict, out_dir: Path, args: argparse.Namespace) -> None:
 
 def _read_key(path: str) -> bytes:
     """A signing key file: 64 hex characters (32 bytes), or a passphrase (hashed as MAVProxy does)."""
-    from hal.mavlink.signing import key_from_passphrase
+    from hal.wire.mavlink_signing import key_from_passphrase
 
     text = Path(path).read_text().strip()
     try:

@@ -28,13 +28,13 @@ from hal.asctec.backend import AscTecBackend, AscTecParams
 from hal.asctec.crc import CHECK_VALUE, crc16
 from hal.asctec.emulator import Emulator, EmulatorParams
 from hal.asctec.scaling import ThrustCurve
-from hal.asctec.transport import SerialTransport
 from hal.backend import HalError, NotSupported, WallClock
 from hal.sim.backend import SimBackend, SimParams
 from hal.sim.faults import FaultSpec
-from hal.world import World
 from hal.types import AttitudeCommand
 from hal.vehicle import VehicleParams
+from hal.wire.transport import SerialTransport
+from hal.world import World
 from tests.hal_contract import LinkContract, advance, fly
 from tests.link_flights import assert_the_failsafe_lands_within_half_a_second, fly_and_kill_the_link_in_hover
 

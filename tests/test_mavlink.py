@@ -38,10 +38,10 @@ from hal.mavlink.backend import MavlinkBackend, MavlinkParams
 from hal.mavlink.convert import (euler_from_quaternion, normalised_to_thrust, quaternion_from_euler, quaternion_norm,
                                  thrust_to_normalised)
 from hal.mavlink.gcs import GroundStationLink, command_for, statustext_chunks
-from hal.mavlink.signing import SignatureVerifier, key_from_passphrase, signing_timestamp
 from hal.mavlink.vehicle_sim import VehicleSimParams
 from hal.types import AttitudeCommand
 from hal.vehicle import VehicleParams
+from hal.wire.mavlink_signing import SignatureVerifier, key_from_passphrase, signing_timestamp
 from tests.doubles import RecordingController, ScriptedEstimator, default_params
 from tests.hal_contract import LinkContract, advance, fly
 from tests.link_flights import (assert_the_failsafe_lands_within_half_a_second, executive_on,

@@ -33,19 +33,20 @@ from hal.asctec import codec_ll as ll
 from hal.asctec import scaling
 from hal.asctec.emulator import Emulator, EmulatorParams
 from hal.asctec.scaling import ThrustCurve
-from hal.asctec.transport import SUPPORTED_BAUD, SerialTransport
 from hal.lockstep import LockstepClock
 from hal.backend import HalError, WallClock
 from hal.linkbackend import LinkBackend
 from hal.world import World
 from hal.types import AttitudeCommand, AttitudeEstimate, CommandLimits, ImuSample, LinkHealth, SensorBatch
 from hal.vehicle import VehicleParams
+from hal.wire.transport import SerialTransport
 
 log = logging.getLogger("hal.asctec")
 
 LL_REPLY_BYTES = {ll.PD_LLSTATUS: 16 + 11, ll.PD_IMUCALCDATA: 92 + 11, ll.PD_RCDATA: 33 + 11}
 LL_CTRL_BYTES, LL_POLL_BYTES, LL_ACK_BYTES = 17, 6, 5
 HL_IMU_BYTES, HL_RC_BYTES, HL_STATUS_BYTES, HL_CMD_BYTES = 32 + 6, 24 + 6, 46 + 6, 8 + 8
+SUPPORTED_BAUD = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600)
 MAX_LINE_LOAD = 0.8  # of the line's byte rate (8N1: baud / 10)
 
 

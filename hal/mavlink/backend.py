@@ -44,11 +44,12 @@ from hal.mavlink.autopilot import AutopilotRules, rules_for
 from hal.frames import wrap_angle
 from hal.mavlink.convert import (UINT16_UNKNOWN, VehicleTime, battery_status_volts, euler_from_matrix,
                                  milli_g_to_m_s2, mrad_s_to_rad_s)
-from hal.mavlink.transport import Transport, UdpTransport, open_transport
 from hal.mavlink.vehicle_sim import LOOPBACK, VehiclePeer, VehicleSimParams
 from hal.world import World
 from hal.types import AttitudeCommand, AttitudeEstimate, CommandLimits, ImuSample, LinkHealth, SensorBatch
 from hal.vehicle import VehicleParams
+from hal.wire.mavlink_transport import UdpTransport, open_transport
+from hal.wire.transport import Transport
 
 if TYPE_CHECKING:
     from executive.tick import StepRecord

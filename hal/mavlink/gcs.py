@@ -43,8 +43,9 @@ from typing import TYPE_CHECKING, Callable
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from hal.backend import HalError
-from hal.mavlink.signing import SignatureVerifier, check_key, frame_signature_fields, signing_timestamp
-from hal.mavlink.transport import Transport, open_transport
+from hal.wire.mavlink_signing import SignatureVerifier, check_key, frame_signature_fields, signing_timestamp
+from hal.wire.mavlink_transport import open_transport
+from hal.wire.transport import Transport
 
 if TYPE_CHECKING:
     from executive.tick import StepRecord

@@ -44,11 +44,11 @@ from hal.mavlink import autopilot as ap
 from hal.frames import wrap_angle
 from hal.mavlink.convert import (euler_from_quaternion, m_s2_to_milli_g, normalised_to_thrust, quaternion_norm,
                                  rad_s_to_mrad_s)
-from hal.mavlink.transport import UdpTransport
 from hal.sim.backend import SimBackend, SimParams
 from hal.world import World
 from hal.types import AttitudeCommand, AttitudeEstimate, CameraFrame, ImuSample
 from hal.vehicle import VehicleParams
+from hal.wire.mavlink_transport import UdpTransport
 
 LOOPBACK = "127.0.0.1"
 MAV_TYPE_QUADROTOR = 2
