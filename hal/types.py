@@ -143,10 +143,6 @@ class CameraCalibration:
         """3x3 intrinsic matrix."""
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
-    @property
-    def horizontal_fov_rad(self) -> float:
-        return 2.0 * math.atan(self.width / (2.0 * self.fx))
-
 
 @dataclass(frozen=True)
 class TruthState:
