@@ -51,8 +51,9 @@ from estimators.ptam.params import PtamParams
 from estimators.ptam.relocaliser import Relocaliser, RelocaliserParams
 from estimators.ptam.tracker import Tracker, TrackerParams
 from hal.frames import so3_exp
-from hal.sim.backend import SimBackend, SimParams
+from hal.sim.backend import SimBackend
 from hal.sim.camera import CameraRenderer, Exposure
+from hal.simparams import SimParams
 from hal.types import AttitudeCommand
 
 TARGETS = {"tracking_median_ms": 5.0, "tracking_p99_ms": 12.0, "tracking_flatness": 1.2, "global_ba_ms": 300.0}

@@ -16,7 +16,8 @@ import time
 import cv2
 import numpy as np
 
-from hal.sim.backend import SimBackend, SimParams
+from hal.sim.backend import SimBackend
+from hal.simparams import SimParams
 from hal.types import AttitudeCommand
 
 

@@ -10,6 +10,8 @@ import time
 from abc import ABC, abstractmethod
 from typing import Any, ClassVar
 
+import numpy as np
+
 from hal.types import AttitudeCommand, CameraCalibration, CommandLimits, SensorBatch
 
 
@@ -112,6 +114,12 @@ class VehicleBackend(ABC):
     def inject_fault(self, name: str, **params: float) -> None:
         """Inject a named fault now; raises NotSupported unless `supports_faults()`."""
         raise NotSupported(f"{type(self).__name__} cannot inject faults")
+
+    def send_vision_pose(self, t_capture_s: float, r_I: np.ndarray, R_IH: np.ndarray, reset: bool) -> bool:
+        """Give the vehicle's own estimator an external pose (position r_I, attitude R_IH, captured at
+        t_capture_s; `reset` when the estimate jumped, e.g. after a realign). True when it was sent;
+        the default, a vehicle that takes no vision input, sends nothing and returns False."""
+        return False
 
     def clamp(self, cmd: AttitudeCommand) -> AttitudeCommand:
         """Clamp a command to `limits()`: the HAL edge never forwards an out-of-range value."""

@@ -1,49 +1,51 @@
 """What the protocol backends (AscTec, MAVLink) share: a link to the real vehicle or to an in-process
 emulator of it driven by the simulator, and the side channels only an emulator has.
 
-The emulator (the AscTec pty device, the MAVLink vehicle peer) offers `sim` (its SimBackend),
-`camera_frames`, `close()`, `kill()` and the LinkFaultInjection calls.
+A protocol backend says how to start its emulator, open a real link, speak its protocol and prove
+the link; this base runs the rest: the lockstep or wall-clock I/O, read(), the command stream and
+its keep-alive, waiting on the link, link health and its log lines, faults and close. The emulator
+(the AscTec pty device, the MAVLink vehicle peer) is imported only when one is asked for, so the
+real-hardware path never loads the simulator; it offers `sim` (its SimBackend), `tx_bytes`,
+`camera_frames`, `step_to`, `close()`, `kill()` and the LinkFaultInjection calls.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
+import time
 from abc import abstractmethod
-from dataclasses import replace
-from typing import Any, ClassVar
+from dataclasses import dataclass, replace
+from typing import Any, Callable, ClassVar
 
-from hal.backend import Clock, HalError, NotSupported, VehicleBackend
-from hal.sim.backend import SimParams
-from hal.sim.faults import TIMED_KINDS
-from hal.types import CameraCalibration
+from hal.backend import Clock, HalError, NotSupported, VehicleBackend, WallClock
+from hal.lockstep import LockstepClock
+from hal.simparams import TIMED_KINDS, SimParams
+from hal.types import AttitudeCommand, AttitudeEstimate, CameraCalibration, ImuSample, LinkHealth, SensorBatch
 from hal.vehicle import VehicleParams
+from hal.wire.transport import Transport
+from hal.world import World
 
 
-class LinkBackend(VehicleBackend):
-    """Base of backends that speak a protocol over a link: to hardware (wall clock, an I/O thread) or to
-    an emulator (lockstep with its simulator, which also provides a camera, ground truth and faults)."""
+@dataclass
+class LinkStats:
+    """Counters of a link since it was opened; each protocol adds its own."""
 
-    display_name: ClassVar[str] = "link"  # in error messages: "the <name> backend is closed"
-    real_link: ClassVar[str] = "a real link"  # what the backend is on when there is no emulator
-    kill_fault: ClassVar[str] = "emulator_kill"  # the fault name that kills the emulated device
-
-    def _init_link(self, params: Any, vehicle: VehicleParams | None) -> None:
-        """Check the parameters and the vehicle; the state every link backend has before it connects."""
-        self.params = params
-        self.vehicle = vehicle = vehicle or VehicleParams()
-        params.validate()
-        vehicle.validate()
-        self._lock = threading.RLock()
-        self._closed = False
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
-        self._clock: Clock
+    crc_errors: int = 0
+    framing_errors: int = 0  # bytes that are not part of a frame, bad start/stop/length
+    malformed: int = 0  # a frame that does not decode (CRC correct, but length, flags or payload wrong)
+    acks: int = 0
 
     @property
-    @abstractmethod
-    def emulated(self) -> Any | None:
-        """The in-process emulated vehicle, or None on a real link."""
+    def rx_errors(self) -> int:
+        return self.crc_errors + self.framing_errors + self.malformed
+
+
+class EmulatorChannels:
+    """Mixin of LinkBackend: the side channels only an emulator has (its world's camera, ground truth and
+    faults), and a mission written for the sim adopted on the emulator. The host class provides
+    `emulated`, `Params`, `display_name`, `real_link` and `kill_fault`."""
 
     @classmethod
     def adopt_params(cls, other: Any) -> Any | None:
@@ -52,51 +54,6 @@ class LinkBackend(VehicleBackend):
             defaults = cls.Params()  # the lockstep is paced by the backend, not by the emulated sim
             return replace(defaults, realtime=other.realtime, emulator=replace(defaults.emulator, sim=other))
         return None
-
-    def _start_io_thread(self, name: str) -> None:
-        """On a real link: service it from a thread on the wall clock (an emulator is serviced in lockstep)."""
-        if self.emulated is None:
-            self._thread = threading.Thread(target=self._io_loop, name=name, daemon=True)
-            self._thread.start()
-
-    @abstractmethod
-    def _io_loop(self) -> None:
-        """Service the real link until `_stop` is set."""
-
-    def _check_open(self) -> None:
-        if self._closed:
-            raise HalError(f"the {self.display_name} backend is closed")
-
-    def _camera_frames(self) -> tuple:
-        """The emulated camera's frames since the last call (none on a real link)."""
-        emu = self.emulated
-        if emu is None:
-            return ()
-        frames, emu.camera_frames = tuple(emu.camera_frames), []
-        return frames
-
-    # -- HAL contract ---------------------------------------------------------------------------------
-    def clock(self) -> Clock:
-        return self._clock
-
-    def close(self) -> None:
-        with self._lock:
-            if self._closed:
-                return
-            self._closed = True
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-        with self._lock:
-            self._close_link()
-            if self.emulated is not None:
-                self.emulated.close()
-
-    def _close_link(self) -> None:
-        """Say goodbye on the link if the protocol has a way to, and close it (holding the lock)."""
-        transport = getattr(self, "transport", None)
-        if transport is not None:
-            transport.close()
 
     def camera_calibration(self) -> CameraCalibration | None:
         """The emulated camera's calibration (side channel); None on a real link (no camera on it)."""
@@ -137,3 +94,257 @@ class LinkBackend(VehicleBackend):
     def _inject_own_fault(self, name: str, params: dict[str, float]) -> bool:
         """A fault only this backend's emulator has; False when `name` is not one."""
         return False
+
+    def _camera_frames(self) -> tuple:
+        """The emulated camera's frames since the last call (none on a real link)."""
+        emu = self.emulated
+        if emu is None:
+            return ()
+        frames, emu.camera_frames = tuple(emu.camera_frames), []
+        return frames
+
+
+class LinkBackend(EmulatorChannels, VehicleBackend):
+    """Base of backends that speak a protocol over a link: to hardware (wall clock, an I/O thread) or to
+    an emulator (lockstep with its simulator, which also provides a camera, ground truth and faults)."""
+
+    display_name: ClassVar[str] = "link"  # in log lines and errors: "the <name> backend is closed"
+    real_link: ClassVar[str] = "a real link"  # what the backend is on when there is no emulator
+    kill_fault: ClassVar[str] = "emulator_kill"  # the fault name that kills the emulated device
+    stale_stream_text: ClassVar[str] = "stream stopped"  # what happens when the executive stops renewing
+    log: ClassVar[logging.Logger] = logging.getLogger("hal")
+    stats: LinkStats
+    transport: Transport | None
+
+    def _init_link(self, params: Any, vehicle: VehicleParams | None) -> None:
+        """Check the parameters and the vehicle; the state every link backend has before it connects."""
+        self.params = params
+        self.vehicle = vehicle = vehicle or VehicleParams()
+        params.validate()
+        vehicle.validate()
+        self._lock = threading.RLock()
+        self._closed = False
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._clock: Clock
+        self._emulator: Any | None = None
+        self.transport = None
+        self._connected = False
+        self._command = AttitudeCommand.idle()
+        self._last_write_s = -math.inf
+        self._stale_logged = False
+
+    def _open(self, emulated: bool, world: World | None, seed: int, thread_name: str) -> None:
+        """Open the link (the emulator in lockstep, or the real one on the wall clock), start the protocol
+        and prove the link; on any failure close again and raise."""
+        try:
+            if emulated:
+                self._emulator, self.transport = self._start_emulator(world, seed)
+                self._clock = LockstepClock(self._emulator, self.transport, self._service,
+                                            1.0 / self.service_rate_hz, self._emulator.sim.params.physics_rate_hz,
+                                            self.params.realtime)
+            else:
+                self.transport = self._open_real_link()
+                self._clock = WallClock()
+            self._start_protocol()
+            if not emulated:  # a real link is serviced from a thread on the wall clock, an emulator in lockstep
+                self._thread = threading.Thread(target=self._io_loop, name=thread_name, daemon=True)
+                self._thread.start()
+            self._connect()
+        except Exception:
+            self.close()
+            raise
+
+    # -- what a protocol provides ----------------------------------------------------------------------
+    @property
+    @abstractmethod
+    def service_rate_hz(self) -> float:
+        """The I/O rate: the lockstep step and the wall-clock loop's."""
+
+    @property
+    @abstractmethod
+    def last_rx_s(self) -> float | None:
+        """When the newest valid frame arrived (None: never)."""
+
+    @abstractmethod
+    def _start_emulator(self, world: World | None, seed: int) -> tuple[Any, Transport]:
+        """The emulated vehicle (imported here, not at module level) and the host's transport to it."""
+
+    @abstractmethod
+    def _open_real_link(self) -> Transport:
+        """The transport to the real vehicle the parameters name."""
+
+    @abstractmethod
+    def _start_protocol(self) -> None:
+        """Set up the protocol's host side on the open transport."""
+
+    @abstractmethod
+    def _connect(self) -> None:
+        """Prove the link before the constructor returns; HalError otherwise."""
+
+    @abstractmethod
+    def _take_samples(self, t_s: float) -> tuple[tuple[ImuSample, ...], AttitudeEstimate | None]:
+        """The IMU samples and the newest attitude since the previous read."""
+
+    @abstractmethod
+    def _battery_and_armed(self) -> tuple[float | None, bool]:
+        """The newest battery voltage and whether the vehicle reports its motors armed."""
+
+    @abstractmethod
+    def _on_bytes(self, data: bytes, t_s: float) -> None:
+        """Decode received bytes as of time t."""
+
+    @abstractmethod
+    def _send_due(self, t_s: float) -> None:
+        """Send what is due at t (polls, heartbeats, the command keep-alive)."""
+
+    @abstractmethod
+    def _send_command(self, t_s: float) -> None:
+        """Send the newest command (`_command`) now."""
+
+    @abstractmethod
+    def _stream_watched(self) -> bool:
+        """True when a command not renewed for `command_hold_s` must no longer be repeated (motors on)."""
+
+    @abstractmethod
+    def _link_up_text(self) -> str: ...
+
+    @abstractmethod
+    def _link_lost_text(self, t_s: float) -> str: ...
+
+    def _accept_command(self, cmd: AttitudeCommand, t_s: float) -> None:
+        """A new (clamped) command arrived at t, before it becomes `_command`. Default: nothing."""
+
+    def _heard_from(self, t_s: float) -> bool:
+        """A protocol's own liveness condition besides fresh frames (a heartbeat). Default: True."""
+        return True
+
+    @property
+    def emulated(self) -> Any | None:
+        """The in-process emulated vehicle, or None on a real link."""
+        return self._emulator
+
+    # -- HAL contract ---------------------------------------------------------------------------------
+    def clock(self) -> Clock:
+        return self._clock
+
+    def read(self) -> SensorBatch:
+        with self._lock:
+            self._check_open()
+            t = self._clock.now()
+            imu, attitude = self._take_samples(t)
+            frames = self._camera_frames()
+            link = self.link_health(t)
+            self._note_link(t)  # the log line is never later than what the caller sees
+            battery_v, armed = self._battery_and_armed()
+            return SensorBatch(t_s=t, imu=imu, frames=frames, attitude=attitude,
+                               battery_v=battery_v if link.connected else None, link=link, armed=armed)
+
+    def write(self, cmd: AttitudeCommand) -> None:
+        with self._lock:
+            self._check_open()
+            t = self._clock.now()
+            cmd = self.clamp(cmd)
+            self._accept_command(cmd, t)
+            self._command, self._last_write_s, self._stale_logged = cmd, t, False
+            self._send_command(t)
+
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        with self._lock:
+            self._close_link()
+            if self.emulated is not None:
+                self.emulated.close()
+
+    def _close_link(self) -> None:
+        """Say goodbye on the link if the protocol has a way to, and close it (holding the lock)."""
+        if self.transport is not None:
+            self.transport.close()
+
+    # -- the link ---------------------------------------------------------------------------------------
+    def link_health(self, t_s: float) -> LinkHealth:
+        last = self.last_rx_s
+        connected = (not self._closed and self.transport is not None and self.transport.alive and last is not None
+                     and t_s - last <= self.params.link_timeout_s + 1e-9 and self._heard_from(t_s))
+        return LinkHealth(connected=connected, last_rx_s=last if last is not None else 0.0,
+                          rx_errors=self.stats.rx_errors)
+
+    def _link_name(self) -> str:
+        return f"{self.transport.url} (emulator)" if self.emulated is not None else self.transport.url
+
+    def _note_link(self, t_s: float) -> None:
+        connected = self.link_health(t_s).connected
+        if connected != self._connected:
+            if connected:
+                self.log.info("t=%.2f %s", t_s, self._link_up_text())
+            else:
+                self.log.warning("t=%.2f %s", t_s, self._link_lost_text(t_s))
+            self._connected = connected
+
+    def _service(self, t_s: float) -> None:
+        """One I/O step at t: decode everything received, note link changes, send what is due."""
+        with self._lock:
+            if self._closed:
+                return
+            if self.emulated is not None:
+                data = self.transport.read_until_total(self.emulated.tx_bytes, timeout_s=2.0)
+            else:
+                data = self.transport.read_available()
+            if data:
+                self._on_bytes(data, t_s)
+            self._note_link(t_s)
+            self._send_due(t_s)
+
+    def _keepalive(self, t_s: float) -> None:
+        """Repeat the newest command; with motors on, not once the executive stopped renewing it."""
+        if self._stream_watched() and t_s - self._last_write_s > self.params.command_hold_s:
+            if not self._stale_logged:
+                self.log.warning("t=%.2f %s no new command for %.1f s: %s", t_s, self.display_name,
+                                 self.params.command_hold_s, self.stale_stream_text)
+                self._stale_logged = True
+            return
+        self._send_command(t_s)
+
+    def _wait_until(self, done: Callable[[], bool], timeout_s: float) -> bool:
+        """Let the link run until done() or the timeout: lockstep steps (the last one ends at the timeout),
+        or wall-clock sleeps."""
+        t_end = self._clock.now() + timeout_s
+        step = 1.0 / self.service_rate_hz
+        while True:
+            with self._lock:
+                if done():
+                    return True
+                now = self._clock.now()
+                if self._closed or now >= t_end - 1e-9:
+                    return False
+            if self.emulated is None:
+                time.sleep(min(step, t_end - now))
+                continue
+            self._clock.sleep_until(min(t_end, now + step))
+            if self._clock.now() <= now:  # less than half a physics step left: lockstep time ends here
+                t_end = now
+
+    def _io_loop(self) -> None:
+        """Wall-clock mode: service the link at the service rate, and as soon as bytes arrive, until closed."""
+        period = 1.0 / self.service_rate_hz
+        next_t = self._clock.now()
+        while not self._stop.is_set():
+            now = self._clock.now()
+            self._service(now)
+            if now >= next_t:
+                next_t = max(next_t + period, now)
+            delay = max(0.0, next_t - self._clock.now())
+            if self.transport is None or not self.transport.alive:
+                self._stop.wait(delay)
+            else:
+                self.transport.wait_readable(delay)
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise HalError(f"the {self.display_name} backend is closed")

@@ -24,13 +24,14 @@ from executive.mission.model import load_mission
 from hal.asctec import codec_hl as hl
 from hal.asctec import codec_ll as ll
 from hal.asctec import scaling
-from hal.asctec.backend import AscTecBackend, AscTecParams
+from hal.asctec.backend import AscTecBackend
 from hal.asctec.crc import CHECK_VALUE, crc16
-from hal.asctec.emulator import Emulator, EmulatorParams
+from hal.asctec.emulator import Emulator
+from hal.asctec.params import AscTecParams, EmulatorParams
 from hal.asctec.scaling import ThrustCurve
 from hal.backend import HalError, NotSupported, WallClock
-from hal.sim.backend import SimBackend, SimParams
-from hal.sim.faults import FaultSpec
+from hal.sim.backend import SimBackend
+from hal.simparams import FaultSpec, SimParams
 from hal.types import AttitudeCommand
 from hal.vehicle import VehicleParams
 from hal.wire.transport import SerialTransport

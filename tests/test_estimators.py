@@ -11,9 +11,8 @@ import pytest
 from estimators.base import EstimatorContext, TrackingQuality
 from estimators.mocap.estimator import MocapEstimator, MocapParams
 from hal.frames import R_IH
-from hal.sim.backend import SimBackend, SimParams
-from hal.sim.dynamics import PhysicsParams
-from hal.sim.sensors import WindParams
+from hal.sim.backend import SimBackend
+from hal.simparams import PhysicsParams, SimParams, WindParams
 from hal.types import AttitudeCommand
 
 IDEAL = PhysicsParams(drag_n_s_m=0.0, tilt_trim_error_rad=(0.0, 0.0), thrust_voltage_exponent=0.0)

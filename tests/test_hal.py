@@ -18,6 +18,12 @@ class TestSimBackendContract(HalContract):
         return SimBackend(seed=3)
 
 
+def test_a_backend_without_vision_input_sends_no_vision_pose():
+    """An optional capability with a safe default (as AP_HAL has): the sim takes no external pose."""
+    sim = SimBackend(seed=1)
+    assert sim.send_vision_pose(0.5, np.array([1.0, -2.0, -1.5]), np.eye(3), reset=False) is False
+
+
 # -- frame helpers, against scipy's Rotation as the independent reference -------------------------------------------
 def test_wrap_angle_lands_in_minus_pi_to_pi_and_keeps_the_direction():
     angles = np.random.default_rng(1).uniform(-30.0, 30.0, 500)

@@ -34,11 +34,11 @@ from executive.mission.model import load_mission
 from executive.tick import Executive
 from hal.backend import HalError, NotSupported, WallClock
 from hal.mavlink import autopilot as ap
-from hal.mavlink.backend import MavlinkBackend, MavlinkParams
+from hal.mavlink.backend import MavlinkBackend
 from hal.mavlink.convert import (euler_from_quaternion, normalised_to_thrust, quaternion_from_euler, quaternion_norm,
                                  thrust_to_normalised)
 from hal.mavlink.gcs import GroundStationLink, command_for, statustext_chunks
-from hal.mavlink.vehicle_sim import VehicleSimParams
+from hal.mavlink.params import MavlinkParams, VehicleSimParams
 from hal.types import AttitudeCommand
 from hal.vehicle import VehicleParams
 from hal.wire.mavlink_signing import SignatureVerifier, key_from_passphrase, signing_timestamp
@@ -313,15 +313,27 @@ def test_the_estimator_pose_goes_out_as_vision_position_estimate():
     try:
         yaw = 0.4
         R = np.array([[math.cos(yaw), -math.sin(yaw), 0.0], [math.sin(yaw), math.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
-        pose = dataclasses.make_dataclass("Pose", ["t_capture_s", "r_I", "R_IH", "has_pose"])(
-            0.5, np.array([1.0, -2.0, -1.5]), R, True)
-        record = dataclasses.make_dataclass("Record", ["pose", "realign"])(pose, None)
-        b.vision_observer(record)
+        assert b.send_vision_pose(0.5, np.array([1.0, -2.0, -1.5]), R, reset=False)
         advance(b, 0.02)
         ((_, (x, y, z, roll, pitch, yaw_rx)),) = b.peer.vision_poses
         assert (x, y, z) == pytest.approx((1.0, -2.0, -1.5)) and (roll, pitch, yaw_rx) == pytest.approx((0, 0, yaw))
     finally:
         b.close()
+
+
+def test_the_vision_pose_capability_sends_nothing_unless_asked_to():
+    """`send_vision_pose` off (the default) or a closed backend: False, nothing sent."""
+    pose = (0.5, np.array([1.0, -2.0, -1.5]), np.eye(3))
+    b = backend("px4", seed=9)
+    try:
+        assert not b.send_vision_pose(*pose, reset=False)
+        advance(b, 0.02)
+        assert b.peer.vision_poses == []
+    finally:
+        b.close()
+    on = backend("px4", seed=9, send_vision_pose=True)
+    on.close()
+    assert not on.send_vision_pose(*pose, reset=True)
 
 
 def test_a_mission_written_for_the_sim_keeps_its_world_on_the_mavlink_emulator():

@@ -28,9 +28,9 @@ from estimators.ptam.realign import gravity_correction
 from estimators.ptam.scale_ekf import ScaleEkf, ScaleEkfParams
 from estimators.ptam.store import MapStoreError, load_map, save_map
 from hal.frames import R_IH as euler_to_R, so3_exp, so3_log
-from hal.sim.backend import SimBackend, SimParams
-from hal.sim.camera import CameraRenderer, Exposure, R_HC_DOWN
-from hal.sim.faults import FaultSpec
+from hal.sim.backend import SimBackend
+from hal.sim.camera import CameraRenderer, Exposure
+from hal.simparams import R_HC_DOWN, FaultSpec, SimParams
 from hal.types import AttitudeCommand
 
 SIM_CAL = SimParams().camera.calibration()
@@ -519,7 +519,7 @@ def _write_euroc(root: Path, seconds: float, distortion: tuple[float, float, flo
     air with an ideal trim, as a hand-held start would be) for 1.5 s, then a slow swing forward and back."""
     import yaml
 
-    from hal.sim.dynamics import PhysicsParams
+    from hal.simparams import PhysicsParams
 
     calm = dataclasses.replace(SimParams().wind, gust_std_m_s=0.0)
     ideal = PhysicsParams(drag_n_s_m=0.0, tilt_trim_error_rad=(0.0, 0.0), thrust_voltage_exponent=0.0)

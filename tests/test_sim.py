@@ -8,10 +8,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from hal.sim.backend import SimBackend, SimParams
-from hal.sim.dynamics import PhysicsParams
-from hal.sim.faults import FaultSpec
-from hal.sim.sensors import ImuParams, WindParams
+from hal.sim.backend import SimBackend
+from hal.simparams import FaultSpec, ImuParams, PhysicsParams, SimParams, WindParams
 from hal.types import AttitudeCommand
 from hal.world import GroundSpec, Opening, Wall, World
 

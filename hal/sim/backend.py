@@ -9,68 +9,23 @@ for a seed and go much faster than real time (optional real-time pacing).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
 import numpy as np
 
 from hal.backend import Clock, HalError, VehicleBackend
 from hal.frames import R_IH, wrap_angle
 from hal.lockstep import RealtimePacer
-from hal.sim.camera import CameraParams, CameraRenderer, Exposure, R_HC_DOWN
-from hal.sim.dynamics import Battery, PhysicsParams, PointMassVehicle
-from hal.sim.faults import REGION_KINDS, TIMED_KINDS, FaultSchedule, FaultSpec
+from hal.sim.camera import CameraRenderer, Exposure
+from hal.sim.dynamics import Battery, PointMassVehicle
+from hal.sim.faults import FaultSchedule
 from hal.sim.ground import GroundTexture
-from hal.sim.sensors import Gusts, ImuModel, ImuParams, NormalStream, WindParams, body_rates, specific_force_H
+from hal.sim.sensors import Gusts, ImuModel, NormalStream, body_rates, specific_force_H
+from hal.simparams import R_HC_DOWN, REGION_KINDS, TIMED_KINDS, FaultSpec, SimParams
 from hal.types import (AttitudeCommand, AttitudeEstimate, CameraCalibration, CameraFrame, CommandLimits,
                        ImuSample, LinkHealth, SensorBatch, TruthState)
 from hal.vehicle import VehicleParams
 from hal.world import GroundRegion, GroundSpec, World
-
-
-@dataclass(frozen=True)
-class SimParams:
-    """Backend parameters of the simulator, as named in a mission's `backend.params`."""
-
-    physics_rate_hz: float = 600.0
-    realtime: bool = False
-    start_xy_m: tuple[float, float] = (0.0, 0.0)
-    start_height_m: float = 0.0  # > 0 starts airborne (tests), 0 on the landing gear
-    start_yaw_rad: float = 0.0
-    physics: PhysicsParams = field(default_factory=PhysicsParams)
-    imu: ImuParams = field(default_factory=ImuParams)
-    camera: CameraParams = field(default_factory=CameraParams)
-    wind: WindParams = field(default_factory=WindParams)
-    faults: tuple[FaultSpec, ...] = ()
-    truth_history_s: float = 3.0  # how far back the evaluation channel can answer `at(t)`
-    command_timeout_s: float = 0.1  # vehicle watchdog: an older command is replaced by level attitude
-
-    def validate(self) -> None:
-        """Raise ValueError naming the first bad field."""
-        positive = {
-            "physics_rate_hz": self.physics_rate_hz, "imu.rate_hz": self.imu.rate_hz,
-            "imu.attitude_rate_hz": self.imu.attitude_rate_hz, "camera.rate_hz": self.camera.rate_hz,
-            "camera.width": self.camera.width, "camera.height": self.camera.height,
-            "wind.gust_tau_s": self.wind.gust_tau_s, "truth_history_s": self.truth_history_s,
-            "command_timeout_s": self.command_timeout_s,
-            "physics.battery_capacity_wh": self.physics.battery_capacity_wh,
-            "physics.collision_radius_m": self.physics.collision_radius_m,
-        }
-        for name, value in positive.items():
-            if not value > 0:
-                raise ValueError(f"{name}: must be > 0, got {value}")
-        if self.physics_rate_hz < 500:
-            raise ValueError(f"physics_rate_hz: must be >= 500 for RK4 accuracy, got {self.physics_rate_hz}")
-        for name in ("imu.rate_hz", "camera.rate_hz", "imu.attitude_rate_hz"):
-            if positive[name] > self.physics_rate_hz:
-                raise ValueError(f"{name}: {positive[name]} exceeds physics_rate_hz {self.physics_rate_hz}")
-        if not 0 < self.camera.hfov_deg < 170:
-            raise ValueError(f"camera.hfov_deg: must be in (0, 170), got {self.camera.hfov_deg}")
-        if self.start_height_m < 0:
-            raise ValueError(f"start_height_m: must be >= 0, got {self.start_height_m}")
-        if self.wind.gust_std_m_s < 0 or self.camera.noise_std < 0:
-            raise ValueError("wind.gust_std_m_s and camera.noise_std must be >= 0")
-        if not 0 < self.physics.battery_soc_initial <= 1:
-            raise ValueError(f"physics.battery_soc_initial: must be in (0, 1], got {self.physics.battery_soc_initial}")
 
 
 class SimClock(Clock):

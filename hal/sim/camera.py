@@ -6,41 +6,13 @@ The lens is an ideal pinhole (no distortion) with a wide field of view.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from hal.sim.ground import GroundTexture
-from hal.types import CameraCalibration
-
-R_HC_DOWN = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
-"""Camera axes in the body frame: image x along body +y, image y along body -x, optical axis down."""
-
-
-@dataclass(frozen=True)
-class CameraParams:
-    """Simulated camera: 752 x 480 global shutter, ~100 deg horizontal field of view (paper: 752 x 480)."""
-
-    rate_hz: float = 30.0
-    width: int = 752
-    height: int = 480
-    hfov_deg: float = 100.0
-    noise_std: float = 2.0  # gray levels
-    mount_offset_H_m: tuple[float, float, float] = (0.0, 0.0, 0.05)  # camera below the body origin
-    illumination_amplitude: float = 0.08  # slow brightness change, fraction of gain
-    illumination_period_s: float = 23.0
-
-    def calibration(self) -> CameraCalibration:
-        fx = (self.width / 2.0) / math.tan(math.radians(self.hfov_deg) / 2.0)
-        return CameraCalibration(
-            width=self.width, height=self.height, fx=fx, fy=fx,
-            cx=(self.width - 1) / 2.0, cy=(self.height - 1) / 2.0,
-            R_HC=tuple(tuple(float(v) for v in row) for row in R_HC_DOWN),
-            t_H_cam_m=tuple(float(v) for v in self.mount_offset_H_m),
-        )
-
+from hal.simparams import CameraParams
 
 @dataclass(frozen=True)
 class Exposure:

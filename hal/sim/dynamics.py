@@ -11,11 +11,11 @@ stages see the exact attitude at t, t + h/2 and t + h; scalar floats keep CPytho
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import expm
 
+from hal.simparams import PhysicsParams
 from hal.vehicle import VehicleParams
 
 
@@ -28,25 +28,6 @@ def attitude_transition(omega: float, damping: float, h: float) -> tuple[float, 
     M[1, 2] = omega * omega
     E = expm(M * h)
     return (E[0, 0], E[0, 1], E[1, 0], E[1, 1], E[0, 2], E[1, 2])
-
-
-@dataclass(frozen=True)
-class PhysicsParams:
-    """Simulator truths that the controller does not model."""
-
-    drag_n_s_m: float = 0.30  # linear drag coefficient, N per m/s of airspeed
-    tilt_trim_error_rad: tuple[float, float] = (0.010, -0.008)  # onboard level calibration error (roll, pitch)
-    gear_height_m: float = 0.08  # body origin above ground when resting on the landing gear
-    crash_speed_m_s: float = 1.0  # touchdown faster than this is a crash
-    crash_tilt_rad: float = 0.6  # touchdown more tilted than this is a crash
-    collision_radius_m: float = 0.30  # vehicle sphere for wall collisions
-    battery_cells: int = 3
-    battery_capacity_wh: float = 66.0
-    battery_soc_initial: float = 0.8
-    battery_internal_ohm: float = 0.03
-    power_per_thrust15_w: float = 4.2  # electrical power = k * T^1.5 (about 170 W at hover)
-    thrust_voltage_exponent: float = 2.0  # thrust ~ rpm^2 ~ V^2 at a fixed command
-    thrust_calibration_v: float = 11.7  # the voltage at which T = T* exactly
 
 
 class Battery:

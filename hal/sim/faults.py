@@ -1,65 +1,11 @@
-"""Fault injection as named simulator parameters (ArduPilot's SIM_* habit).
+"""Which timed faults are in force: the schedule the simulator's sensor and link models ask.
 
-Timed faults act in [start_s, start_s + duration_s); region faults paint the ground, for the
-whole flight or, given a start or a duration, only in their time window (a tarp laid down, a glare
-patch: the texture goes and comes back under a vehicle that has mapped it).
+The faults themselves are mission parameters (`hal.simparams.FaultSpec`).
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-
-TIMED_KINDS = ("camera_blackout", "occlusion", "brightness", "imu_bias_step", "link_drop", "gusts")
-REGION_KINDS = ("textureless_region", "checker_region")
-FAULT_KINDS = TIMED_KINDS + REGION_KINDS
-
-
-@dataclass(frozen=True)
-class FaultSpec:
-    """One fault. Fields that a kind does not use are ignored; the ones it needs are checked."""
-
-    kind: str
-    start_s: float = 0.0
-    duration_s: float = math.inf
-    fraction: float = 0.5  # occlusion: share of the image covered (from the left edge)
-    gain: float = 0.5  # brightness: multiplier on the exposure
-    accel_bias_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)  # imu_bias_step
-    gyro_bias_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)  # imu_bias_step
-    gust_std_m_s: float = 1.0  # gusts: gust strength while active
-    region_m: tuple[float, float, float, float] | None = None  # x_min, y_min, x_max, y_max
-    cell_m: float = 0.1  # checker_region cell size
-
-    def __post_init__(self) -> None:
-        if self.kind not in FAULT_KINDS:
-            raise ValueError(f"kind: unknown fault {self.kind!r}; known: {', '.join(FAULT_KINDS)}")
-        if self.start_s < 0:
-            raise ValueError(f"start_s: must be >= 0, got {self.start_s}")
-        if not self.duration_s > 0:
-            raise ValueError(f"duration_s: must be > 0, got {self.duration_s}")
-        if self.kind == "occlusion" and not 0.0 < self.fraction < 1.0:
-            raise ValueError(f"fraction: must be in (0, 1), got {self.fraction}")
-        if self.kind == "brightness" and not self.gain > 0:
-            raise ValueError(f"gain: must be > 0, got {self.gain}")
-        if self.kind == "gusts" and self.gust_std_m_s < 0:
-            raise ValueError(f"gust_std_m_s: must be >= 0, got {self.gust_std_m_s}")
-        if self.kind in REGION_KINDS:
-            if self.region_m is None:
-                raise ValueError(f"region_m: {self.kind} needs [x_min, y_min, x_max, y_max]")
-            x0, y0, x1, y1 = self.region_m
-            if not (x1 > x0 and y1 > y0):
-                raise ValueError(f"region_m: needs x_max > x_min and y_max > y_min, got {list(self.region_m)}")
-            if self.cell_m <= 0:
-                raise ValueError(f"cell_m: must be > 0, got {self.cell_m}")
-
-    def active(self, t_s: float) -> bool:
-        return self.start_s <= t_s < self.start_s + self.duration_s
-
-    @property
-    def permanent(self) -> bool:
-        """In force for the whole flight (no start time, no duration)."""
-        return self.start_s == 0.0 and math.isinf(self.duration_s)
-
+from hal.simparams import TIMED_KINDS, FaultSpec
 
 class FaultSchedule:
     """Answers "which timed faults are active now" for the simulator's sensor and link models."""

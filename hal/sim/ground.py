@@ -15,7 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hal.world import SKIMAGE_TEXTURES, GroundSpec
+from hal.world import SKIMAGE_TEXTURES, GroundRegion, GroundSpec
 
 class GroundTexture:
     """A mip-mapped raster of the ground with its pixel-to-world mapping."""

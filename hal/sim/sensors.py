@@ -7,32 +7,10 @@ deterministic for a seed and independent of how often the others are sampled.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
-
-@dataclass(frozen=True)
-class ImuParams:
-    """MEMS IMU at 200 Hz: white noise densities and bias random walks (continuous-time)."""
-
-    rate_hz: float = 200.0
-    accel_noise_density: float = 0.003  # m/s^2/sqrt(Hz)
-    gyro_noise_density: float = 0.0003  # rad/s/sqrt(Hz)
-    accel_bias_walk: float = 1e-4  # m/s^3/sqrt(Hz)
-    gyro_bias_walk: float = 2e-5  # rad/s^2/sqrt(Hz)
-    attitude_rate_hz: float = 100.0  # onboard attitude estimate output rate
-    attitude_noise_rad: float = 0.003
-    yaw_drift_rad_s: float = 0.0005  # the onboard yaw estimate integrates gyro drift
-
-
-@dataclass(frozen=True)
-class WindParams:
-    """Constant wind plus first-order Gauss-Markov gusts per axis."""
-
-    mean_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    gust_std_m_s: float = 0.3
-    gust_tau_s: float = 1.5
+from hal.simparams import ImuParams, WindParams
 
 
 class NormalStream:

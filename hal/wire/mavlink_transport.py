@@ -15,6 +15,7 @@ import socket
 from hal.backend import HalError
 from hal.wire.transport import SerialTransport, Transport
 
+LOOPBACK = "127.0.0.1"
 DEFAULT_SERIAL_BAUD = 921600
 UDP_MAX_DATAGRAM = 65535
 

@@ -1,0 +1,186 @@
+"""What a simulated world is made of, as mission parameters: physics, IMU, camera, wind, faults.
+
+The sim backend's `backend.params` and the emulators' `emulator.sim` (the AscTec pty device and
+the MAVLink vehicle fly the simulator's physics) are these dataclasses. They live outside
+`hal/sim/` so that a protocol backend's parameters can be read, checked and defaulted on real
+hardware without loading the simulator.
+
+Faults follow ArduPilot's SIM_* habit of named simulator parameters. Timed faults act in
+[start_s, start_s + duration_s); region faults paint the ground, for the whole flight or, given a
+start or a duration, only in their time window (a tarp laid down, a glare patch: the texture goes
+and comes back under a vehicle that has mapped it).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hal.types import CameraCalibration
+
+TIMED_KINDS = ("camera_blackout", "occlusion", "brightness", "imu_bias_step", "link_drop", "gusts")
+REGION_KINDS = ("textureless_region", "checker_region")
+FAULT_KINDS = TIMED_KINDS + REGION_KINDS
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    """One fault. Fields that a kind does not use are ignored; the ones it needs are checked."""
+
+    kind: str
+    start_s: float = 0.0
+    duration_s: float = math.inf
+    fraction: float = 0.5  # occlusion: share of the image covered (from the left edge)
+    gain: float = 0.5  # brightness: multiplier on the exposure
+    accel_bias_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)  # imu_bias_step
+    gyro_bias_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)  # imu_bias_step
+    gust_std_m_s: float = 1.0  # gusts: gust strength while active
+    region_m: tuple[float, float, float, float] | None = None  # x_min, y_min, x_max, y_max
+    cell_m: float = 0.1  # checker_region cell size
+
+    def __post_init__(self) -> None:
+        if self.kind not in FAULT_KINDS:
+            raise ValueError(f"kind: unknown fault {self.kind!r}; known: {', '.join(FAULT_KINDS)}")
+        if self.start_s < 0:
+            raise ValueError(f"start_s: must be >= 0, got {self.start_s}")
+        if not self.duration_s > 0:
+            raise ValueError(f"duration_s: must be > 0, got {self.duration_s}")
+        if self.kind == "occlusion" and not 0.0 < self.fraction < 1.0:
+            raise ValueError(f"fraction: must be in (0, 1), got {self.fraction}")
+        if self.kind == "brightness" and not self.gain > 0:
+            raise ValueError(f"gain: must be > 0, got {self.gain}")
+        if self.kind == "gusts" and self.gust_std_m_s < 0:
+            raise ValueError(f"gust_std_m_s: must be >= 0, got {self.gust_std_m_s}")
+        if self.kind in REGION_KINDS:
+            if self.region_m is None:
+                raise ValueError(f"region_m: {self.kind} needs [x_min, y_min, x_max, y_max]")
+            x0, y0, x1, y1 = self.region_m
+            if not (x1 > x0 and y1 > y0):
+                raise ValueError(f"region_m: needs x_max > x_min and y_max > y_min, got {list(self.region_m)}")
+            if self.cell_m <= 0:
+                raise ValueError(f"cell_m: must be > 0, got {self.cell_m}")
+
+    def active(self, t_s: float) -> bool:
+        return self.start_s <= t_s < self.start_s + self.duration_s
+
+    @property
+    def permanent(self) -> bool:
+        """In force for the whole flight (no start time, no duration)."""
+        return self.start_s == 0.0 and math.isinf(self.duration_s)
+
+
+R_HC_DOWN = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+"""Camera axes in the body frame: image x along body +y, image y along body -x, optical axis down."""
+
+
+@dataclass(frozen=True)
+class CameraParams:
+    """Simulated camera: 752 x 480 global shutter, ~100 deg horizontal field of view (paper: 752 x 480)."""
+
+    rate_hz: float = 30.0
+    width: int = 752
+    height: int = 480
+    hfov_deg: float = 100.0
+    noise_std: float = 2.0  # gray levels
+    mount_offset_H_m: tuple[float, float, float] = (0.0, 0.0, 0.05)  # camera below the body origin
+    illumination_amplitude: float = 0.08  # slow brightness change, fraction of gain
+    illumination_period_s: float = 23.0
+
+    def calibration(self) -> CameraCalibration:
+        fx = (self.width / 2.0) / math.tan(math.radians(self.hfov_deg) / 2.0)
+        return CameraCalibration(
+            width=self.width, height=self.height, fx=fx, fy=fx,
+            cx=(self.width - 1) / 2.0, cy=(self.height - 1) / 2.0,
+            R_HC=tuple(tuple(float(v) for v in row) for row in R_HC_DOWN),
+            t_H_cam_m=tuple(float(v) for v in self.mount_offset_H_m),
+        )
+
+
+@dataclass(frozen=True)
+class PhysicsParams:
+    """Simulator truths that the controller does not model."""
+
+    drag_n_s_m: float = 0.30  # linear drag coefficient, N per m/s of airspeed
+    tilt_trim_error_rad: tuple[float, float] = (0.010, -0.008)  # onboard level calibration error (roll, pitch)
+    gear_height_m: float = 0.08  # body origin above ground when resting on the landing gear
+    crash_speed_m_s: float = 1.0  # touchdown faster than this is a crash
+    crash_tilt_rad: float = 0.6  # touchdown more tilted than this is a crash
+    collision_radius_m: float = 0.30  # vehicle sphere for wall collisions
+    battery_cells: int = 3
+    battery_capacity_wh: float = 66.0
+    battery_soc_initial: float = 0.8
+    battery_internal_ohm: float = 0.03
+    power_per_thrust15_w: float = 4.2  # electrical power = k * T^1.5 (about 170 W at hover)
+    thrust_voltage_exponent: float = 2.0  # thrust ~ rpm^2 ~ V^2 at a fixed command
+    thrust_calibration_v: float = 11.7  # the voltage at which T = T* exactly
+
+
+@dataclass(frozen=True)
+class ImuParams:
+    """MEMS IMU at 200 Hz: white noise densities and bias random walks (continuous-time)."""
+
+    rate_hz: float = 200.0
+    accel_noise_density: float = 0.003  # m/s^2/sqrt(Hz)
+    gyro_noise_density: float = 0.0003  # rad/s/sqrt(Hz)
+    accel_bias_walk: float = 1e-4  # m/s^3/sqrt(Hz)
+    gyro_bias_walk: float = 2e-5  # rad/s^2/sqrt(Hz)
+    attitude_rate_hz: float = 100.0  # onboard attitude estimate output rate
+    attitude_noise_rad: float = 0.003
+    yaw_drift_rad_s: float = 0.0005  # the onboard yaw estimate integrates gyro drift
+
+
+@dataclass(frozen=True)
+class WindParams:
+    """Constant wind plus first-order Gauss-Markov gusts per axis."""
+
+    mean_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_std_m_s: float = 0.3
+    gust_tau_s: float = 1.5
+
+
+@dataclass(frozen=True)
+class SimParams:
+    """Backend parameters of the simulator, as named in a mission's `backend.params`."""
+
+    physics_rate_hz: float = 600.0
+    realtime: bool = False
+    start_xy_m: tuple[float, float] = (0.0, 0.0)
+    start_height_m: float = 0.0  # > 0 starts airborne (tests), 0 on the landing gear
+    start_yaw_rad: float = 0.0
+    physics: PhysicsParams = field(default_factory=PhysicsParams)
+    imu: ImuParams = field(default_factory=ImuParams)
+    camera: CameraParams = field(default_factory=CameraParams)
+    wind: WindParams = field(default_factory=WindParams)
+    faults: tuple[FaultSpec, ...] = ()
+    truth_history_s: float = 3.0  # how far back the evaluation channel can answer `at(t)`
+    command_timeout_s: float = 0.1  # vehicle watchdog: an older command is replaced by level attitude
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first bad field."""
+        positive = {
+            "physics_rate_hz": self.physics_rate_hz, "imu.rate_hz": self.imu.rate_hz,
+            "imu.attitude_rate_hz": self.imu.attitude_rate_hz, "camera.rate_hz": self.camera.rate_hz,
+            "camera.width": self.camera.width, "camera.height": self.camera.height,
+            "wind.gust_tau_s": self.wind.gust_tau_s, "truth_history_s": self.truth_history_s,
+            "command_timeout_s": self.command_timeout_s,
+            "physics.battery_capacity_wh": self.physics.battery_capacity_wh,
+            "physics.collision_radius_m": self.physics.collision_radius_m,
+        }
+        for name, value in positive.items():
+            if not value > 0:
+                raise ValueError(f"{name}: must be > 0, got {value}")
+        if self.physics_rate_hz < 500:
+            raise ValueError(f"physics_rate_hz: must be >= 500 for RK4 accuracy, got {self.physics_rate_hz}")
+        for name in ("imu.rate_hz", "camera.rate_hz", "imu.attitude_rate_hz"):
+            if positive[name] > self.physics_rate_hz:
+                raise ValueError(f"{name}: {positive[name]} exceeds physics_rate_hz {self.physics_rate_hz}")
+        if not 0 < self.camera.hfov_deg < 170:
+            raise ValueError(f"camera.hfov_deg: must be in (0, 170), got {self.camera.hfov_deg}")
+        if self.start_height_m < 0:
+            raise ValueError(f"start_height_m: must be >= 0, got {self.start_height_m}")
+        if self.wind.gust_std_m_s < 0 or self.camera.noise_std < 0:
+            raise ValueError("wind.gust_std_m_s and camera.noise_std must be >= 0")
+        if not 0 < self.physics.battery_soc_initial <= 1:
+            raise ValueError(f"physics.battery_soc_initial: must be in (0, 1], got {self.physics.battery_soc_initial}")
