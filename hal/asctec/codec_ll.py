@@ -278,6 +278,7 @@ class ReplyParser:
         self._garbage = 0
 
     def feed(self, data: bytes) -> list[ReplyEvent]:
+        """The frames, acks and errors in the bytes received so far; an incomplete frame waits for more."""
         self._buf += data
         out: list[ReplyEvent] = []
         buf = self._buf
@@ -292,54 +293,56 @@ class ReplyParser:
             i = j
             if len(buf) - i < 2:
                 break
-            if buf[i + 1] == ord("a"):
-                if len(buf) - i < 5:
-                    break
-                if buf[i + 3:i + 5] == ACK_STOP:
-                    self._flush_garbage(out)
-                    out.append(Ack(buf[i + 2]))
-                    i += 5
-                    continue
-                self._garbage += 1
-                i += 1
-                continue
-            if len(buf) - i < 3:
+            following = self._ack_at(buf, i, out) if buf[i + 1] == ord("a") else self._frame_at(buf, i, out)
+            if following is None:
                 break
-            if buf[i:i + 3] != START:
-                self._garbage += 1
-                i += 1
-                continue
-            if len(buf) - i < self.HEADER:
-                break
-            length, descriptor = struct.unpack_from("<HB", buf, i + 3)
-            if length > MAX_PAYLOAD:
-                self._flush_garbage(out)
-                out.append(RxError("length", f"length {length} > {MAX_PAYLOAD}"))
-                i += 1
-                continue
-            end = i + self.HEADER + length + 5
-            if len(buf) < end:
-                break
-            payload = bytes(buf[i + self.HEADER:i + self.HEADER + length])
-            (crc,) = struct.unpack_from("<H", buf, i + self.HEADER + length)
-            self._flush_garbage(out)
-            if crc != crc16(payload):
-                out.append(RxError("crc", f"descriptor 0x{descriptor:02x}"))
-                i += 1
-                continue
-            if buf[end - 3:end] != STOP:
-                out.append(RxError("stop", f"descriptor 0x{descriptor:02x}"))
-                i += 1
-                continue
-            if descriptor in STRUCTS and length not in payload_sizes(descriptor):
-                out.append(RxError("length", f"descriptor 0x{descriptor:02x} with {length} bytes"))
-                i = end
-                continue
-            out.append(Frame(descriptor, payload))
-            i = end
+            i = following
         del buf[:i]
         self._flush_garbage(out)
         return out
+
+    def _ack_at(self, buf: bytearray, i: int, out: list[ReplyEvent]) -> int | None:
+        """An ack ``>a<d>a<`` at i: where the next event starts, None when more bytes are needed."""
+        if len(buf) - i < 5:
+            return None
+        if buf[i + 3:i + 5] == ACK_STOP:
+            self._flush_garbage(out)
+            out.append(Ack(buf[i + 2]))
+            return i + 5
+        self._garbage += 1
+        return i + 1
+
+    def _frame_at(self, buf: bytearray, i: int, out: list[ReplyEvent]) -> int | None:
+        """A ``>*>`` frame at i: where the next event starts, None when more bytes are needed."""
+        if len(buf) - i < 3:
+            return None
+        if buf[i:i + 3] != START:
+            self._garbage += 1
+            return i + 1
+        if len(buf) - i < self.HEADER:
+            return None
+        length, descriptor = struct.unpack_from("<HB", buf, i + 3)
+        if length > MAX_PAYLOAD:
+            self._flush_garbage(out)
+            out.append(RxError("length", f"length {length} > {MAX_PAYLOAD}"))
+            return i + 1
+        end = i + self.HEADER + length + 5
+        if len(buf) < end:
+            return None
+        payload = bytes(buf[i + self.HEADER:i + self.HEADER + length])
+        (crc,) = struct.unpack_from("<H", buf, i + self.HEADER + length)
+        self._flush_garbage(out)
+        if crc != crc16(payload):
+            out.append(RxError("crc", f"descriptor 0x{descriptor:02x}"))
+            return i + 1
+        if buf[end - 3:end] != STOP:
+            out.append(RxError("stop", f"descriptor 0x{descriptor:02x}"))
+            return i + 1
+        if descriptor in STRUCTS and length not in payload_sizes(descriptor):
+            out.append(RxError("length", f"descriptor 0x{descriptor:02x} with {length} bytes"))
+            return end
+        out.append(Frame(descriptor, payload))
+        return end
 
     def _flush_garbage(self, out: list[ReplyEvent]) -> None:
         if self._garbage:
