@@ -148,6 +148,25 @@ class World:
                 return index
         return None
 
+    def sweep(self, r0_I: list[float], r1_I: list[float], radius_m: float) -> tuple[int | None, list[tuple[int, int]]]:
+        """A sphere moved from r0 to r1 (one simulation step): the wall it touches at r1, or None and the
+        (wall, opening) pairs it passed through."""
+        if not self.walls:
+            return None, []
+        near = self.near_walls(r1_I[0], r1_I[1], radius_m + 0.05)
+        if not near:
+            return None, []
+        r = np.array(r1_I)
+        for w_index in near:
+            if self.walls[w_index].collides(r, radius_m):
+                return w_index, []
+        passed = []
+        for w_index in near:
+            opening = self.walls[w_index].crossing(np.array(r0_I), r)
+            if opening is not None:
+                passed.append((w_index, opening))
+        return None, passed
+
     def near_walls(self, x: float, y: float, margin_m: float) -> list[int]:
         """Walls whose plane is within margin of (x, y): the only ones worth an exact test this step."""
         near = []

@@ -9,23 +9,21 @@ for a seed and go much faster than real time (optional real-time pacing).
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 
 from hal.backend import Clock, HalError, VehicleBackend
-from hal.frames import R_IH, wrap_angle
 from hal.lockstep import RealtimePacer
-from hal.sim.camera import CameraRenderer, Exposure
+from hal.sim.camera import SimCamera
 from hal.sim.dynamics import Battery, PointMassVehicle
 from hal.sim.faults import FaultSchedule
 from hal.sim.ground import GroundTexture
-from hal.sim.sensors import Gusts, ImuModel, NormalStream, body_rates, specific_force_H
-from hal.simparams import R_HC_DOWN, REGION_KINDS, TIMED_KINDS, FaultSpec, SimParams
+from hal.sim.sensors import Gusts, ImuModel, OnboardAttitude, SampleSchedule, body_rates, specific_force_H
+from hal.simparams import TIMED_KINDS, FaultSpec, SimParams
 from hal.types import (AttitudeCommand, AttitudeEstimate, CameraCalibration, CameraFrame, CommandLimits,
                        ImuSample, LinkHealth, SensorBatch, TruthState)
 from hal.vehicle import VehicleParams
-from hal.world import GroundRegion, GroundSpec, World
+from hal.world import World
 
 
 class SimClock(Clock):
@@ -108,14 +106,8 @@ class SimBackend(VehicleBackend):
         rng_wind, rng_imu, rng_att, rng_cam = (np.random.default_rng(s) for s in ss.spawn(4))
         self.gusts = Gusts(params.wind, self.dt_s, rng_wind)
         self.imu = ImuModel(params.imu, rng_imu)
-        self._att_noise = NormalStream(rng_att, 3)
-        self._cam_rng = rng_cam
-        regions = [f for f in params.faults if f.kind in REGION_KINDS]
-        self._ground_spec = self._with_fault_regions(self.world.ground, [f for f in regions if f.permanent])
-        self._timed_regions = tuple(f for f in regions if not f.permanent)
-        self._ground: GroundTexture | None = None
-        self._renderers: dict[tuple[int, ...], CameraRenderer] = {}  # by the timed regions painted in
-        self._calibration = params.camera.calibration()
+        self.attitude = OnboardAttitude(params.imu, params.physics.tilt_trim_error_rad, rng_att)
+        self.camera = SimCamera(params.camera, self.world.ground, params.faults, rng_cam, seed)
         self._clock = SimClock(self)
         history = max(2, int(params.truth_history_s * params.physics_rate_hz))
         self.truth = SimTruth(self, history)
@@ -131,13 +123,9 @@ class SimBackend(VehicleBackend):
         self._frame_buf: list[CameraFrame] = []
         self._att_latest: AttitudeEstimate | None = None
         self._last_rx_s = 0.0
-        self._frame_seq = 0
-        self._sample_counts = [1, 1, 1]  # imu, attitude, camera: the next sample's number
-        self._steps_per_sample = [params.physics_rate_hz / rate for rate in
-                                  (params.imu.rate_hz, params.imu.attitude_rate_hz, params.camera.rate_hz)]
+        self._schedule = SampleSchedule(params.physics_rate_hz,
+                                        (params.imu.rate_hz, params.imu.attitude_rate_hz, params.camera.rate_hz))
         self._samplers = (self._sample_imu, self._sample_attitude, self._capture_frame)
-        self._due = [round(n * steps) for n, steps in zip(self._sample_counts, self._steps_per_sample)]
-        self._next_due = min(self._due)
         self._record_truth()
 
     # -- HAL contract -------------------------------------------------------------------------
@@ -186,7 +174,7 @@ class SimBackend(VehicleBackend):
         self._closed = True
 
     def camera_calibration(self) -> CameraCalibration:
-        return self._calibration
+        return self.camera.calibration
 
     def evaluation_channel(self) -> SimTruth:
         return self.truth
@@ -217,15 +205,12 @@ class SimBackend(VehicleBackend):
             self._step()
 
     def ground(self) -> GroundTexture:
-        """The ground raster (built on first use: only camera rendering needs it)."""
-        if self._ground is None:
-            self._ground = GroundTexture(self._ground_spec)
-        return self._ground
+        """The ground raster the camera sees (built on first use)."""
+        return self.camera.ground()
 
     def camera_pose(self, euler: np.ndarray, r_I: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(R_IC, p_C_I) of the camera for a body attitude and position."""
-        R = R_IH(float(euler[0]), float(euler[1]), float(euler[2]))
-        return R @ R_HC_DOWN, np.asarray(r_I, float) + R @ np.asarray(self.params.camera.mount_offset_H_m)
+        return self.camera.pose(euler, r_I)
 
     def truth_state(self) -> TruthState:
         s = self.body.state
@@ -281,20 +266,11 @@ class SimBackend(VehicleBackend):
                 self.body.rest_on_ground()
                 self.truth.events.append((t, "touchdown"))
             return
-        if not self.world.walls:
-            return
-        near = self.world.near_walls(s[0], s[1], phys.collision_radius_m + 0.05)
-        if not near:
-            return
-        r = np.array(s[0:3])
-        for w_index in near:
-            if self.world.walls[w_index].collides(r, phys.collision_radius_m):
-                self._crash(t, f"crash: hit wall {w_index}")
-                return
-        for w_index in near:
-            opening = self.world.walls[w_index].crossing(np.array(r_prev), r)
-            if opening is not None:
-                self.truth.events.append((t, f"passed opening {opening} of wall {w_index}"))
+        hit, passed = self.world.sweep(r_prev, s[0:3], phys.collision_radius_m)
+        if hit is not None:
+            self._crash(t, f"crash: hit wall {hit}")
+        for w_index, opening in passed:
+            self.truth.events.append((t, f"passed opening {opening} of wall {w_index}"))
 
     def _crash(self, t: float, reason: str) -> None:
         self.crashed = True
@@ -310,17 +286,8 @@ class SimBackend(VehicleBackend):
                                             self.on_ground, self.crashed))
 
     def _sample_sensors(self) -> None:
-        """Sample each sensor at the first physics step at or after its nominal sample time."""
-        k = self.step_index
-        if k < self._next_due:
-            return
-        counts, due = self._sample_counts, self._due
-        for i, sample in enumerate(self._samplers):
-            if k >= due[i]:
-                counts[i] += 1
-                due[i] = round(counts[i] * self._steps_per_sample[i])
-                sample()
-        self._next_due = min(due)
+        for i in self._schedule.due(self.step_index):
+            self._samplers[i]()
 
     def _sample_imu(self) -> None:
         s, t, g = self.body.state, self.time_s, self.vehicle.g_m_s2
@@ -333,7 +300,7 @@ class SimBackend(VehicleBackend):
         else:
             c, trim = self._cmd, self.params.physics.tilt_trim_error_rad
             ds = self.body.derivative(s, c.roll_rad + trim[0], c.pitch_rad + trim[1], c.yaw_rate_rad_s,
-                                      self._thrust_n, *self._wind_now())
+                                      self._thrust_n, *self.gusts.wind())
             a_I = (ds[3], ds[4], ds[5])
             rates = body_rates(s[6], s[8], s[7], s[9], ds[10])
         f_H = specific_force_H(s[6], s[8], s[10], (a_I[0], a_I[1], a_I[2] - g))
@@ -341,58 +308,12 @@ class SimBackend(VehicleBackend):
         accel, gyro = self.imu.sample(f_H, rates, extra_a, extra_g)
         self._imu_buf.append(ImuSample(t_s=t, accel_H=accel, gyro_H=gyro))
 
-    def _wind_now(self) -> tuple[float, float, float]:
-        m, g = self.params.wind.mean_m_s, self.gusts.gust
-        return (m[0] + g[0], m[1] + g[1], m[2] + g[2])
-
     def _sample_attitude(self) -> None:
-        s, t, p = self.body.state, self.time_s, self.params.imu
-        n = self._att_noise.draw()
-        trim = self.params.physics.tilt_trim_error_rad
-        # The onboard filter believes the trimmed attitude is level: it reports truth minus trim.
-        self._att_latest = AttitudeEstimate(
-            t_s=t, roll_rad=s[6] - trim[0] + p.attitude_noise_rad * n[0],
-            pitch_rad=s[8] - trim[1] + p.attitude_noise_rad * n[1],
-            yaw_rad=wrap_angle(s[10] + p.yaw_drift_rad_s * t + p.attitude_noise_rad * n[2]))
+        self._att_latest = self.attitude.estimate(self.time_s, self.body.state)
 
     def _capture_frame(self) -> None:
-        """Queue a frame; its pixels are rendered from this instant's state only if someone looks."""
-        t, s = self.time_s, self.body.state
-        cam = self.params.camera
-        gain = 1.0 + cam.illumination_amplitude * math.sin(2.0 * math.pi * t / cam.illumination_period_s)
-        for f in self.faults.active("brightness", t):
-            gain *= f.gain
-        occluded = max((f.fraction for f in self.faults.active("occlusion", t)), default=0.0)
-        margin = CameraRenderer.NOISE_MARGIN
-        dx, dy = (int(v) for v in self._cam_rng.integers(0, margin, 2))
-        exposure = Exposure(gain=gain, occluded_fraction=occluded,
-                            blackout=self.faults.any_active("camera_blackout", t), noise_dx=dx, noise_dy=dy)
-        pose = (s[6], s[8], s[10], s[0], s[1], s[2])
-        painted = tuple(i for i, f in enumerate(self._timed_regions) if f.active(t))
-        self._frame_buf.append(CameraFrame(t, self._frame_seq, cam.width, cam.height,
-                                           render=lambda: self._render(pose, exposure, painted)))
-        self._frame_seq += 1
-
-    def _render(self, pose: tuple[float, ...], exposure: Exposure, painted: tuple[int, ...] = ()) -> np.ndarray:
-        renderer = self._renderers.get(painted)
-        if renderer is None:
-            ground = self.ground()
-            if painted:
-                extra = [self._timed_regions[i] for i in painted]
-                ground = GroundTexture(self._with_fault_regions(self._ground_spec, extra))
-            renderer = self._renderers[painted] = CameraRenderer(self.params.camera, ground, self.seed)
-        R_IC, p_C = self.camera_pose(np.array(pose[0:3]), np.array(pose[3:6]))
-        return renderer.render(R_IC.T.copy(), p_C, exposure)
+        self._frame_buf.append(self.camera.capture(self.time_s, self.body.state, self.faults))
 
     def _check_open(self) -> None:
         if self._closed:
             raise HalError("the sim backend is closed")
-
-    @staticmethod
-    def _with_fault_regions(ground: GroundSpec, faults: list[FaultSpec]) -> GroundSpec:
-        regions = list(ground.regions)
-        for f in faults:
-            x0, y0, x1, y1 = f.region_m
-            regions.append(GroundRegion(f.kind.removesuffix("_region"), x0, y0, x1, y1, f.cell_m))
-        return replace(ground, regions=tuple(regions))
-

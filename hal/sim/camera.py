@@ -1,18 +1,26 @@
 """Downward global-shutter pinhole camera rendered from the ground plane with one homography.
 
 Pixel coordinates follow OpenCV (pixel centre (0, 0) at coordinate 0), so cx = (w - 1) / 2.
-The lens is an ideal pinhole (no distortion) with a wide field of view.
+The lens is an ideal pinhole (no distortion) with a wide field of view. `SimCamera` is the
+simulator's camera: frames are queued at capture and rendered from that instant's pose only when
+someone looks, over the ground with the mission's fault regions painted in.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 
+from hal.frames import R_IH
+from hal.sim.faults import FaultSchedule
 from hal.sim.ground import GroundTexture
-from hal.simparams import CameraParams
+from hal.simparams import R_HC_DOWN, REGION_KINDS, CameraParams, FaultSpec
+from hal.types import CameraCalibration, CameraFrame
+from hal.world import GroundRegion, GroundSpec
+
 
 @dataclass(frozen=True)
 class Exposure:
@@ -71,3 +79,67 @@ class CameraRenderer:
                   slice(exposure.noise_dx, exposure.noise_dx + p.width))
         image = cv2.add(image, self._noise_pos[window])
         return cv2.subtract(image, self._noise_neg[window])
+
+
+class SimCamera:
+    """The simulator's downward camera: capture schedule state, exposure faults, lazily rendered frames."""
+
+    def __init__(self, params: CameraParams, ground: GroundSpec, faults: tuple[FaultSpec, ...],
+                 rng: np.random.Generator, seed: int) -> None:
+        self.params = params
+        self.seed = seed
+        self.calibration: CameraCalibration = params.calibration()
+        regions = [f for f in faults if f.kind in REGION_KINDS]
+        self._ground_spec = _with_fault_regions(ground, [f for f in regions if f.permanent])
+        self._timed_regions = tuple(f for f in regions if not f.permanent)
+        self._ground: GroundTexture | None = None
+        self._renderers: dict[tuple[int, ...], CameraRenderer] = {}  # by the timed regions painted in
+        self._rng = rng
+        self._seq = 0
+
+    def ground(self) -> GroundTexture:
+        """The ground raster (built on first use: only rendering needs it)."""
+        if self._ground is None:
+            self._ground = GroundTexture(self._ground_spec)
+        return self._ground
+
+    def pose(self, euler: np.ndarray, r_I: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(R_IC, p_C_I) of the camera for a body attitude and position."""
+        R = R_IH(float(euler[0]), float(euler[1]), float(euler[2]))
+        return R @ R_HC_DOWN, np.asarray(r_I, float) + R @ np.asarray(self.params.mount_offset_H_m)
+
+    def capture(self, t: float, s: list[float], faults: FaultSchedule) -> CameraFrame:
+        """A frame of body state s at t; its pixels are rendered from this instant's state only if someone looks."""
+        cam = self.params
+        gain = 1.0 + cam.illumination_amplitude * math.sin(2.0 * math.pi * t / cam.illumination_period_s)
+        for f in faults.active("brightness", t):
+            gain *= f.gain
+        occluded = max((f.fraction for f in faults.active("occlusion", t)), default=0.0)
+        margin = CameraRenderer.NOISE_MARGIN
+        dx, dy = (int(v) for v in self._rng.integers(0, margin, 2))
+        exposure = Exposure(gain=gain, occluded_fraction=occluded,
+                            blackout=faults.any_active("camera_blackout", t), noise_dx=dx, noise_dy=dy)
+        pose = (s[6], s[8], s[10], s[0], s[1], s[2])
+        painted = tuple(i for i, f in enumerate(self._timed_regions) if f.active(t))
+        frame = CameraFrame(t, self._seq, cam.width, cam.height, render=lambda: self._render(pose, exposure, painted))
+        self._seq += 1
+        return frame
+
+    def _render(self, pose: tuple[float, ...], exposure: Exposure, painted: tuple[int, ...] = ()) -> np.ndarray:
+        renderer = self._renderers.get(painted)
+        if renderer is None:
+            ground = self.ground()
+            if painted:
+                extra = [self._timed_regions[i] for i in painted]
+                ground = GroundTexture(_with_fault_regions(self._ground_spec, extra))
+            renderer = self._renderers[painted] = CameraRenderer(self.params, ground, self.seed)
+        R_IC, p_C = self.pose(np.array(pose[0:3]), np.array(pose[3:6]))
+        return renderer.render(R_IC.T.copy(), p_C, exposure)
+
+
+def _with_fault_regions(ground: GroundSpec, faults: list[FaultSpec]) -> GroundSpec:
+    regions = list(ground.regions)
+    for f in faults:
+        x0, y0, x1, y1 = f.region_m
+        regions.append(GroundRegion(f.kind.removesuffix("_region"), x0, y0, x1, y1, f.cell_m))
+    return replace(ground, regions=tuple(regions))

@@ -10,7 +10,9 @@ import math
 
 import numpy as np
 
+from hal.frames import wrap_angle
 from hal.simparams import ImuParams, WindParams
+from hal.types import AttitudeEstimate
 
 
 class NormalStream:
@@ -50,7 +52,11 @@ class Gusts:
         g[0] = a * g[0] + b * n[0]
         g[1] = a * g[1] + b * n[1]
         g[2] = a * g[2] + 0.3 * b * n[2]  # vertical gusts are weaker near the ground
-        m = self.params.mean_m_s
+        return self.wind()
+
+    def wind(self) -> tuple[float, float, float]:
+        """The total wind now (mean plus gust), without advancing."""
+        m, g = self.params.mean_m_s, self.gust
         return (m[0] + g[0], m[1] + g[1], m[2] + g[2])
 
 
@@ -101,3 +107,45 @@ class ImuModel:
         accel = tuple(f_H[i] + ba[i] + extra_accel[i] + self._sa * n[i] for i in range(3))
         gyro = tuple(w_H[i] + bg[i] + extra_gyro[i] + self._sg * n[3 + i] for i in range(3))
         return accel, gyro
+
+
+class OnboardAttitude:
+    """The vehicle's own attitude estimate: white noise on the angles and a drifting yaw. The onboard
+    filter believes the trimmed attitude is level, so it reports truth minus the trim error."""
+
+    def __init__(self, params: ImuParams, trim_rad: tuple[float, float], rng: np.random.Generator) -> None:
+        self.params = params
+        self._trim = trim_rad
+        self._noise = NormalStream(rng, 3)
+
+    def estimate(self, t_s: float, s: list[float]) -> AttitudeEstimate:
+        """The estimate at t of the vehicle state s (roll s[6], pitch s[8], yaw s[10])."""
+        p, trim = self.params, self._trim
+        n = self._noise.draw()
+        return AttitudeEstimate(
+            t_s=t_s, roll_rad=s[6] - trim[0] + p.attitude_noise_rad * n[0],
+            pitch_rad=s[8] - trim[1] + p.attitude_noise_rad * n[1],
+            yaw_rad=wrap_angle(s[10] + p.yaw_drift_rad_s * t_s + p.attitude_noise_rad * n[2]))
+
+
+class SampleSchedule:
+    """When each sensor samples: at the first physics step at or after its nominal sample time."""
+
+    def __init__(self, physics_rate_hz: float, rates_hz: tuple[float, ...]) -> None:
+        self._counts = [1] * len(rates_hz)  # the next sample's number, per sensor
+        self._steps_per_sample = [physics_rate_hz / rate for rate in rates_hz]
+        self._due = [round(n * steps) for n, steps in zip(self._counts, self._steps_per_sample)]
+        self._next_due = min(self._due)
+
+    def due(self, k: int) -> list[int]:
+        """The sensors (indices into the rates) that sample at physics step k."""
+        if k < self._next_due:
+            return []
+        sensors = []
+        for i, due in enumerate(self._due):
+            if k >= due:
+                self._counts[i] += 1
+                self._due[i] = round(self._counts[i] * self._steps_per_sample[i])
+                sensors.append(i)
+        self._next_due = min(self._due)
+        return sensors
