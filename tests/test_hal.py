@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import ast
 import math
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -67,3 +72,57 @@ def test_orthonormalize_returns_the_nearest_rotation():
     noisy = R + np.random.default_rng(5).normal(0.0, 1e-6, (3, 3))
     fixed = frames.orthonormalize(noisy)
     assert fixed @ fixed.T == pytest.approx(np.eye(3), abs=1e-14) and fixed == pytest.approx(R, abs=1e-5)
+
+
+# -- the HAL's place in the layout ---------------------------------------------------------------------------------
+HAL = Path(__file__).resolve().parents[1] / "hal"
+MOVING_OUT = {"mavlink/gcs.py"}  # the ground-station link, an executive observer, moves to executive/ (issue 11)
+
+
+def _imported_modules(path: Path) -> set[str]:
+    """Every module a source file imports, at any depth (functions and TYPE_CHECKING blocks included)."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.add(node.module)
+    return names
+
+
+def test_no_hal_module_imports_the_executive_or_an_estimator():
+    assert all((HAL / rel).is_file() for rel in MOVING_OUT), "a file left hal/: drop it from MOVING_OUT"
+    offenders = {}
+    for path in sorted(HAL.rglob("*.py")):
+        if path.relative_to(HAL).as_posix() in MOVING_OUT:
+            continue
+        upward = sorted(m for m in _imported_modules(path) if m.split(".")[0] in ("executive", "estimators"))
+        if upward:
+            offenders[path.relative_to(HAL.parent).as_posix()] = upward
+    assert offenders == {}
+
+
+def test_the_protocol_backends_on_a_real_link_never_load_the_simulator():
+    """Imported, and constructed for a real port / link (which fails here: nothing is attached), the AscTec
+    and MAVLink backends load neither hal.sim nor their emulators."""
+    script = textwrap.dedent("""
+        import sys
+        from hal.asctec.backend import AscTecBackend
+        from hal.asctec.params import AscTecParams
+        from hal.backend import HalError
+        from hal.mavlink.backend import MavlinkBackend
+        from hal.mavlink.params import MavlinkParams
+        for make in (lambda: AscTecBackend(AscTecParams(port="/dev/ttyASCTEC_MISSING")),
+                     lambda: MavlinkBackend(MavlinkParams(url="udpin:127.0.0.1:0", connect_timeout_s=0.2))):
+            try:
+                make()
+            except HalError as exc:
+                print("refused:", exc)
+        simulator = ("hal.sim", "hal.asctec.emulator", "hal.asctec.firmware", "hal.mavlink.vehicle_sim",
+                     "hal.mavlink.firmware", "hal.emulated")
+        print("loaded:", sorted(m for m in sys.modules if m in simulator or m.startswith("hal.sim.")))
+    """)
+    out = subprocess.run([sys.executable, "-c", script], cwd=HAL.parent, capture_output=True, text=True, timeout=60,
+                         check=True).stdout
+    assert out.count("refused:") == 2 and "cannot open serial port /dev/ttyASCTEC_MISSING" in out
+    assert out.strip().endswith("loaded: []")
