@@ -161,6 +161,14 @@ class LinkContract(HalContract):
         else:
             assert not batch.link.connected and batch.battery_v is None and batch.imu == ()
 
+    @pytest.mark.parametrize("timeout_s", [0.05, 0.2001, 1e-4])
+    def test_waiting_on_the_link_ends_at_the_timeout_even_between_physics_steps(self, backend, timeout_s):
+        """Lockstep time moves in physics steps; a wait whose end falls between two still ends (at the nearer)."""
+        half_step_s = 0.5 / backend.emulated.sim.params.physics_rate_hz
+        t0 = backend.clock().now()
+        assert backend._wait_until(lambda: False, timeout_s) is False
+        assert abs(backend.clock().now() - (t0 + timeout_s)) <= half_step_s + 1e-9
+
     def test_an_unknown_fault_is_a_value_error_naming_it(self, backend):
         assert backend.supports_faults()
         with pytest.raises(ValueError, match="unknown fault 'meteor'"):
