@@ -6,7 +6,7 @@ the link; this base runs the rest: the lockstep or wall-clock I/O, read(), the c
 its keep-alive, waiting on the link, link health and its log lines, faults and close. The emulator
 (the AscTec pty device, the MAVLink vehicle peer) is imported only when one is asked for, so the
 real-hardware path never loads the simulator; it offers `sim` (its SimBackend), `tx_bytes`,
-`camera_frames`, `step_to`, `close()`, `kill()` and the LinkFaultInjection calls.
+`camera_frames`, `step_to`, `close()`, `kill()` and the fault calls of `hal.emulated.EmulatedDevice`.
 """
 
 from __future__ import annotations
@@ -116,12 +116,14 @@ class LinkBackend(EmulatorChannels, VehicleBackend):
     stats: LinkStats
     transport: Transport | None
 
-    def _init_link(self, params: Any, vehicle: VehicleParams | None) -> None:
-        """Check the parameters and the vehicle; the state every link backend has before it connects."""
+    def _init_link(self, params: Any, vehicle: VehicleParams | None, service_rate_hz: float) -> None:
+        """Check the parameters and the vehicle; the state every link backend has before it connects.
+        The service rate is the I/O rate: the lockstep step and the wall-clock loop's."""
         self.params = params
         self.vehicle = vehicle = vehicle or VehicleParams()
         params.validate()
         vehicle.validate()
+        self.service_rate_hz = service_rate_hz
         self._lock = threading.RLock()
         self._closed = False
         self._thread: threading.Thread | None = None
@@ -156,11 +158,6 @@ class LinkBackend(EmulatorChannels, VehicleBackend):
             raise
 
     # -- what a protocol provides ----------------------------------------------------------------------
-    @property
-    @abstractmethod
-    def service_rate_hz(self) -> float:
-        """The I/O rate: the lockstep step and the wall-clock loop's."""
-
     @property
     @abstractmethod
     def last_rx_s(self) -> float | None:

@@ -14,8 +14,8 @@ from executive.health import Geofence
 from executive.params import (FailsafeParams, HoverParams, LandParams, RealignParams, SafeThrustParams,
                               TakeoffParams)
 from executive.mission.schema import PluginSection, load_file, load_text
-from hal.world import World
 from hal.vehicle import VehicleParams
+from hal.world import World
 
 
 @dataclass(frozen=True)

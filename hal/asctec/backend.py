@@ -57,13 +57,14 @@ class AscTecBackend(LinkBackend):
 
     def __init__(self, params: AscTecParams | None = None, vehicle: VehicleParams | None = None,
                  world: World | None = None, seed: int = 0) -> None:
-        self._init_link(params or AscTecParams(), vehicle)
+        params = params or AscTecParams()
+        self._init_link(params, vehicle, params.poll_rate_hz)
         self.stats = AscTecLinkStats()
         self.session: Session | None = None
         self._last_cmd_tx_s = -math.inf
         self._gesture = False
         self._last_gesture_tx_s = -math.inf
-        self._open(self.params.port == "emulator", world, seed, "asctec-io")
+        self._open(params.port == "emulator", world, seed, "asctec-io")
 
     @property
     def emulator(self) -> Emulator | None:
@@ -71,10 +72,6 @@ class AscTecBackend(LinkBackend):
         return self._emulator
 
     # -- the link, for LinkBackend ----------------------------------------------------------------------
-    @property
-    def service_rate_hz(self) -> float:
-        return self.params.poll_rate_hz
-
     @property
     def last_rx_s(self) -> float | None:
         return self.session.last_rx_s

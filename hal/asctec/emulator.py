@@ -38,8 +38,8 @@ from hal.asctec.firmware import HlDevice, LlDevice, LowLevelCore, Sensors
 from hal.asctec.params import EmulatorParams
 from hal.asctec.scaling import ThrustCurve
 from hal.backend import HalError
-from hal.frames import R_IH
 from hal.emulated import EmulatedDevice, serve_until_terminated
+from hal.frames import R_IH
 from hal.sim.backend import SimBackend
 from hal.types import AttitudeEstimate, ImuSample
 from hal.vehicle import VehicleParams

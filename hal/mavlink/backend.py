@@ -84,8 +84,9 @@ class MavlinkBackend(AutopilotCommands, LinkBackend):
 
     def __init__(self, params: MavlinkParams | None = None, vehicle: VehicleParams | None = None,
                  world: World | None = None, seed: int = 0) -> None:
-        self._init_link(params or MavlinkParams(), vehicle)
-        params, vehicle = self.params, self.vehicle
+        params = params or MavlinkParams()
+        self._init_link(params, vehicle, params.service_rate_hz)
+        vehicle = self.vehicle
         self.rules: AutopilotRules = rules_for(params.autopilot)
         self.hover_ratio = params.hover_thrust_ratio or vehicle.hover_thrust_n / vehicle.max_thrust_n
         self.stats = MavlinkLinkStats()
@@ -108,10 +109,6 @@ class MavlinkBackend(AutopilotCommands, LinkBackend):
         return self.telemetry.custom_mode
 
     # -- the link, for LinkBackend ------------------------------------------------------------------------
-    @property
-    def service_rate_hz(self) -> float:
-        return self.params.service_rate_hz
-
     @property
     def last_rx_s(self) -> float | None:
         return self.telemetry.last_rx_s
