@@ -141,7 +141,8 @@ class LinkBackend(EmulatorChannels, VehicleBackend):
         and prove the link; on any failure close again and raise."""
         try:
             if emulated:
-                self._emulator, self.transport = self._start_emulator(world, seed)
+                self._emulator = self._start_emulator(world, seed)
+                self.transport = self._emulator_transport(self._emulator)
                 self._clock = LockstepClock(self._emulator, self.transport, self._service,
                                             1.0 / self.service_rate_hz, self._emulator.sim.params.physics_rate_hz,
                                             self.params.realtime)
@@ -164,8 +165,12 @@ class LinkBackend(EmulatorChannels, VehicleBackend):
         """When the newest valid frame arrived (None: never)."""
 
     @abstractmethod
-    def _start_emulator(self, world: World | None, seed: int) -> tuple[Any, Transport]:
-        """The emulated vehicle (imported here, not at module level) and the host's transport to it."""
+    def _start_emulator(self, world: World | None, seed: int) -> Any:
+        """The emulated vehicle (imported here, not at module level)."""
+
+    @abstractmethod
+    def _emulator_transport(self, emulator: Any) -> Transport:
+        """The host's transport to the emulated vehicle."""
 
     @abstractmethod
     def _open_real_link(self) -> Transport:

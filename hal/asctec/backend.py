@@ -76,12 +76,14 @@ class AscTecBackend(LinkBackend):
     def last_rx_s(self) -> float | None:
         return self.session.last_rx_s
 
-    def _start_emulator(self, world: World | None, seed: int) -> tuple[Emulator, Transport]:
+    def _start_emulator(self, world: World | None, seed: int) -> Emulator:
         from hal.asctec.emulator import Emulator
 
         p = self.params
-        emulator = Emulator(p.transport, p.emulator, self.vehicle, world, seed, p.thrust_curve)
-        return emulator, SerialTransport(emulator.port_path, p.baud)
+        return Emulator(p.transport, p.emulator, self.vehicle, world, seed, p.thrust_curve)
+
+    def _emulator_transport(self, emulator: Emulator) -> Transport:
+        return SerialTransport(emulator.port_path, self.params.baud)
 
     def _open_real_link(self) -> Transport:
         return SerialTransport(self.params.port, self.params.baud)

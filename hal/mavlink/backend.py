@@ -113,11 +113,13 @@ class MavlinkBackend(AutopilotCommands, LinkBackend):
     def last_rx_s(self) -> float | None:
         return self.telemetry.last_rx_s
 
-    def _start_emulator(self, world: World | None, seed: int) -> tuple[VehiclePeer, Transport]:
+    def _start_emulator(self, world: World | None, seed: int) -> VehiclePeer:
         from hal.mavlink.vehicle_sim import VehiclePeer
 
-        peer = VehiclePeer(self.params.autopilot, self.params.emulator, self.vehicle, world, seed)
-        return peer, UdpTransport(f"udpout:{LOOPBACK}:{peer.port}", LOOPBACK, peer.port, listen=False)
+        return VehiclePeer(self.params.autopilot, self.params.emulator, self.vehicle, world, seed)
+
+    def _emulator_transport(self, peer: VehiclePeer) -> Transport:
+        return UdpTransport(f"udpout:{LOOPBACK}:{peer.port}", LOOPBACK, peer.port, listen=False)
 
     def _open_real_link(self) -> Transport:
         return open_transport(self.params.url)
