@@ -44,14 +44,16 @@ from estimators.ptam.ba import adjust
 from estimators.ptam.camera import CameraModel
 from estimators.ptam.estimator import PtamEstimator
 from estimators.ptam.features import detect_corners
-from estimators.ptam.frames import Pose, so3_exp
+from estimators.ptam.frames import Pose
 from estimators.ptam.mapdata import Keyframe, Map, MapPoint
 from estimators.ptam.mapper import MapperCore, MapperParams
 from estimators.ptam.params import PtamParams
 from estimators.ptam.relocaliser import Relocaliser, RelocaliserParams
 from estimators.ptam.tracker import Tracker, TrackerParams
-from hal.sim.backend import SimBackend, SimParams
+from hal.frames import so3_exp
+from hal.sim.backend import SimBackend
 from hal.sim.camera import CameraRenderer, Exposure
+from hal.simparams import SimParams
 from hal.types import AttitudeCommand
 
 TARGETS = {"tracking_median_ms": 5.0, "tracking_p99_ms": 12.0, "tracking_flatness": 1.2, "global_ba_ms": 300.0}

@@ -17,7 +17,7 @@ Commands (COMMAND_LONG or COMMAND_INT addressed to `system_id` / `component_id` 
 | MAV_CMD_DO_PAUSE_CONTINUE (193), p1 = 1 | "resume"         | continue the mission      |
 
 A command is accepted only if its MAVLink 2 signature verifies with the configured 32-byte key
-and its timestamp is newer than anything seen on its stream (hal.mavlink.signing); every signed
+and its timestamp is newer than anything seen on its stream (hal.wire.mavlink_signing); every signed
 frame that verifies, of any type, moves its stream's timestamp on, so a signed command held back
 and delivered after newer traffic counts as a replay. Then
 `on_command(command, source)` is called (wire it to `Executive.operator`) and a signed COMMAND_ACK
@@ -46,8 +46,9 @@ from executive.records import StepRecord
 from executive.vocabulary import (FAILSAFE_STATES, FAILSAFE_TRIGGERS, GROUND_STATES, OPERATOR_TRIGGERS,
                                   OperatorCommand, State)
 from hal.backend import HalError
-from hal.mavlink.signing import SignatureVerifier, check_key, frame_signature_fields, signing_timestamp
-from hal.mavlink.transport import Transport, open_transport
+from hal.wire.mavlink_signing import SignatureVerifier, check_key, frame_signature_fields, signing_timestamp
+from hal.wire.mavlink_transport import open_transport
+from hal.wire.transport import Transport
 
 log = logging.getLogger("executive.gcs")
 

@@ -10,9 +10,9 @@ import pytest
 
 from estimators.base import EstimatorContext, TrackingQuality
 from estimators.mocap.estimator import MocapEstimator, MocapParams
-from hal.sim.backend import SimBackend, SimParams
-from hal.sim.dynamics import PhysicsParams
-from hal.sim.sensors import R_IH, WindParams
+from hal.frames import R_IH
+from hal.sim.backend import SimBackend
+from hal.simparams import PhysicsParams, SimParams, WindParams
 from hal.types import AttitudeCommand
 from tests.estimator_contract import EstimatorContract
 

@@ -19,7 +19,7 @@ from estimators.base import EstimatorContext, TrackingQuality
 from estimators.ptam.bootstrap import Bootstrapper, BootstrapParams, CameraInI
 from estimators.ptam.camera import CameraModel, to_colmap
 from estimators.ptam.features import detect_corners, distinctive
-from estimators.ptam.frames import MapAlignment, Mount, so3_exp, so3_log
+from estimators.ptam.frames import MapAlignment, Mount
 from estimators.ptam.estimator import PtamEstimator
 from estimators.ptam.mapper import MapperParams
 from estimators.ptam.params import PtamParams
@@ -27,10 +27,10 @@ from estimators.ptam.quality import QualityMonitor, QualityParams
 from estimators.ptam.realign import gravity_correction
 from estimators.ptam.scale_ekf import ScaleEkf, ScaleEkfParams
 from estimators.ptam.store import MapStoreError, load_map, save_map
-from hal.sim.backend import SimBackend, SimParams
-from hal.sim.camera import CameraRenderer, Exposure, R_HC_DOWN
-from hal.sim.faults import FaultSpec
-from hal.sim.sensors import R_IH as euler_to_R
+from hal.frames import R_IH as euler_to_R, so3_exp, so3_log
+from hal.sim.backend import SimBackend
+from hal.sim.camera import CameraRenderer, Exposure
+from hal.simparams import R_HC_DOWN, FaultSpec, SimParams
 from hal.types import AttitudeCommand
 from tests.estimator_contract import MapBuildingContract, SimPilot
 
@@ -500,7 +500,7 @@ def _write_euroc(root: Path, seconds: float, distortion: tuple[float, float, flo
     air with an ideal trim, as a hand-held start would be) for 1.5 s, then a slow swing forward and back."""
     import yaml
 
-    from hal.sim.dynamics import PhysicsParams
+    from hal.simparams import PhysicsParams
 
     calm = dataclasses.replace(SimParams().wind, gust_std_m_s=0.0)
     ideal = PhysicsParams(drag_n_s_m=0.0, tilt_trim_error_rad=(0.0, 0.0), thrust_voltage_exponent=0.0)
