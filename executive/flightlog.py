@@ -28,7 +28,7 @@ from mcap.writer import CompressionType, Writer
 
 from estimators.base import PoseEstimate, PoseFlag, RealignResult, TrackingQuality
 from executive.records import StepRecord
-from hal.types import AttitudeCommand, AttitudeEstimate, ImuSample, LinkHealth, SensorBatch
+from hal.types import AttitudeCommand, AttitudeEstimate, BaroSample, ImuSample, LinkHealth, SensorBatch
 
 OBJECT_SCHEMA = json.dumps({"type": "object"}).encode()
 IMAGE_SCHEMA = json.dumps({"type": "object", "properties": {
@@ -65,7 +65,8 @@ def encode_batch(b: SensorBatch) -> dict:
     return {"t_s": b.t_s, "imu": [[s.t_s, *s.accel_H, *s.gyro_H] for s in b.imu],
             "attitude": None if att is None else [att.t_s, att.roll_rad, att.pitch_rad, att.yaw_rad],
             "battery_v": b.battery_v, "link": [b.link.connected, b.link.last_rx_s, b.link.rx_errors],
-            "armed": b.armed, "frames": [[f.t_capture_s, f.seq, f.width, f.height] for f in b.frames]}
+            "armed": b.armed, "frames": [[f.t_capture_s, f.seq, f.width, f.height] for f in b.frames],
+            "baro": [[s.t_s, s.altitude_m] for s in b.baro]}
 
 
 def decode_batch(d: dict) -> SensorBatch:
@@ -74,7 +75,8 @@ def decode_batch(d: dict) -> SensorBatch:
     return SensorBatch(
         t_s=d["t_s"], imu=tuple(ImuSample(r[0], (r[1], r[2], r[3]), (r[4], r[5], r[6])) for r in d["imu"]),
         frames=(), attitude=None if att is None else AttitudeEstimate(*att), battery_v=d["battery_v"],
-        link=LinkHealth(bool(d["link"][0]), d["link"][1], d["link"][2]), armed=d["armed"])
+        link=LinkHealth(bool(d["link"][0]), d["link"][1], d["link"][2]), armed=d["armed"],
+        baro=tuple(BaroSample(t, a) for t, a in d.get("baro", ())))
 
 
 def encode_command(c: AttitudeCommand | None) -> list[float] | None:

@@ -25,6 +25,15 @@ class ImuSample:
 
 
 @dataclass(frozen=True)
+class BaroSample:
+    """One barometer reading as pressure altitude: metres up above an arbitrary reference (the autopilot's
+    own zero), so only its changes mean something; it drifts with the weather and the ground effect."""
+
+    t_s: float
+    altitude_m: float
+
+
+@dataclass(frozen=True)
 class AttitudeEstimate:
     """The onboard attitude estimate the autopilot reports (its own filter, not truth)."""
 
@@ -92,6 +101,7 @@ class SensorBatch:
     battery_v: float | None
     link: LinkHealth
     armed: bool
+    baro: tuple[BaroSample, ...] = ()  # barometer readings, oldest first (none on backends without one)
 
 
 @dataclass(frozen=True)

@@ -278,7 +278,7 @@ def test_the_sensor_batch_carries_no_ground_truth():
     sim.clock().sleep_until(0.2)
     batch = sim.read()
     names = set(vars(type(batch))["__dataclass_fields__"])
-    assert names == {"t_s", "imu", "frames", "attitude", "battery_v", "link", "armed"}
+    assert names == {"t_s", "imu", "frames", "attitude", "battery_v", "link", "armed", "baro"}
     assert not hasattr(batch.frames[0], "pose")
 
 
