@@ -161,7 +161,7 @@ class Campaign:
                 raise ValueError(f"{key}: needs at least one entry")
         if self.max_time_s is not None and not self.max_time_s > 0:
             raise ValueError(f"max_time_s: must be > 0, got {self.max_time_s}")
-        from hal.sim.ground import SKIMAGE_TEXTURES
+        from hal.world import SKIMAGE_TEXTURES
 
         for i, ground in enumerate(self.grounds):
             if ground not in ("mosaic",) + SKIMAGE_TEXTURES:
