@@ -141,6 +141,28 @@ class WindParams:
 
 
 @dataclass(frozen=True)
+class BaroParams:
+    """A MEMS barometer (MS5611 class, as on the Pelican's board) read as pressure altitude."""
+
+    rate_hz: float = 50.0
+    noise_m: float = 0.08  # white, per sample
+    drift_m_sqrt_s: float = 0.003  # random walk of the reference (weather, temperature)
+    reference_altitude_m: float = 430.0  # the altitude it reads at the start (only changes mean something)
+
+
+@dataclass(frozen=True)
+class AutopilotParams:
+    """What the onboard autopilot does when the offboard commands stop (PX4: COM_OF_LOSS_T then a descent;
+    ArduPilot: GUID_TIMEOUT then level; AscTec LL: back to the pilot): level attitude at once, then after
+    `offboard_loss_s` a descent on its own barometric climb rate, and a disarm after the landing."""
+
+    command_timeout_s: float = 0.1  # an older command is replaced by level attitude, thrust held
+    offboard_loss_s: float = 0.5  # no command for this long: the autopilot lands by itself
+    loss_descent_m_s: float = 0.4
+    auto_disarm_s: float = 1.0  # on the ground this long without commands: motors off
+
+
+@dataclass(frozen=True)
 class SimParams:
     """Backend parameters of the simulator, as named in a mission's `backend.params`."""
 
@@ -155,7 +177,8 @@ class SimParams:
     wind: WindParams = field(default_factory=WindParams)
     faults: tuple[FaultSpec, ...] = ()
     truth_history_s: float = 3.0  # how far back the evaluation channel can answer `at(t)`
-    command_timeout_s: float = 0.1  # vehicle watchdog: an older command is replaced by level attitude
+    baro: BaroParams = field(default_factory=BaroParams)
+    autopilot: AutopilotParams = field(default_factory=AutopilotParams)
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad field."""
@@ -164,7 +187,10 @@ class SimParams:
             "imu.attitude_rate_hz": self.imu.attitude_rate_hz, "camera.rate_hz": self.camera.rate_hz,
             "camera.width": self.camera.width, "camera.height": self.camera.height,
             "wind.gust_tau_s": self.wind.gust_tau_s, "truth_history_s": self.truth_history_s,
-            "command_timeout_s": self.command_timeout_s,
+            "autopilot.command_timeout_s": self.autopilot.command_timeout_s,
+            "autopilot.offboard_loss_s": self.autopilot.offboard_loss_s,
+            "autopilot.loss_descent_m_s": self.autopilot.loss_descent_m_s,
+            "autopilot.auto_disarm_s": self.autopilot.auto_disarm_s, "baro.rate_hz": self.baro.rate_hz,
             "physics.battery_capacity_wh": self.physics.battery_capacity_wh,
             "physics.collision_radius_m": self.physics.collision_radius_m,
         }
@@ -173,7 +199,11 @@ class SimParams:
                 raise ValueError(f"{name}: must be > 0, got {value}")
         if self.physics_rate_hz < 500:
             raise ValueError(f"physics_rate_hz: must be >= 500 for RK4 accuracy, got {self.physics_rate_hz}")
-        for name in ("imu.rate_hz", "camera.rate_hz", "imu.attitude_rate_hz"):
+        if self.autopilot.offboard_loss_s < self.autopilot.command_timeout_s:
+            raise ValueError("autopilot.offboard_loss_s: must be >= autopilot.command_timeout_s")
+        if self.baro.noise_m < 0 or self.baro.drift_m_sqrt_s < 0:
+            raise ValueError("baro.noise_m and baro.drift_m_sqrt_s must be >= 0")
+        for name in ("imu.rate_hz", "camera.rate_hz", "imu.attitude_rate_hz", "baro.rate_hz"):
             if positive[name] > self.physics_rate_hz:
                 raise ValueError(f"{name}: {positive[name]} exceeds physics_rate_hz {self.physics_rate_hz}")
         if not 0 < self.camera.hfov_deg < 170:

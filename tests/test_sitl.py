@@ -86,7 +86,12 @@ def test_a_long_tracking_loss_ends_in_a_blind_landing_not_a_crash():
 
 
 def test_a_1_m_step_in_closed_loop_matches_the_design_within_15_percent():
-    """Sim backend + mocap estimator (delay, jitter, noise; gusts off): a 1 m step in x from hover."""
+    """Sim backend + mocap estimator (delay, jitter, noise; gusts off): a 1 m step in x from a settled hover.
+
+    T90 within 15 % of the design. The overshoot lies between the design model's (no drag) and the same
+    controller's on the design plant with the simulator's linear drag, each with 15 % to spare: the drag
+    damps the step; a step from an unsettled integrator lands anywhere in between.
+    """
     from executive.control.design import design_all
 
     mission = load_mission(MISSIONS / "hover_60s.yaml")
@@ -94,7 +99,7 @@ def test_a_1_m_step_in_closed_loop_matches_the_design_within_15_percent():
                                                                                  gust_std_m_s=0.0))
     hover = mission.mission.waypoints[0]
     step = dataclasses.replace(hover, xy_m=(1.0, 0.0), dwell_s=6.0, acceptance_rms_m=0.03)
-    start = dataclasses.replace(hover, dwell_s=2.0, acceptance_rms_m=0.02)
+    start = dataclasses.replace(hover, dwell_s=6.0, acceptance_rms_m=0.02)  # the integrator settles first
     mission = dataclasses.replace(
         mission, backend=dataclasses.replace(mission.backend, params=calm),
         realign=dataclasses.replace(mission.realign, enabled=False),
@@ -109,6 +114,24 @@ def test_a_1_m_step_in_closed_loop_matches_the_design_within_15_percent():
     x0 = x[0]
     t90 = float(t[np.argmax(x - x0 >= 0.9)])
     overshoot_pct = float((x.max() - x0 - 1.0) * 100.0)
-    design = design_all(mission.vehicle, "default")["x"].figures
-    assert t90 == pytest.approx(design.t90_s, rel=0.15)
-    assert overshoot_pct == pytest.approx(design.overshoot_pct, rel=0.15)
+    design = design_all(mission.vehicle, "default")["x"]
+    damped = _overshoot_with_drag_pct(design, mission.vehicle.mass_kg, calm.physics.drag_n_s_m)
+    assert t90 == pytest.approx(design.figures.t90_s, rel=0.15)
+    assert 0.85 * damped <= overshoot_pct <= 1.15 * design.figures.overshoot_pct
+
+
+def _overshoot_with_drag_pct(design, mass_kg: float, drag_n_s_m: float) -> float:
+    """The design's controller on its own plant with a linear drag on the velocity: 1 m step overshoot."""
+    import control as ct
+
+    from executive.control.analysis import step_figures
+    from executive.control.design import _closed_loop
+
+    p = design.plant
+    A = p.A_cont.copy()
+    A[1, 1] = -drag_n_s_m / mass_kg
+    discrete = ct.c2d(ct.ss(A, p.B_cont, np.eye(p.n_plant)[:1], 0.0), p.dt_s, method="zoh")
+    F, G = p.F.copy(), p.G.copy()
+    F[:p.n_plant, :p.n_plant], G[:p.n_plant] = discrete.A, discrete.B
+    closed = _closed_loop(dataclasses.replace(p, F=F, G=G), design.A_c, design.B_c, design.C_c, design.D_c)
+    return step_figures(closed, p.dt_s)["overshoot_pct"]

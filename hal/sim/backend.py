@@ -18,10 +18,11 @@ from hal.sim.camera import SimCamera
 from hal.sim.dynamics import Battery, PointMassVehicle
 from hal.sim.faults import FaultSchedule
 from hal.sim.ground import GroundTexture
-from hal.sim.sensors import Gusts, ImuModel, OnboardAttitude, SampleSchedule, body_rates, specific_force_H
+from hal.sim.sensors import (Barometer, Gusts, ImuModel, OnboardAttitude, SampleSchedule, body_rates,
+                             specific_force_H)
 from hal.simparams import TIMED_KINDS, FaultSpec, SimParams
 from hal.types import (AttitudeCommand, AttitudeEstimate, CameraCalibration, CameraFrame, CommandLimits,
-                       ImuSample, LinkHealth, SensorBatch, TruthState)
+                       BaroSample, ImuSample, LinkHealth, SensorBatch, TruthState)
 from hal.vehicle import VehicleParams
 from hal.world import World
 
@@ -103,10 +104,11 @@ class SimBackend(VehicleBackend):
         self.battery = Battery(params.physics)
         self.faults = FaultSchedule(params.faults)
         ss = np.random.SeedSequence(seed)
-        rng_wind, rng_imu, rng_att, rng_cam = (np.random.default_rng(s) for s in ss.spawn(4))
+        rng_wind, rng_imu, rng_att, rng_cam, rng_baro = (np.random.default_rng(s) for s in ss.spawn(5))
         self.gusts = Gusts(params.wind, self.dt_s, rng_wind)
         self.imu = ImuModel(params.imu, rng_imu)
         self.attitude = OnboardAttitude(params.imu, params.physics.tilt_trim_error_rad, rng_att)
+        self.baro = Barometer(params.baro, rng_baro)
         self.camera = SimCamera(params.camera, self.world.ground, params.faults, rng_cam, seed)
         self._clock = SimClock(self)
         history = max(2, int(params.truth_history_s * params.physics_rate_hz))
@@ -122,10 +124,13 @@ class SimBackend(VehicleBackend):
         self._imu_buf: list[ImuSample] = []
         self._frame_buf: list[CameraFrame] = []
         self._att_latest: AttitudeEstimate | None = None
+        self._baro_buf: list[BaroSample] = []
         self._last_rx_s = 0.0
-        self._schedule = SampleSchedule(params.physics_rate_hz,
-                                        (params.imu.rate_hz, params.imu.attitude_rate_hz, params.camera.rate_hz))
-        self._samplers = (self._sample_imu, self._sample_attitude, self._capture_frame)
+        self._schedule = SampleSchedule(params.physics_rate_hz, (params.imu.rate_hz, params.imu.attitude_rate_hz,
+                                                                 params.camera.rate_hz, params.baro.rate_hz))
+        self._samplers = (self._sample_imu, self._sample_attitude, self._capture_frame, self._sample_baro)
+        self._offboard_lost = False
+        self._loss_ground_since: float | None = None
         self._record_truth()
 
     # -- HAL contract -------------------------------------------------------------------------
@@ -137,16 +142,17 @@ class SimBackend(VehicleBackend):
         t = self.time_s
         link_up = not self.faults.any_active("link_drop", t)
         if link_up:
-            imu, frames, att = tuple(self._imu_buf), tuple(self._frame_buf), self._att_latest
+            imu, frames, att, baro = tuple(self._imu_buf), tuple(self._frame_buf), self._att_latest, \
+                tuple(self._baro_buf)
             if imu or frames or att is not None:
                 self._last_rx_s = t
         else:
-            imu, frames, att = (), (), None
-        self._imu_buf, self._frame_buf, self._att_latest = [], [], None
+            imu, frames, att, baro = (), (), None, ()
+        self._imu_buf, self._frame_buf, self._att_latest, self._baro_buf = [], [], None, []
         return SensorBatch(t_s=t, imu=imu, frames=frames, attitude=att,
                            battery_v=self.battery.voltage_v if link_up else None,
                            link=LinkHealth(connected=link_up, last_rx_s=self._last_rx_s),
-                           armed=self._armed)
+                           armed=self._armed, baro=baro)
 
     def write(self, cmd: AttitudeCommand) -> None:
         self._check_open()
@@ -229,12 +235,7 @@ class SimBackend(VehicleBackend):
         for f in self.faults.active("gusts", t_next):
             gust_std = f.gust_std_m_s
         wind = self.gusts.step(gust_std)
-        cmd = self._cmd
-        if self._armed and t_next - self._cmd_time_s > p.command_timeout_s and (cmd.roll_rad or cmd.pitch_rad
-                                                                                or cmd.yaw_rate_rad_s):
-            # The onboard watchdog: a stale command is not applied; level attitude, thrust held.
-            cmd = self._cmd = AttitudeCommand(0.0, 0.0, 0.0, cmd.thrust_n)
-            self.truth.events.append((t_next, "command watchdog: stale command replaced by level attitude"))
+        cmd = self._autopilot_command(t_next)
         thrust = max(0.0, cmd.thrust_n * self.battery.thrust_gain()) if self._armed else 0.0
         if self.crashed:
             thrust = 0.0
@@ -254,6 +255,36 @@ class SimBackend(VehicleBackend):
         self.step_index += 1
         self._record_truth()
         self._sample_sensors()
+
+    def _autopilot_command(self, t: float) -> AttitudeCommand:
+        """The command in force: the offboard one while it is fresh; else the autopilot's own (see AutopilotParams)."""
+        cmd, ap = self._cmd, self.params.autopilot
+        silent_s = t - self._cmd_time_s
+        if not self._armed or silent_s <= ap.command_timeout_s:
+            self._offboard_lost = False
+            return cmd
+        if cmd.roll_rad or cmd.pitch_rad or cmd.yaw_rate_rad_s:
+            cmd = self._cmd = AttitudeCommand(0.0, 0.0, 0.0, cmd.thrust_n)
+            self.truth.events.append((t, "command watchdog: stale command replaced by level attitude"))
+        if silent_s <= ap.offboard_loss_s:
+            return cmd
+        if not self._offboard_lost:
+            self._offboard_lost = True
+            self.truth.events.append((t, f"autopilot: no offboard command for {ap.offboard_loss_s:.1f} s, "
+                                         f"descending at {ap.loss_descent_m_s:.1f} m/s"))
+        if not self.on_ground:
+            self._loss_ground_since = None
+        elif self._loss_ground_since is None:
+            self._loss_ground_since = t
+        elif t - self._loss_ground_since > ap.auto_disarm_s:
+            self._armed = False
+            self.truth.events.append((t, "autopilot: landed without offboard commands, disarmed"))
+            return cmd
+        # A barometer-aided climb-rate loop (as the MAVLink emulator's land mode): on the true climb rate.
+        v_down = self.body.state[5]
+        ratio = min(1.1, max(0.7, 1.0 + 0.5 * (v_down - ap.loss_descent_m_s)))
+        hover = self.vehicle.hover_thrust_n / max(self.battery.thrust_gain(), 1e-6)
+        return AttitudeCommand(0.0, 0.0, 0.0, ratio * hover if not self.on_ground else 0.5 * hover)
 
     def _contact_and_collisions(self, r_prev: list[float], t: float) -> None:
         s, phys = self.body.state, self.params.physics
@@ -310,6 +341,9 @@ class SimBackend(VehicleBackend):
         extra_a, extra_g = self.faults.imu_bias(t)
         accel, gyro = self.imu.sample(f_H, rates, extra_a, extra_g)
         self._imu_buf.append(ImuSample(t_s=t, accel_H=accel, gyro_H=gyro))
+
+    def _sample_baro(self) -> None:
+        self._baro_buf.append(self.baro.sample(self.time_s, -self.body.state[2]))
 
     def _sample_attitude(self) -> None:
         self._att_latest = self.attitude.estimate(self.time_s, self.body.state)

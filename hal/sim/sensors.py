@@ -1,4 +1,4 @@
-"""Simulated IMU, onboard attitude estimate and wind: seeded noise, biases, gusts.
+"""Simulated IMU, onboard attitude estimate, barometer and wind: seeded noise, biases, drift, gusts.
 
 Noise is pre-drawn in blocks from one numpy Generator per source, so every source is
 deterministic for a seed and independent of how often the others are sampled.
@@ -11,8 +11,8 @@ import math
 import numpy as np
 
 from hal.frames import wrap_angle
-from hal.simparams import ImuParams, WindParams
-from hal.types import AttitudeEstimate
+from hal.simparams import BaroParams, ImuParams, WindParams
+from hal.types import AttitudeEstimate, BaroSample
 
 
 class NormalStream:
@@ -126,6 +126,22 @@ class OnboardAttitude:
             t_s=t_s, roll_rad=s[6] - trim[0] + p.attitude_noise_rad * n[0],
             pitch_rad=s[8] - trim[1] + p.attitude_noise_rad * n[1],
             yaw_rad=wrap_angle(s[10] + p.yaw_drift_rad_s * t_s + p.attitude_noise_rad * n[2]))
+
+
+class Barometer:
+    """Pressure altitude: the true height plus a drifting reference and white noise (seeded)."""
+
+    def __init__(self, params: BaroParams, rng: np.random.Generator) -> None:
+        self.params = params
+        self._noise = NormalStream(rng, 2)
+        self._drift_m = 0.0
+        self._step = params.drift_m_sqrt_s * math.sqrt(1.0 / params.rate_hz)
+
+    def sample(self, t_s: float, height_m: float) -> BaroSample:
+        n = self._noise.draw()
+        self._drift_m += self._step * n[0]
+        p = self.params
+        return BaroSample(t_s, p.reference_altitude_m + height_m + self._drift_m + p.noise_m * n[1])
 
 
 class SampleSchedule:
