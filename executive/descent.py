@@ -30,7 +30,7 @@ class DescentLimits:
     """Thrust bounds of a blind descent, as fractions of the hover-thrust estimate."""
 
     ceiling_ratio: float = 0.99  # never at or above the hover estimate: the descent cannot climb on it
-    ceiling_drop_per_s: float = 0.02  # the ceiling falls while the vehicle does not descend, never rises
+    ceiling_drop_per_s: float = 0.05  # the ceiling falls while the vehicle does not descend, never rises
     floor_ratio: float = 0.7
 
 

@@ -96,7 +96,7 @@ class SafeThrustParams:
     descent_gain: float = 0.5  # thrust fraction per m/s of vertical speed error, blind flight
     brake_time_constant_s: float = 0.8  # the velocity at the loss decays this fast
     brake_max_tilt_rad: float = 0.14  # about 8 deg
-    ceiling_drop_per_s: float = 0.02  # blind descent: thrust ceiling fall while not descending
+    ceiling_drop_per_s: float = 0.05  # blind descent: thrust ceiling fall while not descending
     floor_thrust_ratio: float = 0.7
 
     def validate(self) -> None:

@@ -33,7 +33,7 @@ class Takeoff(Phase):
         if self.climb is None:
             ratio = min(p.max_thrust_ratio, p.start_thrust_ratio + p.ramp_ratio_per_s * elapsed_s)
             thrust = ratio * ctx.vehicle.hover_thrust_n
-            if climbed < p.liftoff_height_m:
+            if climbed < p.liftoff_height_m or -ctx.vertical.v_down_m_s < 0.5 * p.climb_rate_m_s:
                 return ctx.level(thrust)
             # Lifted off: the ramp is above the hover thrust by now; the loop's integral finds it.
             hover = ctx.vehicle.hover_thrust_n
