@@ -32,6 +32,7 @@ FLAG_ACTIONS: dict[str, Action] = {
     "link_lost": Action.LAND,
     "estimator_lost": Action.SAFE_THRUST,
     "pose_stale": Action.SAFE_THRUST,
+    "pose_late": Action.SAFE_THRUST,
     "estimator_exception": Action.SAFE_THRUST,
     "controller_fault": Action.BLIND_LAND,
     "executive_fault": Action.BLIND_LAND,

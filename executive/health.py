@@ -16,6 +16,7 @@ class HealthFlags:
     estimator_lost: bool = False  # tracking lost (outside the expected blind phases)
     estimator_poor: bool = False  # tracking poor: pose usable, but no new mission steps
     pose_stale: bool = False  # no pose newer than the staleness limit
+    pose_late: bool = False  # the newest pose came later after its capture than the controller can take
     estimator_exception: bool = False  # the estimator raised: no pose source at all
     link_lost: bool = False  # the HAL link to the vehicle is down
     battery_low: bool = False
@@ -38,6 +39,7 @@ class HealthParams:
     """Thresholds of the health checks (mission `failsafe` section)."""
 
     pose_stale_s: float = 0.3  # a pose older than this (since capture) is stale
+    max_pose_latency_s: float = 0.2  # capture to delivery: the LQG/LTR loop is designed for 0.1 s (2 samples)
     link_timeout_s: float = 0.3  # no data from the vehicle for this long is a lost link
     battery_low_v: float = 10.8  # 3S LiPo under load
     battery_critical_v: float = 10.2
@@ -98,6 +100,8 @@ def check_health(now_s: float, batch: SensorBatch, latest: PoseEstimate | None, 
     component failures are latched by the caller."""
     lost = expect_tracking and (latest is None or latest.quality is TrackingQuality.LOST)
     stale = expect_tracking and (last_good is None or now_s - last_good.t_capture_s > params.pose_stale_s)
+    late = (expect_tracking and last_good is not None and last_good is latest
+            and last_good.t_available_s - last_good.t_capture_s > params.max_pose_latency_s)
     volts = batch.battery_v if battery_v is None else battery_v
     attitude = batch.attitude
     tilt = 0.0
@@ -107,6 +111,7 @@ def check_health(now_s: float, batch: SensorBatch, latest: PoseEstimate | None, 
         estimator_lost=lost,
         estimator_poor=expect_tracking and latest is not None and latest.quality is TrackingQuality.POOR,
         pose_stale=stale,
+        pose_late=late,
         estimator_exception=estimator_failed,
         link_lost=(not batch.link.connected) or now_s - batch.link.last_rx_s > params.link_timeout_s,
         battery_low=volts is not None and volts < params.battery_low_v,

@@ -146,14 +146,15 @@ class ScriptedEstimator(Estimator):
         self.realign_calls = 0
         self.bootstrap_restarts = 0
         self.raises = False
+        self.latency_s = 0.0  # capture to delivery
 
     def update(self, batch: SensorBatch) -> list[PoseEstimate]:
         if self.raises:
             raise RuntimeError("estimator exploded")
         if self.r_I is None or self.quality is TrackingQuality.LOST:
             return [PoseEstimate(batch.t_s, batch.t_s, TrackingQuality.LOST, flags=self.flags)]
-        return [PoseEstimate(batch.t_s, batch.t_s, self.quality, r_I=self.r_I.copy(), R_IH=np.eye(3),
-                             flags=self.flags)]
+        return [PoseEstimate(batch.t_s - self.latency_s, batch.t_s, self.quality, r_I=self.r_I.copy(),
+                             R_IH=np.eye(3), flags=self.flags)]
 
     def realign(self) -> RealignResult:
         self.realign_calls += 1

@@ -694,3 +694,16 @@ def test_a_phase_that_raises_fails_over_to_the_blind_landing():
     assert h.state == "blindland"
     h.lose()
     fly_until_landed(h, 30.0)
+
+
+def test_poses_later_than_the_controller_can_take_are_not_flown_on():
+    """Pose delay spikes of 0.2-0.3 s (issue 12's campaign) made the loop unstable: safe thrust instead."""
+    h = Harness()
+    h.put("flight_hover")
+    h.track(HOVER)
+    h.estimator.latency_s = 0.15
+    h.tick(3)
+    assert h.state == "flight_hover"
+    h.estimator.latency_s = 0.25
+    h.tick(2)
+    assert h.state == "safethrust" and "pose_late" in h.tick().flags
