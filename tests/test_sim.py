@@ -321,3 +321,35 @@ def test_the_watchdog_stops_applying_a_command_100_ms_after_the_last_write():
     assert (sim._cmd.roll_rad, sim._cmd.pitch_rad, sim._cmd.yaw_rate_rad_s) == (0.0, 0.0, 0.0)
     assert sim._cmd.thrust_n == sim.vehicle.hover_thrust_n
     assert any(e.startswith("command watchdog") for _, e in sim.truth.events)
+
+
+def test_without_offboard_commands_the_autopilot_levels_descends_lands_and_disarms():
+    """Issue 13, class 11: the old watchdog held the last thrust for ever (1.1 x hover: 25 m in 10 s)."""
+    sim = SimBackend(SimParams(start_height_m=1.0), seed=2)
+    sim.arm()
+    sim.write(AttitudeCommand(0.05, 0.0, 0.0, 1.1 * sim.vehicle.hover_thrust_n))
+    clock = sim.clock()
+    highest = 0.0
+    for k in range(1, 400):
+        clock.sleep_until(k * 0.05)
+        highest = max(highest, sim.truth_state().height_m)
+    truth = sim.truth_state()
+    assert highest < 1.5 and truth.on_ground and not truth.crashed and not sim.armed
+    events = [e for _, e in sim.truth.events]
+    assert any(e.startswith("autopilot: no offboard command") for e in events)
+    assert "autopilot: landed without offboard commands, disarmed" in events
+
+
+def test_the_barometer_reads_height_changes_with_its_noise_and_drift():
+    resting = SimBackend(SimParams(), seed=3)
+    resting.clock().sleep_until(1.0)
+    still = [s.altitude_m for s in resting.read().baro]
+    assert 45 <= len(still) <= 55  # 50 Hz
+    assert np.std(still) == pytest.approx(resting.params.baro.noise_m, rel=0.4)
+    falling = SimBackend(SimParams(start_height_m=2.0, physics=IDEAL, wind=CALM), seed=3)  # disarmed
+    falling.clock().sleep_until(0.1)
+    top = np.mean([s.altitude_m for s in falling.read().baro])
+    falling.clock().sleep_until(0.5)
+    bottom = np.mean([s.altitude_m for s in falling.read().baro[-3:]])
+    truth_drop = 2.0 - np.mean([falling.truth.at(t).height_m for t in (0.46, 0.48, 0.5)])
+    assert top - bottom == pytest.approx(truth_drop, abs=0.25)
