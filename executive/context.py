@@ -143,9 +143,11 @@ class MissionContext:
         if self.descent is None:
             self.descent = BlindDescent(hover, rate_m_s, st.descent_gain,
                                         DescentLimits(ceiling_drop_per_s=st.ceiling_drop_per_s,
-                                                      floor_ratio=st.floor_thrust_ratio))
+                                                      floor_ratio=st.floor_thrust_ratio),
+                                        height_m=max(self.vertical.height_m, self.estimated_height_m()))
             self.touchdown = TouchdownDetector(land.touchdown_window_s, land.touchdown_accel_tol_g,
-                                               land.touchdown_thrust_ratio, self.g_cal)
+                                               land.touchdown_thrust_ratio, self.g_cal,
+                                               floor_ratio=st.floor_thrust_ratio)
         thrust = self.descent.update(self.now_s, self.vertical.v_down_m_s)
         accels = [(s.t_s, self.vertical.vertical_accel(s, batch.attitude)) for s in batch.imu]
         if self.touchdown.update(self.now_s, accels, thrust / self.descent.hover_thrust_n,

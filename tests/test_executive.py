@@ -707,3 +707,14 @@ def test_poses_later_than_the_controller_can_take_are_not_flown_on():
     h.estimator.latency_s = 0.25
     h.tick(2)
     assert h.state == "safethrust" and "pose_late" in h.tick().flags
+
+
+def test_a_touchdown_is_found_even_when_the_vertical_speed_estimate_has_drifted():
+    """Class 10: on a backend without a barometer a wrong accelerometer bias kept the speed estimate 'descending'
+    on the ground; the thrust stayed up and touchdown came 14-26 s late (or never)."""
+    h = airborne(0.2, baro=False)
+    h.put("blindland")
+    h.lose()
+    h.ctx.vertical.x[2] = -0.3  # the filter's bias is off: on the ground it reads a steady descent
+    fly_until_landed(h, 20.0)
+    assert h.ex.now_s < 10.0 and not h.backend.world.left_ground_after_landing

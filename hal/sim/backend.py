@@ -166,6 +166,7 @@ class SimBackend(VehicleBackend):
         if self.crashed:
             raise HalError("cannot arm: the vehicle has crashed")
         self._armed = True
+        self._cmd_time_s = self.time_s  # the autopilot's offboard-loss clock starts at arming
         self._cmd = AttitudeCommand.idle()
 
     def disarm(self) -> None:
