@@ -68,6 +68,7 @@ class MissionContext:
         self.g_cal = vehicle.g_m_s2  # resting accelerometer magnitude, from preflight
         self.vertical = VerticalEstimator(vehicle.g_m_s2)
         self.coast: InertialCoast | None = None  # attitude of the blind phases (brake, then trim)
+        self.link_down = False  # the HAL link is lost: commands do not reach the vehicle
         self.preflight_imu: list[tuple[float, float, float]] = []
         self.phase_started_s = 0.0
         self.dwell_since: float | None = None
@@ -90,6 +91,13 @@ class MissionContext:
         """Setpoint and target at the current pose."""
         if self.poses.good is not None:
             self.setpoint.hold(self.poses.good.r_I)
+
+    def hold_here_keeping_target(self) -> None:
+        """The setpoint at the current pose; where it was heading stays (a leg goes on from here)."""
+        if self.poses.good is not None:
+            target = self.setpoint.target_r_I
+            self.setpoint.r_I = self.poses.good.r_I.copy()
+            self.setpoint.target_r_I = target
 
     def control(self) -> AttitudeCommand:
         """Closed-loop position control towards the setpoint; records the error window. A controller that

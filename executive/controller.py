@@ -38,6 +38,11 @@ class PositionController(ABC):
     def shift(self, delta_r_I: np.ndarray) -> None:
         """The estimator's frame jumped by delta (realign): shift every internal position with it."""
 
+    def resync(self, r_I: np.ndarray, yaw_rad: float) -> None:
+        """The vehicle flew without this controller's commands for a while (a link drop): take the measured pose
+        as the state again, keeping what was learnt (the integral). Default: a reset there."""
+        self.reset(r_I, yaw_rad)
+
     def hold(self, hold: bool) -> None:
         """Freeze (True) or release (False) integral action, e.g. on the ground. Default: nothing to hold."""
 

@@ -137,6 +137,7 @@ class Executive:
                                  self.params.geofence, battery_v=self.battery.update(self.now_s, batch.battery_v),
                                  controller_failed=ctx.progress.controller_failed,
                                  executive_failed=ctx.progress.executive_failed)
+        self._watch_link(ctx.flags.link_lost)
         decision = self.policy.update(self.now_s, ctx.flags)
         ctx.action = decision.action
         self._apply_failsafe(decision.action, decision.reasons)
@@ -153,6 +154,23 @@ class Executive:
         self._tick_index = max(self._tick_index + 1, behind + 1)
         self.clock.sleep_until(self._t0 + self._tick_index * self.dt_s)
         return record
+
+    def _watch_link(self, lost: bool) -> None:
+        """While the link is down the commands go nowhere: the controller must not integrate what the vehicle
+        never did. When it is back, controller and setpoint start again from where the vehicle is."""
+        ctx = self.ctx
+        if lost and not ctx.link_down:
+            ctx.link_down = True
+            self.controller.hold(True)
+            log.warning("t=%.2f link to the vehicle down: controller held", self.now_s)
+        elif not lost and ctx.link_down:
+            ctx.link_down = False
+            self.controller.hold(False)
+            pose = ctx.poses.good
+            if pose is not None:
+                self.controller.resync(pose.r_I, pose.yaw_rad)
+                ctx.hold_here_keeping_target()
+            log.warning("t=%.2f link to the vehicle back: controller and setpoint resynced", self.now_s)
 
     def _read(self) -> SensorBatch:
         """The HAL's batch; a backend that raises is a link that is down for this step."""

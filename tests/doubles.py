@@ -174,6 +174,8 @@ class RecordingController(PositionController):
     resets: list = field(default_factory=list)
     shifts: list = field(default_factory=list)
     refs: list = field(default_factory=list)
+    holds: list = field(default_factory=list)
+    resyncs: list = field(default_factory=list)
     last_forces_I: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     @property
@@ -189,6 +191,12 @@ class RecordingController(PositionController):
 
     def shift(self, delta_r_I) -> None:
         self.shifts.append(np.array(delta_r_I))
+
+    def hold(self, hold: bool) -> None:
+        self.holds.append(hold)
+
+    def resync(self, r_I, yaw_rad) -> None:
+        self.resyncs.append((np.array(r_I), yaw_rad))
 
 
 def default_params(**overrides) -> ExecutiveParams:

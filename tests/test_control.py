@@ -406,6 +406,21 @@ def test_hold_freezes_the_integrators() -> None:
     assert np.all(ctrl.integrators != 0.0)
 
 
+def test_resync_keeps_the_integrators_and_starts_the_observers_at_the_pose() -> None:
+    ctrl = LqgController(VEHICLE, "default")
+    ctrl.reset(np.zeros(3), 0.0)
+    for _ in range(40):
+        ctrl.step(np.array([0.05, -0.05, 0.02]), 0.0, np.zeros(3), 0.0)
+    learnt = ctrl.integrators.copy()
+    ctrl.resync(np.array([1.0, 2.0, -1.0]), 0.3)
+    assert np.array_equal(ctrl.integrators, learnt) and np.all(learnt != 0.0)
+    fresh = LqgController(VEHICLE, "default")
+    fresh.reset(np.array([1.0, 2.0, -1.0]), 0.3)
+    for a, b in zip(ctrl.axes, fresh.axes):
+        assert np.array_equal(a.x_hat, b.x_hat)
+    assert ctrl.yaw_estimate_rad == 0.3
+
+
 def test_yaw_command_and_estimated_yaw() -> None:
     ctrl = LqgController(VEHICLE, "default", yaw_rate_rad_s=0.5, yaw_threshold_rad=0.05)
     ctrl.reset(np.zeros(3), 0.0)

@@ -718,3 +718,21 @@ def test_a_touchdown_is_found_even_when_the_vertical_speed_estimate_has_drifted(
     h.ctx.vertical.x[2] = -0.3  # the filter's bias is off: on the ground it reads a steady descent
     fly_until_landed(h, 20.0)
     assert h.ex.now_s < 10.0 and not h.backend.world.left_ground_after_landing
+
+
+def test_while_the_link_is_down_the_controller_is_held_and_starts_again_from_the_pose():
+    """Campaign finding: during a link drop the controller integrated errors the vehicle never saw and the land
+    setpoint ran on down; when the link came back the command was a 38 deg tilt."""
+    h = Harness(wps=waypoints((3.0, 0.0, -1.0)))
+    h.put("flight_waypoint", setpoint=(1.0, 0.0, -1.0))
+    h.track((1.0, 0.0, -1.0))
+    h.tick(3)
+    h.backend.connected = False
+    h.run_for(1.0)
+    assert h.controller.holds == [True] and h.state == "land"
+    h.track((1.4, 0.1, -1.0))  # the vehicle coasted on while the link was down
+    h.backend.connected = True
+    h.tick()
+    assert h.controller.holds == [True, False]
+    assert np.allclose(h.controller.resyncs[-1][0], (1.4, 0.1, -1.0))
+    assert np.allclose(h.ctx.setpoint.r_I, (1.4, 0.1, -1.0), atol=0.02)

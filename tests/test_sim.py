@@ -310,7 +310,7 @@ def test_an_image_file_can_be_the_ground(tmp_path):
     assert sim.read().frames[-1].image.std() > 20
 
 
-def test_the_watchdog_stops_applying_a_command_100_ms_after_the_last_write():
+def test_the_autopilot_stops_applying_a_command_100_ms_after_the_last_write_and_holds_its_height():
     sim = ideal_sim()
     sim.arm()
     clock = sim.clock()
@@ -319,8 +319,11 @@ def test_the_watchdog_stops_applying_a_command_100_ms_after_the_last_write():
     assert sim._cmd.roll_rad == 0.2
     clock.sleep_until(0.12)
     assert (sim._cmd.roll_rad, sim._cmd.pitch_rad, sim._cmd.yaw_rate_rad_s) == (0.0, 0.0, 0.0)
-    assert sim._cmd.thrust_n == sim.vehicle.hover_thrust_n
-    assert any(e.startswith("command watchdog") for _, e in sim.truth.events)
+    assert sim._cmd.thrust_n == pytest.approx(sim.vehicle.hover_thrust_n, rel=0.02)  # on its climb rate
+    assert any(e.startswith("autopilot: offboard commands stale") for _, e in sim.truth.events)
+    height = sim.truth_state().height_m
+    clock.sleep_until(4.0)
+    assert sim.truth_state().height_m == pytest.approx(height, abs=0.05)
 
 
 def test_without_offboard_commands_the_autopilot_levels_descends_lands_and_disarms():
@@ -330,7 +333,7 @@ def test_without_offboard_commands_the_autopilot_levels_descends_lands_and_disar
     sim.write(AttitudeCommand(0.05, 0.0, 0.0, 1.1 * sim.vehicle.hover_thrust_n))
     clock = sim.clock()
     highest = 0.0
-    for k in range(1, 400):
+    for k in range(1, 500):
         clock.sleep_until(k * 0.05)
         highest = max(highest, sim.truth_state().height_m)
     truth = sim.truth_state()

@@ -98,6 +98,13 @@ class LqgController(PositionController):
         self.last_yaw_rate_rad_s = yaw_rate
         return AttitudeCommand(roll_rad=roll, pitch_rad=pitch, yaw_rate_rad_s=yaw_rate, thrust_n=thrust)
 
+    def resync(self, r_I: np.ndarray, yaw_rad: float) -> None:
+        """Observers and references at the measured pose, integrators kept (after a link drop)."""
+        for axis, value in zip(self.axes, r_I):
+            axis.resync(float(value))
+        self.yaw_estimate_rad = float(yaw_rad)
+        self._initialised = True
+
     def shift(self, delta_r_I: np.ndarray) -> None:
         """The estimator's frame jumped (new = old + delta): shift references, estimates, shift registers."""
         for axis, value in zip(self.axes, delta_r_I):

@@ -65,6 +65,12 @@ class AxisController:
         self._x_bar = self.x_hat
         self._innovation = None
 
+    def resync(self, position: float) -> None:
+        """As `reset` at `position`, keeping the integrator: the trim and wind it learnt still hold."""
+        xi = self.xi
+        self.reset(position)
+        self.xi = xi
+
     def shift(self, delta: float) -> None:
         """Frame jump new = old + delta: move every position-like state so the command is unchanged.
 

@@ -131,6 +131,7 @@ class SimBackend(VehicleBackend):
         self._samplers = (self._sample_imu, self._sample_attitude, self._capture_frame, self._sample_baro)
         self._offboard_lost = False
         self._loss_ground_since: float | None = None
+        self._loss_landing_since: float | None = None
         self._record_truth()
 
     # -- HAL contract -------------------------------------------------------------------------
@@ -258,34 +259,37 @@ class SimBackend(VehicleBackend):
         self._sample_sensors()
 
     def _autopilot_command(self, t: float) -> AttitudeCommand:
-        """The command in force: the offboard one while it is fresh; else the autopilot's own (see AutopilotParams)."""
+        """The command in force: the offboard one while it is fresh; else the autopilot's own (AutopilotParams):
+        level attitude holding its height, then a descent, then a disarm on the ground."""
         cmd, ap = self._cmd, self.params.autopilot
         silent_s = t - self._cmd_time_s
         if not self._armed or silent_s <= ap.command_timeout_s:
             self._offboard_lost = False
             return cmd
-        if cmd.roll_rad or cmd.pitch_rad or cmd.yaw_rate_rad_s:
-            cmd = self._cmd = AttitudeCommand(0.0, 0.0, 0.0, cmd.thrust_n)
-            self.truth.events.append((t, "command watchdog: stale command replaced by level attitude"))
-        if silent_s <= ap.offboard_loss_s:
-            return cmd
         if not self._offboard_lost:
             self._offboard_lost = True
+            self.truth.events.append((t, "autopilot: offboard commands stale, level attitude holding height"))
+        landing = silent_s > ap.offboard_loss_s
+        if landing and self._loss_landing_since is None:
+            self._loss_landing_since = t
             self.truth.events.append((t, f"autopilot: no offboard command for {ap.offboard_loss_s:.1f} s, "
                                          f"descending at {ap.loss_descent_m_s:.1f} m/s"))
-        if not self.on_ground:
+        if not landing:
+            self._loss_landing_since = None
+        if self.on_ground:
+            if self._loss_ground_since is None:
+                self._loss_ground_since = t
+            if landing and t - self._loss_ground_since > ap.auto_disarm_s:
+                self._armed = False
+                self.truth.events.append((t, "autopilot: landed without offboard commands, disarmed"))
+        else:
             self._loss_ground_since = None
-        elif self._loss_ground_since is None:
-            self._loss_ground_since = t
-        elif t - self._loss_ground_since > ap.auto_disarm_s:
-            self._armed = False
-            self.truth.events.append((t, "autopilot: landed without offboard commands, disarmed"))
-            return cmd
-        # A barometer-aided climb-rate loop (as the MAVLink emulator's land mode): on the true climb rate.
-        v_down = self.body.state[5]
-        ratio = min(1.1, max(0.7, 1.0 + 0.5 * (v_down - ap.loss_descent_m_s)))
+        # A barometer-aided climb-rate loop (as the MAVLink emulator's hold and land modes): on the true climb rate.
+        v_down_wanted = ap.loss_descent_m_s if landing else 0.0
+        ratio = min(1.1, max(0.7, 1.0 + 0.5 * (self.body.state[5] - v_down_wanted)))
         hover = self.vehicle.hover_thrust_n / max(self.battery.thrust_gain(), 1e-6)
-        return AttitudeCommand(0.0, 0.0, 0.0, ratio * hover if not self.on_ground else 0.5 * hover)
+        cmd = self._cmd = AttitudeCommand(0.0, 0.0, 0.0, ratio * hover if not self.on_ground else 0.5 * hover)
+        return cmd
 
     def _contact_and_collisions(self, r_prev: list[float], t: float) -> None:
         s, phys = self.body.state, self.params.physics
