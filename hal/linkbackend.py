@@ -194,7 +194,7 @@ class LinkBackend(EmulatorChannels, VehicleBackend):
 
     @abstractmethod
     def _on_bytes(self, data: bytes, t_s: float) -> None:
-        """Decode received bytes as of time t."""
+        """Decode one read of the transport as of time t: a whole datagram on UDP, a piece of a stream else."""
 
     @abstractmethod
     def _send_due(self, t_s: float) -> None:
@@ -295,10 +295,10 @@ class LinkBackend(EmulatorChannels, VehicleBackend):
             if self._closed:
                 return
             if self.emulated is not None:
-                data = self.transport.read_until_total(self.emulated.tx_bytes, timeout_s=2.0)
+                chunks = self.transport.read_chunks_until_total(self.emulated.tx_bytes, timeout_s=2.0)
             else:
-                data = self.transport.read_available()
-            if data:
+                chunks = self.transport.read_chunks()
+            for data in chunks:
                 self._on_bytes(data, t_s)
             self._note_link(t_s)
             self._send_due(t_s)

@@ -47,6 +47,7 @@ from hal.mavlink.params import MavlinkParams
 from hal.mavlink.telemetry import MavlinkLinkStats, Telemetry
 from hal.types import AttitudeCommand, AttitudeEstimate, CommandLimits, ImuSample
 from hal.vehicle import VehicleParams
+from hal.wire.mavlink_reader import MavlinkReader
 from hal.wire.mavlink_transport import LOOPBACK, UdpTransport, open_transport
 from hal.wire.transport import Transport
 from hal.world import World
@@ -126,8 +127,7 @@ class MavlinkBackend(AutopilotCommands, LinkBackend):
 
     def _start_protocol(self) -> None:
         self.mav = mavlink.MAVLink(_Writer(self.transport), self.params.system_id, self.params.component_id)
-        self.parser = mavlink.MAVLink(None)
-        self.parser.robust_parsing = True
+        self.reader = MavlinkReader(self.transport.datagrams)  # a UDP datagram is parsed on its own
 
     def _take_samples(self, t_s: float) -> tuple[tuple[ImuSample, ...], AttitudeEstimate | None]:
         return self.telemetry.take(t_s)
@@ -136,7 +136,7 @@ class MavlinkBackend(AutopilotCommands, LinkBackend):
         return self.telemetry.battery_v, bool(self.telemetry.armed)
 
     def _on_bytes(self, data: bytes, t_s: float) -> None:
-        for msg in self.parser.parse_buffer(data) or []:
+        for msg in self.reader.messages(data):
             self.telemetry.handle(msg, t_s)
 
     def _send_due(self, t_s: float) -> None:

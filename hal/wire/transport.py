@@ -3,7 +3,8 @@
 A failed read or write (device unplugged, peer gone: a pty whose master was closed reads EIO, a
 closed TCP stream) marks the transport dead (`error`) instead of raising, so a backend reports a
 lost link rather than crashing. The byte counters let a lockstep clock wait until every byte the
-peer wrote has arrived (`read_until_total`).
+peer wrote has arrived (`read_until_total`). A datagram transport (`datagrams`) keeps each datagram
+apart in `read_chunks`, so a parser can take every one on its own.
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ from hal.backend import HalError
 
 class Transport(ABC):
     """One open link; a failed read or write marks it dead (`error`) instead of raising."""
+
+    datagrams = False  # True: each chunk read is one whole datagram; False: a piece of a byte stream
 
     def __init__(self, url: str) -> None:
         self.url = url
@@ -64,6 +67,10 @@ class Transport(ABC):
 
     def read_available(self) -> bytes:
         """Everything that has arrived, without waiting."""
+        return b"".join(self.read_chunks())
+
+    def read_chunks(self) -> list[bytes]:
+        """Everything that has arrived, without waiting, one chunk per receive (a datagram on UDP)."""
         chunks = []
         refusals = 0
         while self.alive:
@@ -82,7 +89,7 @@ class Transport(ABC):
                 break
             self.rx_bytes += len(data)
             chunks.append(data)
-        return b"".join(chunks)
+        return chunks
 
     def wait_readable(self, timeout_s: float) -> bool:
         """Block until data may be read or the timeout passed."""
@@ -98,7 +105,11 @@ class Transport(ABC):
     def read_until_total(self, total: int, timeout_s: float) -> bytes:
         """Read until `total` bytes have arrived since opening (the lockstep barrier), or the timeout;
         everything that has arrived by then."""
-        chunks = [self.read_available()]
+        return b"".join(self.read_chunks_until_total(total, timeout_s))
+
+    def read_chunks_until_total(self, total: int, timeout_s: float) -> list[bytes]:
+        """`read_until_total`, one chunk per receive (a datagram on UDP)."""
+        chunks = self.read_chunks()
         deadline = time.monotonic() + timeout_s
         while self.alive and self.rx_bytes < total:
             remaining = deadline - time.monotonic()
@@ -106,8 +117,8 @@ class Transport(ABC):
                 self._fail(f"lockstep: {total - self.rx_bytes} bytes never arrived within {timeout_s:.1f} s")
                 break
             self.wait_readable(remaining)
-            chunks.append(self.read_available())
-        return b"".join(chunks)
+            chunks += self.read_chunks()
+        return chunks
 
     def close(self) -> None:
         try:
