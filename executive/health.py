@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass, fields
 
 from estimators.base import PoseEstimate, TrackingQuality
-from hal.types import SensorBatch
+from hal.types import AttitudeEstimate, SensorBatch
 
 
 @dataclass(frozen=True)
@@ -87,6 +87,15 @@ class BatteryFilter:
         return self.voltage_v
 
 
+def attitude_tilt(attitude: AttitudeEstimate | None) -> float | None:
+    """The tilt from level of the onboard attitude; None without a usable one. A non-finite roll or pitch
+    (a backend that let one through: the MAVLink edge drops and counts them) is no attitude this step, never
+    level and never excessive: the latter would cut the motors on a bad number."""
+    if attitude is None or not (math.isfinite(attitude.roll_rad) and math.isfinite(attitude.pitch_rad)):
+        return None
+    return math.acos(max(-1.0, min(1.0, math.cos(attitude.roll_rad) * math.cos(attitude.pitch_rad))))
+
+
 def check_health(now_s: float, batch: SensorBatch, latest: PoseEstimate | None, last_good: PoseEstimate | None,
                  estimator_failed: bool, expect_tracking: bool, params: HealthParams, fence: Geofence,
                  battery_v: float | None = None) -> HealthFlags:
@@ -95,10 +104,7 @@ def check_health(now_s: float, batch: SensorBatch, latest: PoseEstimate | None, 
     lost = expect_tracking and (latest is None or latest.quality is TrackingQuality.LOST)
     stale = expect_tracking and (last_good is None or now_s - last_good.t_capture_s > params.pose_stale_s)
     volts = batch.battery_v if battery_v is None else battery_v
-    attitude = batch.attitude
-    tilt = 0.0
-    if attitude is not None:
-        tilt = math.acos(max(-1.0, min(1.0, math.cos(attitude.roll_rad) * math.cos(attitude.pitch_rad))))
+    tilt = attitude_tilt(batch.attitude)
     return HealthFlags(
         estimator_lost=lost,
         estimator_poor=expect_tracking and latest is not None and latest.quality is TrackingQuality.POOR,
@@ -108,5 +114,5 @@ def check_health(now_s: float, batch: SensorBatch, latest: PoseEstimate | None, 
         battery_low=volts is not None and volts < params.battery_low_v,
         battery_critical=volts is not None and volts < params.battery_critical_v,
         geofence_breach=last_good is not None and not fence.contains(last_good.r_I),
-        attitude_excessive=tilt > params.max_tilt_rad,
+        attitude_excessive=tilt is not None and tilt > params.max_tilt_rad,
     )

@@ -509,3 +509,28 @@ def test_without_the_toy_phase_a_converged_hover_with_nothing_left_stays():
     h.put("flight_hover")
     converge(h)
     assert h.state == "flight_hover" and "inspect" not in h.ex.machine.get_nested_state_names()
+
+
+@pytest.mark.parametrize("roll_rad", [float("nan"), float("inf"), -float("inf")])
+def test_a_non_finite_attitude_is_no_attitude_neither_level_nor_tumbling(roll_rad):
+    """A backend that lets a NaN or infinite roll through: no disarm (that would cut the motors on a bad
+    number), no exception in the tick; the health check reads it as no attitude this step."""
+    from executive.health import attitude_tilt
+
+    assert attitude_tilt(None) is None and attitude_tilt(_attitude(roll_rad)) is None
+    assert attitude_tilt(_attitude(0.3)) == pytest.approx(0.3)
+    h = Harness()
+    h.put("flight_hover")
+    h.track(HOVER)
+    h.backend.roll_rad = roll_rad
+    h.tick(5)
+    assert h.state == "flight_hover" and h.backend.armed and not h.ctx.flags.attitude_excessive
+    h.backend.roll_rad = 1.3  # a real tumble still disarms
+    h.tick()
+    assert h.state == "emergency" and not h.backend.armed
+
+
+def _attitude(roll_rad: float):
+    from hal.types import AttitudeEstimate
+
+    return AttitudeEstimate(0.0, roll_rad, 0.0, 0.0)

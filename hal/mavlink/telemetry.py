@@ -4,6 +4,9 @@ HEARTBEAT gives the armed flag and the mode, ATTITUDE the attitude estimate, HIG
 SCALED_IMU (ArduPilot) the IMU samples, SYS_STATUS / BATTERY_STATUS the battery, COMMAND_ACK and
 PARAM_VALUE the answers the backend waits for, STATUSTEXT a log line. Vehicle timestamps become host
 times (one-way time sync); samples are strictly increasing and never older than the previous read.
+An ATTITUDE or HIGHRES_IMU carrying a NaN or infinite value is dropped here and counted in
+`bad_values` (part of rx_errors): nothing downstream ever sees it (the integer fields of SCALED_IMU,
+SYS_STATUS and BATTERY_STATUS cannot be non-finite).
 """
 
 from __future__ import annotations
@@ -39,11 +42,12 @@ class MavlinkLinkStats(LinkStats):
     lost: int = 0  # gaps in the autopilot's sequence numbers
     command_resends: int = 0
     imu_rejected: int = 0  # IMU messages without accelerometer/gyro fields
+    bad_values: int = 0  # ATTITUDE / HIGHRES_IMU messages with a NaN or infinite value (dropped)
     setpoints_sent: int = 0
 
     @property
     def rx_errors(self) -> int:
-        return super().rx_errors + self.unknown
+        return super().rx_errors + self.unknown + self.bad_values
 
     def count_bad(self, reason: str) -> None:
         if "CRC" in reason:
@@ -101,6 +105,8 @@ class Telemetry:
         if kind == "HEARTBEAT":
             self._heartbeat(msg, t_s)
         elif kind == "ATTITUDE":
+            if not self._finite(msg.roll, msg.pitch, msg.yaw):
+                return
             t = self._att_time.host_time(msg.time_boot_ms * 1e-3, t_s)
             self.attitude = AttitudeEstimate(max(t, self.last_read_t + 1e-6), msg.roll, msg.pitch, msg.yaw)
             self.yaw_reported = msg.yaw
@@ -108,8 +114,9 @@ class Telemetry:
             if msg.fields_updated & HIGHRES_IMU_ACCEL_GYRO != HIGHRES_IMU_ACCEL_GYRO:
                 self.stats.imu_rejected += 1
                 return
-            self._imu_sample(msg.time_usec * 1e-6, t_s, (msg.xacc, msg.yacc, msg.zacc),
-                             (msg.xgyro, msg.ygyro, msg.zgyro))
+            accel, gyro = (msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro)
+            if self._finite(*accel, *gyro):
+                self._imu_sample(msg.time_usec * 1e-6, t_s, accel, gyro)
         elif kind == "SCALED_IMU":
             self._imu_sample(msg.time_boot_ms * 1e-3, t_s,
                              tuple(milli_g_to_m_s2(v) for v in (msg.xacc, msg.yacc, msg.zacc)),
@@ -132,6 +139,13 @@ class Telemetry:
             text = msg.text.decode("utf-8", "replace") if isinstance(msg.text, bytes) else str(msg.text)
             log.log(SEVERITY_LEVELS.get(msg.severity, logging.INFO), "t=%.2f autopilot says: %s", t_s,
                     text.rstrip("\x00"))
+
+    def _finite(self, *values: float) -> bool:
+        """True when every value is finite; else the message counts in `bad_values`."""
+        if all(math.isfinite(v) for v in values):
+            return True
+        self.stats.bad_values += 1
+        return False
 
     def _heartbeat(self, msg: mavlink.MAVLink_heartbeat_message, t_s: float) -> None:
         armed = bool(msg.base_mode & ap.MAV_MODE_FLAG_SAFETY_ARMED)
