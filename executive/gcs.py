@@ -16,10 +16,17 @@ Commands (COMMAND_LONG or COMMAND_INT addressed to `system_id` / `component_id` 
 | MAV_CMD_DO_PAUSE_CONTINUE (193), p1 = 0 | "pause"          | hold position (hover)     |
 | MAV_CMD_DO_PAUSE_CONTINUE (193), p1 = 1 | "resume"         | continue the mission      |
 
+Links: ``udpout:HOST:PORT`` (the usual: sends to the ground station from loopback and hears only
+HOST:PORT), ``udpin:HOST:PORT``, ``tcp:HOST:PORT``, ``serial:DEVICE[,BAUD]`` (hal.wire.mavlink_transport);
+any other URL is refused. Each datagram is parsed on its own (hal.wire.mavlink_reader), so junk
+cannot swallow the command after it.
+
 A command is accepted only if its MAVLink 2 signature verifies with the configured 32-byte key
-and its timestamp is newer than anything seen on its stream (hal.wire.mavlink_signing); every signed
-frame that verifies, of any type, moves its stream's timestamp on, so a signed command held back
-and delivered after newer traffic counts as a replay. Then
+and its timestamp is newer than anything seen on its stream (hal.wire.mavlink_signing), in this
+run or, given `state_path`, in any earlier run with the same key (the state is saved at once after
+every accepted command, else at most once a second, and at close); every signed frame that
+verifies, of any type, moves its stream's timestamp on, so a signed command held back and delivered
+after newer traffic counts as a replay. Then
 `on_command(command, source)` is called (wire it to `Executive.operator`) and a signed COMMAND_ACK
 ACCEPTED goes back (DENIED for a bad DO_PAUSE_CONTINUE param1, UNSUPPORTED for other commands,
 FAILED if the callback raised). An unsigned, wrongly signed, replayed or stale command is counted
@@ -38,6 +45,7 @@ import math
 import threading
 import time
 from collections import Counter
+from pathlib import Path
 from typing import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -46,7 +54,9 @@ from executive.records import StepRecord
 from executive.vocabulary import (FAILSAFE_STATES, FAILSAFE_TRIGGERS, GROUND_STATES, OPERATOR_TRIGGERS,
                                   OperatorCommand, State)
 from hal.backend import HalError
-from hal.wire.mavlink_signing import SignatureVerifier, check_key, frame_signature_fields, signing_timestamp
+from hal.wire.mavlink_reader import MavlinkReader
+from hal.wire.mavlink_signing import (SignatureVerifier, SigningState, check_key, frame_signature_fields,
+                                      signing_timestamp)
 from hal.wire.mavlink_transport import open_transport
 from hal.wire.transport import Transport
 
@@ -59,6 +69,7 @@ MAV_CMD_NAV_LAND = 21
 MAV_CMD_DO_PAUSE_CONTINUE = 193
 STATUSTEXT_CHARS = 50
 MISSION_STATES = tuple(s for s in State if s is not State.FLIGHT)  # HEARTBEAT custom_mode = index here
+LINK_SCHEMES = ("udpout", "udpin", "tcp", "serial")
 
 
 def command_for(command: int, param1: float) -> tuple[OperatorCommand | None, int]:
@@ -108,7 +119,7 @@ class GroundStationLink:
     def __init__(self, url: str, key: bytes, on_command: Callable[[str, str], None], *, system_id: int = 1,
                  component_id: int = 191, link_id: int = 0, telemetry_rate_hz: float = 10.0,
                  heartbeat_rate_hz: float = 1.0, sign_outgoing: bool = True,
-                 unix_clock: Callable[[], float] = time.time) -> None:
+                 unix_clock: Callable[[], float] = time.time, state_path: Path | None = None) -> None:
         if not 1 <= system_id <= 255 or not 1 <= component_id <= 255:
             raise ValueError("system_id: system and component ids are 1..255")
         if not telemetry_rate_hz > 0 or not heartbeat_rate_hz > 0:
@@ -119,16 +130,17 @@ class GroundStationLink:
         self.telemetry_period_s = 1.0 / telemetry_rate_hz
         self.heartbeat_period_s = 1.0 / heartbeat_rate_hz
         self._unix_clock = unix_clock
-        self.verifier = SignatureVerifier(check_key(key), unix_clock)
-        self.transport = open_transport(url)
+        self.signing_state = SigningState(state_path, check_key(key))
+        self.verifier = SignatureVerifier(key, unix_clock, self.signing_state)
+        self.transport = open_transport(url, LINK_SCHEMES)
         self.mav = mavlink.MAVLink(_Writer(self.transport), system_id, component_id)
         if sign_outgoing:
             self.mav.signing.secret_key = self.verifier.key
             self.mav.signing.link_id = link_id
             self.mav.signing.sign_outgoing = True
-            self.mav.signing.timestamp = signing_timestamp(unix_clock())
-        self.parser = mavlink.MAVLink(None)  # no key here: signatures are checked by `verifier`, first
-        self.parser.robust_parsing = True
+            self.mav.signing.timestamp = max(signing_timestamp(unix_clock()), self.signing_state.tx.get(link_id, -1) + 1)
+        self.reader = MavlinkReader(self.transport.datagrams)  # signatures are checked by `verifier`, first
+        self._state_error_logged = False
         self._lock = threading.RLock()
         self._state = str(State.PREFLIGHT)
         self._armed = False
@@ -190,6 +202,7 @@ class GroundStationLink:
         self._stop.set()
         self._thread.join(timeout=2.0)
         self.transport.close()
+        self._save_state(force=True)
 
     # -- sending ----------------------------------------------------------------------------------------------
     def _send(self, msg: mavlink.MAVLink_message) -> None:
@@ -197,6 +210,23 @@ class GroundStationLink:
             self.mav.signing.timestamp = max(self.mav.signing.timestamp, signing_timestamp(self._unix_clock()))
         self.mav.send(msg)
         self.sent[msg.get_type()] += 1
+        if self.mav.signing.sign_outgoing:
+            self.signing_state.note_tx(self.mav.signing.link_id, self.mav.signing.timestamp)
+
+    def _save_state(self, force: bool = False) -> None:
+        """Persist the signing timestamps (written outside the lock unless the caller holds it); a failure is
+        logged once and never stops the link."""
+        with self._lock:
+            data = self.signing_state.pending(force)
+        if data is None:
+            return
+        try:
+            self.signing_state.write(data)
+        except OSError as exc:
+            if not self._state_error_logged:
+                log.error("ground station: cannot save the signing state %s: %s (a restart could accept "
+                          "replayed frames)", self.signing_state.path, exc)
+                self._state_error_logged = True
 
     def _statustext(self, severity: int, text: str) -> None:
         chunks = statustext_chunks(text, 0)
@@ -234,10 +264,14 @@ class GroundStationLink:
                 self._stop.wait(0.05)
                 continue
             self.transport.wait_readable(min(0.05, max(0.0, next_heartbeat - time.monotonic())))
-            data = self.transport.read_available()
-            if data:
-                for msg in self.parser.parse_buffer(data) or []:
-                    self._handle(msg)
+            for chunk in self.transport.read_chunks():
+                self.receive(chunk)
+            self._save_state()
+
+    def receive(self, chunk: bytes) -> None:
+        """Handle one read of the link: a whole datagram on UDP (parsed on its own), a piece of a stream else."""
+        for msg in self.reader.messages(chunk):
+            self._handle(msg)
 
     def _handle(self, msg: mavlink.MAVLink_message) -> None:
         kind = msg.get_type()
@@ -265,6 +299,7 @@ class GroundStationLink:
                 log.warning("ground station %s from %d:%d rejected (%s, %d commands rejected so far): nothing changed",
                             name, *source_ids, reason, sum(self.command_rejections.values()))
                 return
+            self._save_state(force=True)  # before acting: a replay of this command in a later run is refused
             command, result = command_for(msg.command, float(msg.param1))
             source = f"ground station {source_ids[0]}:{source_ids[1]} ({self.url})"
             if command is not None:
