@@ -1,14 +1,154 @@
 """The `executive` command: thin argparse front end; heavy modules are imported per sub-command.
 
-Known errors (bad mission files, unknown plugins, bad parameters) print one line on stderr
-and exit 1; nothing below this module reads the wall clock.
+One error path: bad arguments, mission files, plugins, parameters, paths and links print one line
+`error: ...` on stderr and exit 1, before anything flies (every output path is checked first; a run
+that fails to start removes the folders it created). Exit 0: done (landed, identical); 2: flown but
+not landed, or a replay that differs; 130: interrupted. Nothing below this module reads the wall clock.
 """
 
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
+import tempfile
+from pathlib import Path
 from typing import Sequence
+
+
+class UsageError(Exception):
+    """A command line argparse refused: reported like every other error."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # argparse's own exits with the usage text and code 2
+        raise UsageError(message)
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+# -- checks before anything flies ---------------------------------------------------------------------------
+def _nearest_existing(path: Path) -> Path:
+    path = path.absolute()
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    return path
+
+
+def _check_can_create_in(folder: Path, option: str, path: str) -> None:
+    if not folder.is_dir():
+        raise ValueError(f"{option} {path}: {folder} is not a directory")
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as exc:
+        raise ValueError(f"{option} {path}: cannot write in {folder} ({exc.strerror or exc})") from None
+
+
+def writable_dir(path: str, option: str) -> Path:
+    """An output folder: an existing writable one or one that can be made; ValueError naming the option."""
+    folder = Path(path)
+    if folder.exists() and not folder.is_dir():
+        raise ValueError(f"{option} {path}: is a file, not a directory")
+    _check_can_create_in(_nearest_existing(folder), option, path)
+    return folder
+
+
+def replaceable_dir(path: str, option: str) -> Path:
+    """An output folder written beside itself and swapped in whole (a stored map): its parent takes the new one."""
+    folder = Path(path)
+    if folder.exists() and not folder.is_dir():
+        raise ValueError(f"{option} {path}: is a file, not a directory")
+    _check_can_create_in(_nearest_existing(folder.absolute().parent), option, path)
+    return folder
+
+
+def writable_file(path: str, option: str) -> Path:
+    """An output file that can be written (its folder made if missing); ValueError naming the option."""
+    file = Path(path)
+    if file.is_dir():
+        raise ValueError(f"{option} {path}: is a directory, not a file")
+    _check_can_create_in(_nearest_existing(file.parent), option, path)
+    return file
+
+
+def flight_log(path: str) -> Path:
+    """A flight log to read: a file that starts with the MCAP magic; ValueError otherwise."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.exceptions import InvalidMagic
+    from mcap.stream_reader import read_magic
+
+    log = Path(path)
+    if log.is_dir():
+        raise ValueError(f"{path}: not an MCAP flight log (a directory)")
+    try:
+        with log.open("rb") as f:
+            read_magic(ReadDataStream(f))
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read the flight log ({exc.strerror or exc})") from None
+    except (InvalidMagic, EOFError, ValueError):
+        raise ValueError(f"{path}: not an MCAP flight log") from None
+    return log
+
+
+def _check_run(args: argparse.Namespace) -> list[Path]:
+    """Every output and link of `executive run`, before flying; the folders the run will create."""
+    from executive.gcs import LINK_SCHEMES
+    from hal.wire.mavlink_signing import default_state_path, key_from_file
+    from hal.wire.mavlink_transport import parse_url
+
+    outputs = [writable_dir(args.out, "--out")]
+    if args.rrd:
+        outputs.append(writable_file(args.rrd, "--rrd").parent)
+    if args.dataset:
+        outputs.append(writable_dir(args.dataset, "--dataset"))
+    if args.rerun_bind is not None and args.rerun != "serve":
+        raise ValueError("--rerun-bind: only with --rerun serve")
+    if args.rerun == "serve":
+        _check_can_listen(args.rerun_bind or "127.0.0.1:9876", "--rerun serve")
+    if args.gcs_key_file and not args.gcs:
+        raise ValueError("--gcs-key-file: only with --gcs URL")
+    if args.gcs:
+        parse_url(args.gcs, LINK_SCHEMES)
+        if not args.gcs_key_file:
+            raise ValueError("--gcs: a ground-station link needs a signing key (--gcs-key-file FILE)")
+        state = default_state_path(key_from_file(args.gcs_key_file))
+        writable_file(str(state), "signing state")
+    return [folder for folder in (_first_missing(p) for p in outputs) if folder is not None]
+
+
+def _check_can_listen(address: str, option: str) -> None:
+    """HOST:PORT is free to listen on (the rerun server would otherwise fail silently in its own thread)."""
+    import socket
+
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"{option} {address}: expected HOST:PORT with a port 1..65535")
+    try:
+        family = socket.getaddrinfo(host.strip("[]"), int(port), type=socket.SOCK_STREAM)[0][0]
+        with socket.socket(family, socket.SOCK_STREAM) as probe:
+            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            probe.bind((host.strip("[]"), int(port)))
+    except OSError as exc:
+        raise ValueError(f"{option} {address}: cannot listen there ({exc.strerror or exc})") from None
+
+
+def _first_missing(folder: Path) -> Path | None:
+    """The outermost folder of `folder`'s path that does not exist yet (None: it exists)."""
+    missing = None
+    for candidate in [folder.absolute(), *folder.absolute().parents]:
+        if candidate.exists():
+            break
+        missing = candidate
+    return missing
 
 
 def _cmd_plugins(args: argparse.Namespace) -> int:
@@ -37,17 +177,22 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 def _cmd_run(args: argparse.Namespace) -> int:
     from executive.flight import fly
 
-    return fly(args)
+    created = _check_run(args)
+    try:
+        return fly(args)
+    except KNOWN_ERRORS:
+        for folder in created:  # the run never flew: leave no empty (or half-started) output folder
+            shutil.rmtree(folder, ignore_errors=True)
+        raise
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from executive.progress import Progress
     from executive.replay import replay
 
+    log = flight_log(args.log)
     with Progress("replay") as bar:
-        report = replay(Path(args.log), args.estimator, progress=bar.update)
+        report = replay(log, args.estimator, progress=bar.update)
     verdict = "identical" if report.identical else "DIFFERENT"
     print(f"{args.log}: decision trace {verdict} over {report.steps_replayed} of {report.steps_logged} steps")
     if report.first_difference:
@@ -56,13 +201,12 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from executive.plot import plot_log
     from executive.progress import Progress
 
+    log, out = flight_log(args.log), writable_dir(args.out, "--out")
     with Progress("plot") as bar:
-        written = plot_log(Path(args.log), Path(args.out), progress=bar.update)
+        written = plot_log(log, out, progress=bar.update)
     for path in written:
         print(f"wrote {path}")
     return 0
@@ -71,11 +215,13 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 def _cmd_graph(args: argparse.Namespace) -> int:
     from executive.graph import graph_command
 
+    if args.png:
+        writable_file(args.png, "--png")
     return graph_command(args.png)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="executive", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="executive", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("plugins", help="list registered backends, estimators and controllers")
@@ -92,15 +238,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, help="override the mission's seed")
     p.add_argument("--realtime", action="store_true", help="pace the simulator to the wall clock")
     p.add_argument("--out", default="out", help="directory for the summary, trajectories and flight log")
-    p.add_argument("--log-frames", type=int, default=0, metavar="N",
+    p.add_argument("--log-frames", type=_non_negative_int, default=0, metavar="N",
                    help="also log every N-th camera frame (PNG) in the flight log; 0 logs none")
-    p.add_argument("--rrd", metavar="FILE", help="rerun recording file (default DIR/flight.rrd)")
-    p.add_argument("--rerun", choices=["spawn", "serve"], help="stream to a live rerun viewer instead of a file")
-    p.add_argument("--no-rerun", action="store_true", help="write no rerun recording")
+    rerun = p.add_mutually_exclusive_group()
+    rerun.add_argument("--rrd", metavar="FILE", help="rerun recording file (default DIR/flight.rrd)")
+    rerun.add_argument("--rerun", choices=["spawn", "serve"], help="stream to a live rerun viewer instead of a file")
+    rerun.add_argument("--no-rerun", action="store_true", help="write no rerun recording")
+    p.add_argument("--rerun-bind", metavar="HOST:PORT",
+                   help="where --rerun serve listens (default 127.0.0.1:9876; 0.0.0.0:9876 opens it to the network)")
     p.add_argument("--dataset", metavar="DIR", help="also record camera, IMU and truth in the EuRoC layout")
-    p.add_argument("--gcs", metavar="URL", help="MAVLink ground-station link, e.g. udpout:127.0.0.1:14550")
+    p.add_argument("--gcs", metavar="URL", help="MAVLink ground-station link: udpout:HOST:PORT (e.g. "
+                   "udpout:127.0.0.1:14550; beyond loopback add ?bind=ADDR), udpin:HOST:PORT, tcp:HOST:PORT, "
+                   "serial:DEVICE[,BAUD]")
     p.add_argument("--gcs-key-file", metavar="FILE",
-                   help="the vehicle's MAVLink 2 signing key: 64 hex characters, or a passphrase")
+                   help="the vehicle's MAVLink 2 signing key: 64 hex characters, or a passphrase (>= 16 characters)")
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("replay", help="re-run the decisions of a flight log and compare the traces")
@@ -151,13 +302,12 @@ def _add_map_and_estimate(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_map(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from executive.mission.model import load_mission
     from executive.survey import fly_survey
 
     if args.height_m <= 0 or args.radius_m < 0:
         raise ValueError("--height-m must be > 0 and --radius-m >= 0")
+    replaceable_dir(args.out, "--out")
     mission = load_mission(args.mission)
     if mission.backend.name != "sim":
         raise ValueError(f"{args.mission}: the survey needs the sim backend (ground truth flies the pilot), "
@@ -170,10 +320,11 @@ def _cmd_map(args: argparse.Namespace) -> int:
 
 
 def _cmd_estimate(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from executive.estimate import estimate_dataset
 
+    writable_file(args.out, "--out")
+    if args.save_map:
+        replaceable_dir(args.save_map, "--save-map")
     r = estimate_dataset(args.dataset, Path(args.out), args.estimator, args.mission, not args.no_imu, args.every,
                          args.seed, args.map, args.save_map)
     if r.poses == 0:
@@ -184,17 +335,27 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def _known_errors() -> tuple[type[BaseException], ...]:
     from executive.mission.schema import MissionError
     from executive.plugins import PluginError
+    from hal.backend import HalError
 
-    args = build_parser().parse_args(argv)
+    return UsageError, MissionError, PluginError, HalError, ValueError, OSError
+
+
+KNOWN_ERRORS = _known_errors()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from executive.mission.schema import MissionError
+
     try:
+        args = build_parser().parse_args(argv)
         return int(args.func(args) or 0)
-    except MissionError as exc:
+    except MissionError as exc:  # already one line naming file, line, column and key
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    except (PluginError, ValueError, OSError) as exc:
+    except KNOWN_ERRORS as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

@@ -46,10 +46,11 @@ class Outputs:
     log_path: Path | None = None
     log_frames_every: int = 0
     rerun_mode: str | None = None  # "save", "spawn" or "serve"
-    rerun_target: str | None = None  # the .rrd file for "save"
+    rerun_target: str | None = None  # the .rrd file for "save", HOST:PORT to listen on for "serve" (None: loopback)
     dataset_dir: Path | None = None
     gcs_url: str | None = None  # a MAVLink ground-station link (telemetry, signed commands)
     gcs_key: bytes | None = None  # the vehicle's 32-byte MAVLink 2 signing key
+    gcs_state: Path | None = None  # where the key's signing timestamps outlive the run (None: in memory)
 
 
 def _output_observers(outputs: Outputs, mission: Mission, mission_path: Path | None, backend, truth, seed: int,
@@ -63,6 +64,8 @@ def _output_observers(outputs: Outputs, mission: Mission, mission_path: Path | N
 
         observers.append(RerunObserver(outputs.rerun_mode, outputs.rerun_target, mission.world,
                                        [w.r_I for w in waypoint_targets(mission)], truth))
+        if observers[-1].url:
+            print(f"rerun: serving on {observers[-1].url} (open it with: rerun {observers[-1].url})", flush=True)
     if outputs.dataset_dir is not None:
         from executive.dataset import EurocWriter
 
@@ -90,7 +93,8 @@ def _ground_station(outputs: Outputs, executive: Executive) -> list:
 
     if outputs.gcs_key is None:
         raise ValueError("a ground-station link needs a signing key (--gcs-key-file)")
-    link = GroundStationLink(outputs.gcs_url, outputs.gcs_key, on_command=executive.operator)
+    link = GroundStationLink(outputs.gcs_url, outputs.gcs_key, on_command=executive.operator,
+                             state_path=outputs.gcs_state)
     executive.observers.append(link)
     return [link]
 
@@ -117,9 +121,9 @@ def run_mission(mission: Mission, backend_name: str | None = None, estimator_nam
     watch = TruthWatch(truth, mission.failsafe.health.pose_stale_s) if truth is not None else None
     if watch is not None:
         executive.observers.append(watch)
-    closing += _ground_station(outputs, executive)
     wall0 = time.perf_counter()
     try:
+        closing += _ground_station(outputs, executive)  # inside: a link that fails to open closes the rest
         executive.run(mission.max_time_s)
     finally:
         estimator.close()
@@ -158,22 +162,16 @@ def print_summary(s: dict, out_dir: Path, args: argparse.Namespace) -> None:
           + ("" if args.no_rerun or args.rerun else f", {args.rrd or out_dir / 'flight.rrd'}"))
 
 
-def _read_key(path: str) -> bytes:
-    """A signing key file: 64 hex characters (32 bytes), or a passphrase (hashed as MAVProxy does)."""
-    from hal.wire.mavlink_signing import key_from_passphrase
-
-    text = Path(path).read_text().strip()
-    try:
-        key = bytes.fromhex(text)
-    except ValueError:
-        key = b""
-    return key if len(key) == 32 else key_from_passphrase(text)
-
-
 def fly(args: argparse.Namespace) -> int:
+    """`executive run`, its paths and links already checked by the CLI."""
+    from hal.wire.mavlink_signing import default_state_path, key_from_file
+
     mission = load_mission(args.mission)
+    key = key_from_file(args.gcs_key_file) if args.gcs_key_file else None
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
+    if args.rrd:
+        Path(args.rrd).parent.mkdir(parents=True, exist_ok=True)
     handler = logging.FileHandler(out_dir / "executive.log", mode="w")
     handler.setFormatter(logging.Formatter("%(levelname)s %(message)s"))
     logger = logging.getLogger("executive")
@@ -182,11 +180,11 @@ def fly(args: argparse.Namespace) -> int:
     try:
         rerun_mode, rerun_target = ("save", args.rrd or str(out_dir / "flight.rrd"))
         if args.rerun:
-            rerun_mode, rerun_target = args.rerun, None
+            rerun_mode, rerun_target = args.rerun, args.rerun_bind
         outputs = Outputs(log_path=out_dir / "flight.mcap", log_frames_every=args.log_frames,
                           rerun_mode=None if args.no_rerun else rerun_mode, rerun_target=rerun_target,
-                          dataset_dir=Path(args.dataset) if args.dataset else None,
-                          gcs_url=args.gcs, gcs_key=_read_key(args.gcs_key_file) if args.gcs_key_file else None)
+                          dataset_dir=Path(args.dataset) if args.dataset else None, gcs_url=args.gcs, gcs_key=key,
+                          gcs_state=default_state_path(key) if key is not None else None)
         result = run_mission(mission, args.backend, args.estimator, args.seed, args.realtime,
                              outputs=outputs, mission_path=Path(args.mission))
     finally:

@@ -2,7 +2,8 @@
 
 An observer of the executive's step records that logs, on the `sim_time` timeline: the camera
 image with tracked features, map points and keyframes, estimate and ground truth, setpoint and
-waypoints, walls and the window, the state as a text log, and scalar plots.
+waypoints, walls and the window, the state as a text log, and scalar plots. A served stream
+(`--rerun serve`) listens on 127.0.0.1:9876 unless given another HOST:PORT (`--rerun-bind`).
 """
 
 from __future__ import annotations
@@ -16,21 +17,27 @@ from executive.records import StepRecord
 from hal.world import World
 
 QUALITY_LEVEL = {"good": 2.0, "poor": 1.0, "lost": 0.0}
+SERVE_ADDRESS = "127.0.0.1:9876"  # loopback: a viewer on another machine needs an explicit --rerun-bind
 
 
 class RerunObserver:
-    """Logs each step to a rerun recording (a file, a spawned viewer or a served stream)."""
+    """Logs each step to a rerun recording (a file, a spawned viewer or a served stream). `target` is the
+    .rrd file to save, or the HOST:PORT to serve on (default SERVE_ADDRESS); `url` is the served stream's."""
 
     def __init__(self, mode: str, target: str | None = None, world: World | None = None,
                  waypoints: list[np.ndarray] | None = None, truth=None, image_every: int = 15,
                  recording_id: str | None = None) -> None:
         self.rec = rr.RecordingStream("mav_executive", recording_id=recording_id)
+        self.url: str | None = None
         if mode == "save":
             self.rec.save(target)
         elif mode == "spawn":
             self.rec.spawn()
         elif mode == "serve":
-            self.rec.serve_grpc()
+            host, _, port = (target or SERVE_ADDRESS).rpartition(":")
+            sink = rr.GrpcServerSink(bind_ip=host.strip("[]"), port=int(port))
+            self.rec.set_sinks(sink)
+            self.url = sink.uri
         else:
             raise ValueError(f"rerun mode must be save, spawn or serve, got {mode!r}")
         self.truth = truth

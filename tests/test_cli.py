@@ -1,14 +1,23 @@
-"""The `executive` command line: plugins, validate, graph, and one-line errors for bad input."""
+"""The `executive` command line: plugins, validate, graph, and one-line errors for bad input.
+
+Bad arguments, paths and links fail before anything flies: the `no_flight` fixture makes any flight
+or survey raise, so a check that comes too late fails the test at once.
+"""
 
 from __future__ import annotations
 
+import socket
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from executive.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
+HOVER = str(REPO / "missions" / "hover_60s.yaml")
+HEX_KEY = "5a" * 32
 
 
 def test_plugins_lists_the_sim_backend_and_the_mocap_estimator(capsys):
@@ -34,10 +43,12 @@ def test_validate_rejects_bad_input_in_one_line(tmp_path, capsys):
     assert err.count("\n") == 0 and "bad.yaml:3:" in err and "unknown backend 'warp'" in err
 
 
-def test_run_with_an_unknown_backend_is_a_one_line_error(capsys):
-    assert main(["run", str(REPO / "missions" / "hover_60s.yaml"), "--backend", "warp", "--out", "/tmp/x"]) == 1
+def test_run_with_an_unknown_backend_is_a_one_line_error_and_leaves_no_folder(tmp_path, capsys):
+    out = tmp_path / "runs" / "first"
+    assert main(["run", HOVER, "--backend", "warp", "--out", str(out)]) == 1
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: unknown backend 'warp'") and "\n" not in err
+    assert not (tmp_path / "runs").exists()  # the run created runs/first and removed both again
 
 
 def test_graph_prints_mermaid_from_the_live_machine(tmp_path, capsys):
@@ -56,3 +67,107 @@ def test_the_console_script_never_prints_a_traceback(tmp_path):
     assert proc.returncode == 1
     assert "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1
     assert "vehicle.mass_kg" in proc.stderr
+
+
+@pytest.fixture
+def no_flight(monkeypatch):
+    """Any flight or survey fails the test: the error must come before them."""
+    def flew(*args, **kwargs):
+        raise AssertionError("flew before the bad argument was refused")
+
+    monkeypatch.setattr("executive.flight.run_mission", flew)
+    monkeypatch.setattr("executive.survey.fly_survey", flew)
+
+
+def one_error_line(capsys) -> str:
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert err.startswith("error: ") and "\n" not in err and "Traceback" not in err, captured.err
+    return err
+
+
+def run_error(capsys, *args: str) -> str:
+    assert main(["run", HOVER, *args]) == 1
+    return one_error_line(capsys)
+
+
+def test_every_output_path_of_a_run_is_checked_before_flying(tmp_path, capsys, no_flight):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    out = str(tmp_path / "out")
+    assert run_error(capsys, "--out", str(a_file)) == f"error: --out {a_file}: is a file, not a directory"
+    err = run_error(capsys, "--out", out, "--rrd", str(a_file / "flight.rrd"))
+    assert err.startswith(f"error: --rrd {a_file}/flight.rrd: {a_file} is not a directory")
+    assert "is a directory" in run_error(capsys, "--out", out, "--rrd", str(tmp_path))
+    assert run_error(capsys, "--out", out, "--dataset", str(a_file)).startswith(f"error: --dataset {a_file}: is a file")
+    assert "--out" in run_error(capsys, "--out", str(a_file / "sub"))
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.skipif(sys.platform == "win32" or __import__("os").geteuid() == 0, reason="root writes anywhere")
+def test_an_unwritable_output_folder_is_refused_before_flying(tmp_path, capsys, no_flight):
+    locked = tmp_path / "locked"
+    locked.mkdir(mode=0o500)
+    err = run_error(capsys, "--out", str(locked / "out"))
+    assert f"cannot write in {locked}" in err
+
+
+def test_map_checks_its_output_before_the_survey_and_names_no_staging_path(tmp_path, capsys, no_flight):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    assert main(["map", str(REPO / "missions" / "emav_window.yaml"), "--out", str(a_file / "map")]) == 1
+    err = one_error_line(capsys)
+    assert err.startswith(f"error: --out {a_file}/map:") and "stag" not in err and ".tmp" not in err
+
+
+def test_the_ground_station_url_takes_only_its_documented_schemes(tmp_path, capsys, no_flight, monkeypatch):
+    key = tmp_path / "key"
+    key.write_text(HEX_KEY)
+    opened = []
+    monkeypatch.setattr("hal.wire.transport.SerialTransport.__init__", lambda self, *a, **k: opened.append(a))
+    out = str(tmp_path / "out")
+    for url, says in (("foo:bar", "unknown scheme 'foo'"), ("sim", "nor a device path"),
+                      ("udpout:127.0.0.1:nope", "port 'nope' is not a number"),
+                      ("udpout:192.0.2.7:14550", "beyond loopback; add ?bind=ADDR")):
+        err = run_error(capsys, "--out", out, "--gcs", url, "--gcs-key-file", str(key))
+        assert says in err and url in err, err
+    assert opened == []  # nothing was ever opened as a serial port
+    assert "needs a signing key" in run_error(capsys, "--out", out, "--gcs", "udpout:127.0.0.1:14550")
+
+
+@pytest.mark.parametrize("text, says", [("", "the key file is empty"), ("  \n", "the key file is empty"),
+                                        ("short phrase", "a passphrase of 12 characters is too short"),
+                                        ("ab" * 20, "40 hex characters: a key is 64")])
+def test_an_empty_or_short_key_file_is_refused(tmp_path, capsys, no_flight, text, says):
+    key = tmp_path / "key"
+    key.write_text(text)
+    err = run_error(capsys, "--out", str(tmp_path / "out"), "--gcs", "udpout:127.0.0.1:14550", "--gcs-key-file",
+                    str(key))
+    assert err.startswith(f"error: {key}: {says}"), err
+
+
+def test_a_negative_frame_interval_and_other_usage_errors_are_one_line(capsys, no_flight, tmp_path):
+    err = run_error(capsys, "--out", str(tmp_path / "out"), "--log-frames", "-3")
+    assert err == "error: argument --log-frames: must be >= 0, got -3"
+    assert main(["run"]) == 1 and "required: mission" in one_error_line(capsys)
+    assert main(["run", HOVER, "--no-rerun", "--rerun", "spawn"]) == 1 and "not allowed with" in one_error_line(capsys)
+    assert "--rerun-bind" in run_error(capsys, "--out", str(tmp_path / "out"), "--rerun-bind", "0.0.0.0:9876")
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        taken = f"127.0.0.1:{busy.getsockname()[1]}"
+        err = run_error(capsys, "--out", str(tmp_path / "out"), "--rerun", "serve", "--rerun-bind", taken)
+        assert err.startswith(f"error: --rerun serve {taken}: cannot listen there")
+    assert "expected HOST:PORT" in run_error(capsys, "--out", str(tmp_path / "out"), "--rerun", "serve",
+                                             "--rerun-bind", "9876")
+
+
+@pytest.mark.parametrize("command", ["replay", "plot"])
+def test_replay_and_plot_say_what_is_not_a_flight_log(tmp_path, capsys, command):
+    text = tmp_path / "notes.mcap"
+    text.write_text("no steps in here\n")
+    for log in (tmp_path, text, tmp_path / "missing.mcap"):
+        assert main([command, str(log), *(["--out", str(tmp_path / "plots")] if command == "plot" else [])]) == 1
+        err = one_error_line(capsys)
+        assert err.startswith(f"error: {log}: ") and ("not an MCAP flight log" in err or "cannot read" in err), err
+    assert not (tmp_path / "plots").exists()
