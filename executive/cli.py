@@ -102,6 +102,7 @@ def flight_log(path: str) -> Path:
 def _check_run(args: argparse.Namespace) -> list[Path]:
     """Every output and link of `executive run`, before flying; the folders the run will create."""
     from executive.gcs import LINK_SCHEMES
+    from hal.backend import HalError
     from hal.wire.mavlink_signing import default_state_path, key_from_file
     from hal.wire.mavlink_transport import parse_url
 
@@ -117,7 +118,10 @@ def _check_run(args: argparse.Namespace) -> list[Path]:
     if args.gcs_key_file and not args.gcs:
         raise ValueError("--gcs-key-file: only with --gcs URL")
     if args.gcs:
-        parse_url(args.gcs, LINK_SCHEMES)
+        try:
+            parse_url(args.gcs, LINK_SCHEMES)
+        except HalError as exc:
+            raise ValueError(f"--gcs: {exc}") from None
         if not args.gcs_key_file:
             raise ValueError("--gcs: a ground-station link needs a signing key (--gcs-key-file FILE)")
         state = default_state_path(key_from_file(args.gcs_key_file))
