@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass, fields
 
 from estimators.base import PoseEstimate, TrackingQuality
+from hal.ranges import above, check_ranges, closed
 from hal.types import SensorBatch
 
 
@@ -43,9 +44,9 @@ class HealthParams:
     battery_filter_s: float = 2.0  # time constant of the voltage low-pass the battery checks use
 
     def validate(self) -> None:
-        for f in fields(self):
-            if not getattr(self, f.name) > 0:
-                raise ValueError(f"{f.name}: must be > 0, got {getattr(self, f.name)}")
+        check_ranges(self, {"pose_stale_s": above(0.0, 10.0), "link_timeout_s": above(0.0, 10.0),
+                            "battery_low_v": above(0.0, 100.0), "battery_critical_v": above(0.0, 100.0),
+                            "max_tilt_rad": above(0.0, math.pi), "battery_filter_s": above(0.0, 600.0)})
         if self.battery_critical_v >= self.battery_low_v:
             raise ValueError("battery_critical_v: must be below battery_low_v")
 
@@ -59,8 +60,10 @@ class Geofence:
     max_height_m: float = 10.0
 
     def validate(self) -> None:
-        if not (self.x_m[0] < self.x_m[1] and self.y_m[0] < self.y_m[1] and self.max_height_m > 0):
-            raise ValueError("x_m: the geofence needs min < max on x and y and a positive max_height_m")
+        check_ranges(self, {"x_m": closed(-1000.0, 1000.0), "y_m": closed(-1000.0, 1000.0),
+                            "max_height_m": above(0.0, 1000.0)})
+        if not (self.x_m[0] < self.x_m[1] and self.y_m[0] < self.y_m[1]):
+            raise ValueError("x_m: the geofence needs min < max on x and y")
 
     def contains(self, r_I) -> bool:
         x, y, z = (float(v) for v in r_I)

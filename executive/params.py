@@ -8,13 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from executive.health import HealthParams
-
-
-def _positive(obj, *names: str) -> None:
-    for name in names:
-        value = getattr(obj, name)
-        if not value > 0:
-            raise ValueError(f"{name}: must be > 0, got {value}")
+from hal.ranges import Interval, above, between, check_ranges, closed
 
 
 @dataclass(frozen=True)
@@ -30,11 +24,10 @@ class TakeoffParams:
     acquire_retries: int = 2  # ...this many times (asking the estimator to re-bootstrap between)
 
     def validate(self) -> None:
-        _positive(self, "preflight_s", "start_thrust_ratio", "ramp_ratio_per_s", "timeout_s", "acquire_timeout_s")
-        if not self.start_thrust_ratio < 1.0 < self.max_thrust_ratio:
-            raise ValueError("max_thrust_ratio: need start_thrust_ratio < 1 < max_thrust_ratio")
-        if self.acquire_retries < 0:
-            raise ValueError(f"acquire_retries: must be >= 0, got {self.acquire_retries}")
+        check_ranges(self, {"preflight_s": above(0.0, 60.0), "start_thrust_ratio": between(0.0, 1.0),
+                            "ramp_ratio_per_s": above(0.0, 10.0), "max_thrust_ratio": Interval(1.0, 3.0, lo_open=True),
+                            "timeout_s": above(0.0, 600.0), "acquire_timeout_s": above(0.0, 600.0),
+                            "acquire_retries": closed(0, 100)})
 
 
 @dataclass(frozen=True)
@@ -45,7 +38,7 @@ class HoverParams:
     converged_rms_m: float = 0.06
 
     def validate(self) -> None:
-        _positive(self, "window", "converged_rms_m")
+        check_ranges(self, {"window": closed(1, 1000), "converged_rms_m": above(0.0, 10.0)})
 
 
 @dataclass(frozen=True)
@@ -57,7 +50,7 @@ class RealignParams:
     timeout_s: float = 6.0  # give up waiting for convergence and go on without realigning
 
     def validate(self) -> None:
-        _positive(self, "distance_m", "timeout_s")
+        check_ranges(self, {"distance_m": above(0.0, 1000.0), "timeout_s": above(0.0, 600.0)})
 
 
 @dataclass(frozen=True)
@@ -72,10 +65,9 @@ class LandParams:
     max_descent_s: float = 30.0
 
     def validate(self) -> None:
-        _positive(self, "descent_rate_m_s", "blind_below_m", "touchdown_window_s", "touchdown_accel_tol",
-                  "max_descent_s")
-        if not 0.5 < self.final_thrust_ratio < 1.0:
-            raise ValueError(f"final_thrust_ratio: must be in (0.5, 1), got {self.final_thrust_ratio}")
+        check_ranges(self, {"descent_rate_m_s": above(0.0, 5.0), "blind_below_m": above(0.0, 10.0),
+                            "final_thrust_ratio": between(0.5, 1.0), "touchdown_window_s": above(0.0, 10.0),
+                            "touchdown_accel_tol": above(0.0, 1.0), "max_descent_s": above(0.0, 3600.0)})
 
 
 @dataclass(frozen=True)
@@ -87,7 +79,8 @@ class SafeThrustParams:
     descent_gain: float = 0.5  # thrust fraction per m/s of vertical speed error, blind descent
 
     def validate(self) -> None:
-        _positive(self, "timeout_s", "blind_descent_rate_m_s", "descent_gain")
+        check_ranges(self, {"timeout_s": above(0.0, 600.0), "blind_descent_rate_m_s": above(0.0, 5.0),
+                            "descent_gain": above(0.0, 10.0)})
 
 
 @dataclass(frozen=True)
@@ -98,6 +91,8 @@ class FailsafeParams:
     health: HealthParams = field(default_factory=HealthParams)
 
     def validate(self) -> None:
-        if self.clear_s < 0:
-            raise ValueError(f"clear_s: must be >= 0, got {self.clear_s}")
-        self.health.validate()
+        check_ranges(self, {"clear_s": closed(0.0, 60.0)})
+        try:
+            self.health.validate()
+        except ValueError as exc:
+            raise ValueError(f"health.{exc}") from None

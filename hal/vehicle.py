@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from hal.ranges import above, check_ranges, closed
+
 GRAVITY_M_S2 = 9.81
 
 
@@ -27,17 +29,22 @@ class VehicleParams:
         return self.mass_kg * self.g_m_s2
 
     def validate(self) -> None:
-        """Raise ValueError naming the first non-physical field."""
-        checks = {
-            "mass_kg": self.mass_kg > 0,
-            "attitude_omega_rad_s": self.attitude_omega_rad_s > 0,
-            "attitude_damping": self.attitude_damping > 0,
-            "loop_delay_s": self.loop_delay_s >= 0,
-            "max_tilt_rad": 0 < self.max_tilt_rad < math.pi / 2,
-            "max_yaw_rate_rad_s": self.max_yaw_rate_rad_s > 0,
-            "max_thrust_n": self.max_thrust_n > self.hover_thrust_n,
-            "g_m_s2": self.g_m_s2 > 0,
-        }
-        for name, ok in checks.items():
-            if not ok:
-                raise ValueError(f"{name}: {getattr(self, name)!r} is not physical")
+        """Raise ValueError naming the first field out of its stated range or not physical."""
+        check_ranges(self, VEHICLE_RANGES)
+        if not self.max_thrust_n > self.hover_thrust_n:
+            raise ValueError(f"max_thrust_n: {self.max_thrust_n!r} is not physical: must exceed m g = "
+                             f"{self.hover_thrust_n:g} N")
+
+
+VEHICLE_RANGES = {
+    "mass_kg": closed(0.05, 20.0),
+    "attitude_omega_rad_s": closed(2.0, 100.0),
+    "attitude_damping": closed(0.3, 3.0),
+    "loop_delay_s": closed(0.0, 0.1),
+    "max_tilt_rad": closed(0.1, 1.2),
+    "max_yaw_rate_rad_s": closed(0.1, 20.0),
+    "max_thrust_n": above(0.0, 2000.0),
+    "g_m_s2": closed(9.0, 10.5),
+}
+"""Micro aerial vehicles the LQG/LTR design handles (a longer loop delay makes its yaw law limit-cycle at
+20 Hz); a hover on the Earth (g of 9 to 10.5 m/s^2)."""

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import copy
+import types
 from pathlib import Path
 
 import pytest
+import yaml
 
 from executive.mission.model import load_mission
 from executive.mission.schema import MissionError
@@ -96,7 +99,8 @@ def test_fault_kind_is_checked(tmp_path):
 def test_window_must_fit_in_its_wall(tmp_path):
     err = error_of(tmp_path, "name: x\nworld:\n  walls:\n    - start_m: [0, 0]\n      end_m: [0, 4]\n"
                              "      openings: [{center_along_m: 0.2, center_height_m: 1.0}]\n")
-    assert err.key_path == "world.walls[0].openings[0]" and err.line == 6
+    assert err.key_path == "world.walls[0].openings[0].center_along_m" and err.line == 6
+    assert err.reason == "must be in [0.5, 3.5], got 0.2"
 
 
 def test_missing_file_is_one_line(tmp_path):
@@ -114,14 +118,15 @@ from hypothesis import strategies as st  # noqa: E402
 from executive.cli import main  # noqa: E402
 
 finite = st.floats(min_value=0.1, max_value=5.0, allow_nan=False)
+height = st.floats(min_value=0.3, max_value=5.0, allow_nan=False)  # flying heights start at 0.3 m
 waypoint = st.fixed_dictionaries({
     "xy_m": st.lists(st.floats(-3, 3, allow_nan=False), min_size=2, max_size=2),
-    "height_m": finite,
+    "height_m": height,
 }, optional={"dwell_s": st.floats(0, 5), "acceptance_rms_m": finite, "timeout_s": finite})
 well_formed = st.fixed_dictionaries({"name": st.text("abcdefgh_", min_size=1, max_size=10)}, optional={
-    "seed": st.integers(0, 2 ** 31),
-    "vehicle": st.fixed_dictionaries({}, optional={"mass_kg": st.floats(0.5, 2.0), "loop_delay_s": st.floats(0, 0.2)}),
-    "mission": st.fixed_dictionaries({}, optional={"takeoff_height_m": finite,
+    "seed": st.integers(0, 10 ** 9),
+    "vehicle": st.fixed_dictionaries({}, optional={"mass_kg": st.floats(0.5, 2.0), "loop_delay_s": st.floats(0, 0.1)}),
+    "mission": st.fixed_dictionaries({}, optional={"takeoff_height_m": height,
                                                    "waypoints": st.lists(waypoint, max_size=4)}),
     "hover": st.fixed_dictionaries({}, optional={"window": st.integers(1, 60), "converged_rms_m": finite}),
     "backend": st.just({"name": "sim", "params": {"camera": {"rate_hz": 20}}}),
@@ -170,3 +175,282 @@ def test_arbitrary_text_never_gives_a_traceback(tmp_path, capsys, text):
     assert code in (0, 1)
     if code == 1:
         assert err.startswith("error: ") and err.count("\n") == 1
+
+
+# -- hostile files: one-line errors, no tracebacks, nothing unflyable accepted ------------------------------------
+EMAV_TEXT = (REPO / "missions" / "emav_window.yaml").read_text()
+
+
+def emav_with(old: str, new: str) -> str:
+    assert old in EMAV_TEXT
+    return EMAV_TEXT.replace(old, new)
+
+
+@pytest.mark.parametrize("text, key_path, reason", [
+    ("name: x\nvehicle: {mass_kg: " + "9" * 400 + "}\n", "vehicle.mass_kg", "expected a finite number"),
+    ("name: x\nvehicle: {mass_kg: .inf}\n", "vehicle.mass_kg", "expected a finite number, got inf"),
+    ("name: x\nhover: {window: !!int 1.5}\n", "hover.window", "'1.5' cannot be read as !!int"),
+    ("name: x\nseed: -1\n", "seed", "must be in [0, 1000000000], got -1"),
+    ("name: x\nbackend: {name: sim, params: {camera: {height: 9223372036854775808}}}\n",
+     "backend.params.camera.height", "must be in [64, 4096]"),
+    ("name: x\nbackend: {name: sim, params: {camera: {rate_hz: 1e300}}}\n", "backend.params.camera.rate_hz",
+     "must be in (0, 240]"),
+    ("name: x\nvehicle: {loop_delay_s: 0.2}\n", "vehicle.loop_delay_s", "must be in [0, 0.1]"),
+])
+def test_hostile_values_are_one_line_errors_at_their_key(tmp_path, text, key_path, reason):
+    err = error_of(tmp_path, text)
+    assert err.key_path == key_path and reason in err.reason and err.line is not None
+
+
+def test_deep_nesting_is_refused_before_composing(tmp_path):
+    for text in ("name: x\nvehicle: " + "[" * 5000 + "]" * 5000 + "\n",
+                 "name: x\nvehicle: " + "{a: " * 900 + "1" + "}" * 900 + "\n"):
+        err = error_of(tmp_path, text)
+        assert err.line == 2 and ("nesting deeper than 32 levels" in err.reason or "nesting depth" in err.reason)
+
+
+def test_an_alias_bomb_is_refused_fast_without_being_built(tmp_path):
+    import time
+
+    levels = ["a0: &a0 [" + ", ".join(["lol"] * 10) + "]"]
+    levels += [f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 10) + "]" for i in range(1, 9)]
+    text = "\n".join(levels) + "\nname: x\nworld: {walls: *a8}\n"  # 10^9 values once expanded
+    t0 = time.perf_counter()
+    err = error_of(tmp_path, text)
+    assert time.perf_counter() - t0 < 1.0
+    assert "expands to more than 20000 values" in err.reason
+    err = error_of(tmp_path, "name: x\nworld: &w {walls: [*w]}\n")
+    assert "refers to a node that contains it" in err.reason
+
+
+def test_walls_times_openings_through_aliases_are_refused(tmp_path):
+    """The issue's 26 KB file: aliases multiplying walls by openings into 10^6 openings (was 42 s, accepted)."""
+    opening = "{center_along_m: 2.0, center_height_m: 1.0, diameter_m: 0.5}"
+    text = (f"name: x\nops: &ops [{', '.join([opening] * 1000)}]\n"
+            "wall: &wall {start_m: [3, -2], end_m: [3, 2], openings: *ops}\n"
+            f"world: {{walls: [{', '.join(['*wall'] * 1000)}]}}\n")
+    err = error_of(tmp_path, text)
+    assert "expands to more than" in err.reason
+
+
+@pytest.mark.parametrize("old, new, key_path, line, reason", [
+    ("{xy_m: [4.6, 0.0], height_m: 1.0}", "{xy_m: [60.0, 0.0], height_m: 1.0}", "mission.waypoints[3]", 44,
+     "outside the geofence"),
+    ("{xy_m: [4.6, 0.0], height_m: 1.0}", "{xy_m: [4.6, 0.0], height_m: 9.9}", "mission.waypoints[3]", 44,
+     "outside the geofence"),
+    ("{xy_m: [4.6, 0.0], height_m: 1.0}", "{xy_m: [3.0, 1.0], height_m: 1.0}", "mission.waypoints[3]", 44,
+     "inside wall 0"),
+    ("{xy_m: [3.8, 0.0], height_m: 1.0}", "{xy_m: [3.8, 1.2], height_m: 1.0}", "mission.waypoints[2]", 43,
+     "hits wall 0 (outside its openings"),
+    ("{xy_m: [3.8, 0.0], height_m: 1.0}", "{xy_m: [3.8, 0.35], height_m: 1.0}", "mission.waypoints[2]", 43,
+     "passes through opening 0 of wall 0 with less than the vehicle radius 0.3 m"),
+    ("[2.2, 0.0], height_m: 1.0}\n    - {xy_m: [3.8, 0.0], height_m: 1.0}",
+     "[2.2, 0.0], height_m: 2.7}\n    - {xy_m: [3.8, 0.0], height_m: 2.7}", "mission.waypoints[2]", 43,
+     "the leg from waypoint 1 to waypoint 2 hits wall 0"),  # 0.2 m over the wall's top
+])
+def test_unflyable_geometry_is_refused_at_the_waypoint(tmp_path, old, new, key_path, line, reason):
+    err = error_of(tmp_path, emav_with(old, new))
+    assert (err.key_path, err.line) == (key_path, line) and reason in err.reason, err
+
+
+def test_a_takeoff_inside_a_wall_and_a_wall_above_the_descent_are_refused(tmp_path):
+    err = error_of(tmp_path, emav_with("  name: sim\n  params:\n", "  name: sim\n  params:\n    start_xy_m: [3.0, 0.5]\n"))
+    assert err.key_path == "mission.takeoff_height_m" and "the takeoff point" in err.reason
+    landing_on_a_wall = emav_with("    - {xy_m: [4.6, 0.0], height_m: 1.0}\n",
+                                  "    - {xy_m: [4.6, 0.0], height_m: 1.0}\n    - {xy_m: [4.6, 0.0], height_m: 3.0}\n"
+                                  "    - {xy_m: [7.0, 0.0], height_m: 3.0}\n")
+    err = error_of(tmp_path, landing_on_a_wall)
+    assert err.key_path == "mission.land" and "the descent from waypoint 5 hits wall 3" in err.reason
+
+
+def test_no_waypoints_is_a_takeoff_hover_land_mission_only_when_it_lands(tmp_path):
+    mission = load_mission(write(tmp_path, "name: x\nmission: {waypoints: []}\n"))
+    assert mission.mission.land and mission.mission.waypoints == ()
+    err = error_of(tmp_path, "name: x\nmission:\n  waypoints: []\n  land: false\n")
+    assert (err.key_path, err.line) == ("mission.waypoints", 3) and "needs at least one waypoint" in err.reason
+
+
+def test_wall_clearance_is_the_simulators_collision_test():
+    """clearance < r exactly where Wall.collides(r); and it moves no faster than the point (1-Lipschitz)."""
+    import numpy as np
+
+    from hal.sim.world import Opening, Wall, wall_clearance
+
+    rng = np.random.default_rng(5)
+    wall = Wall((0.0, -2.0), (0.5, 2.0), height_m=2.0, thickness_m=0.2,
+                openings=(Opening(1.5, 1.0, 1.0), Opening(3.0, 0.8, 0.6)))
+    points = rng.uniform([-1.5, -3.0, -3.0], [2.0, 3.0, 0.5], size=(20000, 3))
+    for r_I, radius in zip(points, rng.uniform(0.05, 0.8, len(points))):
+        clearance = wall_clearance(wall, r_I)
+        if abs(clearance - radius) > 1e-9:
+            assert (clearance < radius) == wall.collides(r_I, radius)
+    moved = points + rng.normal(0.0, 0.05, points.shape)
+    change = [abs(wall_clearance(wall, a) - wall_clearance(wall, b)) for a, b in zip(points, moved)]
+    assert np.all(np.array(change) <= np.linalg.norm(moved - points, axis=1) + 1e-12)
+
+
+MINIMAL_ITEMS = {"Waypoint": {"xy_m": [0.0, 0.0], "height_m": 1.0},
+                 "Wall": {"start_m": [10.0, 0.0], "end_m": [10.0, 4.0]},
+                 "Opening": {"center_along_m": 2.0, "center_height_m": 1.0},
+                 "GroundRegion": {"kind": "checker", "x_min_m": 0.0, "y_min_m": 0.0, "x_max_m": 1.0, "y_max_m": 1.0},
+                 "FaultSpec": {"kind": "occlusion"}}
+
+
+def _numeric_fields(cls: type, prefix: tuple = ()):
+    """(path, type) of every number-holding field under a dataclass; a list item is (key, its minimal entry)."""
+    import dataclasses as dc
+    import typing
+
+    from executive.mission.schema import PluginSection, _type_hints
+
+    for f in dc.fields(cls):
+        tp = _type_hints(cls)[f.name]
+        tp = next((a for a in typing.get_args(tp) if a is not type(None)), tp) if typing.get_origin(tp) in (
+            typing.Union, types.UnionType) else tp
+        args = typing.get_args(tp)
+        if tp is PluginSection:
+            continue
+        if dc.is_dataclass(tp):
+            yield from _numeric_fields(tp, prefix + (f.name,))
+        elif args and args[-1] is Ellipsis and dc.is_dataclass(args[0]):
+            yield from _numeric_fields(args[0], prefix + ((f.name, MINIMAL_ITEMS[args[0].__name__]),))
+        elif _is_numeric(tp):
+            yield prefix + (f.name,), tp
+
+
+def _is_numeric(tp) -> bool:
+    import typing
+
+    args = [a for a in typing.get_args(tp) if a is not Ellipsis]
+    return tp in (int, float) or (typing.get_origin(tp) is tuple and bool(args) and all(map(_is_numeric, args)))
+
+
+def _sample(tp, big: int):
+    """A value of type tp whose every number is big (one item for a variable-length tuple)."""
+    import typing
+
+    if tp in (int, float):
+        return tp(big)
+    args = typing.get_args(tp)
+    return [_sample(args[0], big)] if args[-1] is Ellipsis else [_sample(a, big) for a in args]
+
+
+def _put(doc: dict, path: tuple, value) -> None:
+    node = doc
+    for key in path[:-1]:
+        node = node.setdefault(key[0], [copy.deepcopy(key[1])])[0] if isinstance(key, tuple) else node.setdefault(key, {})
+    node[path[-1]] = value
+
+
+def test_every_number_of_a_mission_has_a_stated_range(tmp_path):
+    """Each numeric key of the mission and of the sim, mocap and ptam parameters refuses +-1e12: "must be in"."""
+    from estimators.mocap.estimator import MocapParams
+    from estimators.ptam.params import PtamParams
+    from executive.mission.model import Mission
+    from hal.sim.backend import SimParams
+
+    sections = [({}, (), Mission), ({"backend": {"name": "sim"}}, ("backend", "params"), SimParams),
+                ({"estimator": {"name": "mocap"}}, ("estimator", "params"), MocapParams),
+                ({"estimator": {"name": "ptam"}}, ("estimator", "params"), PtamParams)]
+    checked = []
+    for base, prefix, cls in sections:
+        for path, tp in _numeric_fields(cls, prefix):
+            for big in (10 ** 12, -(10 ** 12)):
+                doc = copy.deepcopy({"name": "x", **base})
+                _put(doc, path, _sample(tp, big))
+                err = error_of(tmp_path, yaml.safe_dump(doc))
+                assert "must be in" in err.reason, (path, big, str(err))
+                checked.append(path)
+    assert len(checked) > 250  # 143 numeric keys, each both ways
+
+
+# -- the fuzz run: mutated shipped missions through load_mission, the CLI, and a few short flights -----------------
+from hypothesis import Phase  # noqa: E402
+
+from tests.mission_fuzz import FuzzStats, cases, load_case, mutated_text  # noqa: E402
+
+settings.register_profile("mission-fuzz", max_examples=10_500, derandomize=True, deadline=None, database=None,
+                          phases=(Phase.generate, Phase.shrink), suppress_health_check=list(HealthCheck))
+settings.register_profile("mission-fuzz-long", settings.get_profile("mission-fuzz"), max_examples=100_000)
+FLOWN_SAMPLE = 6
+
+
+def _fuzz_load_mission(tmp_path: Path, profile: str, minimum: int) -> FuzzStats:
+    stats = FuzzStats()
+
+    @settings(settings.get_profile(profile))
+    @given(case=cases)
+    def one(case):
+        load_case(tmp_path / "fuzz.yaml", mutated_text(case), stats)
+
+    one()
+    print(stats.line(f"load_mission ({profile})"))
+    assert stats.counts["tried"] >= minimum and stats.counts["traceback"] == 0 and stats.counts["hang"] == 0
+    assert 0 < stats.counts["accepted"] < stats.counts["tried"]
+    return stats
+
+
+def _fly_briefly(mission, seconds: float) -> None:
+    """The executive wired as run_mission does, stepped for a few simulated seconds: nothing may raise."""
+    from executive.assembly import make_backend, make_estimator
+    from executive.flight import executive_params, make_controller, waypoint_targets
+    from executive.tick import Executive
+
+    backend = make_backend(mission)
+    estimator = make_estimator(mission, backend)
+    executive = Executive(backend, estimator, make_controller(mission), mission.vehicle, executive_params(mission),
+                          waypoint_targets(mission))
+    try:
+        while executive.now_s < seconds and not executive.finished:
+            executive.step(mission.max_time_s)
+    finally:
+        estimator.close()
+        backend.close()
+    assert not backend.evaluation_channel().latest().crashed
+
+
+def _fly_sample(stats: FuzzStats, count: int) -> None:
+    """Fly `count` of the accepted mutated missions (spread over those collected) for 5 s each."""
+    chosen = stats.accepted[::max(1, len(stats.accepted) // count)][:count]
+    assert len(chosen) == count
+    for mission in chosen:
+        _fly_briefly(mission, 5.0)
+    print(f"flown: {len(chosen)} accepted mutated missions, 5 s each, no exception, none crashed")
+
+
+def test_ten_thousand_mutated_missions_give_errors_or_flyable_missions(tmp_path):
+    """>= 10,000 mutations of the shipped missions: each a one-line MissionError or a mission that passes the
+    independent flyability check; none over 2 s; a sample of the accepted ones flies."""
+    stats = _fuzz_load_mission(tmp_path, "mission-fuzz", 10_000)
+    _fly_sample(stats, FLOWN_SAMPLE)
+
+
+def test_mutated_missions_through_the_cli_are_one_line_and_exit_0_or_1(tmp_path):
+    import contextlib
+    import io
+
+    counts = {0: 0, 1: 0}
+
+    @settings(settings.get_profile("mission-fuzz"), max_examples=300)
+    @given(case=cases)
+    def one(case):
+        path = tmp_path / "cli.yaml"
+        path.write_text(mutated_text(case), encoding="utf-8", errors="surrogatepass")
+        out, err = io.StringIO(), io.StringIO()
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            code = main(["validate", str(path)])
+        assert code in (0, 1) and "Traceback" not in err.getvalue()
+        if code == 1:
+            assert err.getvalue().startswith("error: ") and err.getvalue().count("\n") == 1
+        counts[code] += 1
+
+    one()
+    print(f"executive validate: files tried {sum(counts.values())}, exit 1 {counts[1]}, exit 0 {counts[0]}")
+    assert sum(counts.values()) >= 300
+
+
+@pytest.mark.sitl
+@pytest.mark.fuzz
+def test_a_hundred_thousand_mutated_missions(tmp_path):
+    stats = _fuzz_load_mission(tmp_path, "mission-fuzz-long", 100_000)
+    _fly_sample(stats, 30)

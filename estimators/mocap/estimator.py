@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from estimators.base import Estimator, EstimatorContext, PoseEstimate, RealignResult, TrackingQuality
+from hal.ranges import above, check_range, check_ranges, closed
 from hal.sim.sensors import R_IH
 from hal.types import SensorBatch
 
@@ -34,15 +35,21 @@ class MocapParams:
     outages_s: tuple[tuple[float, float], ...] = ()  # scheduled tracking losses: (start_s, duration_s)
 
     def validate(self) -> None:
-        if not 0 < self.min_rate_hz <= self.max_rate_hz:
+        check_ranges(self, MOCAP_RANGES)
+        if not self.min_rate_hz <= self.max_rate_hz:
             raise ValueError(f"min_rate_hz/max_rate_hz: need 0 < min <= max, got {self.min_rate_hz}, {self.max_rate_hz}")
-        for name in ("delay_s", "position_noise_m", "attitude_noise_rad", "dropout_rate_hz",
-                     "dropout_duration_s", "blind_height_m", "map_drift_deg_per_m"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)}")
+        if len(self.outages_s) > 64:
+            raise ValueError(f"outages_s: at most 64 outages, got {len(self.outages_s)}")
         for i, (start, duration) in enumerate(self.outages_s):
-            if start < 0 or duration <= 0:
-                raise ValueError(f"outages_s[{i}]: needs start >= 0 and duration > 0, got {[start, duration]}")
+            check_range(f"outages_s[{i}][0]", start, closed(0.0, 86400.0))
+            check_range(f"outages_s[{i}][1]", duration, above(0.0, 86400.0))
+
+
+MOCAP_RANGES = {
+    "min_rate_hz": above(0.0, 1000.0), "max_rate_hz": above(0.0, 1000.0), "delay_s": closed(0.0, 1.0),
+    "position_noise_m": closed(0.0, 1.0), "attitude_noise_rad": closed(0.0, 0.5), "dropout_rate_hz": closed(0.0, 100.0),
+    "dropout_duration_s": closed(0.0, 60.0), "blind_height_m": closed(0.0, 10.0), "map_drift_deg_per_m": closed(0.0, 90.0),
+}
 
 
 def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:

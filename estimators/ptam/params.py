@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+
+from hal.ranges import above, check_ranges, closed
 
 MAPPING_MODES = ("auto", "deterministic", "process")
 
@@ -47,19 +50,18 @@ class PtamParams:
     def validate(self) -> None:
         if self.mapping_mode not in MAPPING_MODES:
             raise ValueError(f"mapping_mode: must be one of {', '.join(MAPPING_MODES)}, got {self.mapping_mode!r}")
-        for name in ("process_every_n_frames", "max_tracked_points", "mapping_latency_frames",
-                     "keyframe_min_gap_frames", "max_keyframes", "bootstrap_attempts", "relocalise_every_n_frames"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name}: must be >= 1, got {getattr(self, name)}")
-        for name in ("start_height_m", "known_height_m", "min_tracking_height_m", "initial_scale_std"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)}")
-        for name in ("keyframe_min_coverage", "keyframe_min_texture"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name}: must be in [0, 1], got {getattr(self, name)}")
-        for name in ("keyframe_min_distance_ratio", "metric_scale_std", "realign_window_s", "max_realign_deg",
-                     "max_prediction_error_m", "max_prediction_error_deg"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
-        if not self.keyframe_depth_ratio > 1.0:
-            raise ValueError(f"keyframe_depth_ratio: must be > 1, got {self.keyframe_depth_ratio}")
+        check_ranges(self, PTAM_RANGES)
+
+
+PTAM_RANGES = {
+    "start_xy_m": closed(-1000.0, 1000.0), "start_yaw_rad": closed(-2 * math.pi, 2 * math.pi),
+    "start_height_m": closed(0.0, 100.0), "known_height_m": closed(0.0, 100.0),
+    "process_every_n_frames": closed(1, 100), "max_tracked_points": closed(1, 10_000),
+    "mapping_latency_frames": closed(1, 100), "keyframe_min_gap_frames": closed(1, 1000),
+    "max_keyframes": closed(1, 100_000), "bootstrap_attempts": closed(1, 1000), "relocalise_every_n_frames": closed(1, 1000),
+    "keyframe_min_coverage": closed(0.0, 1.0), "keyframe_min_texture": closed(0.0, 1.0),
+    "keyframe_min_distance_ratio": above(0.0, 10.0), "keyframe_depth_ratio": above(1.0, 10.0),
+    "min_tracking_height_m": closed(0.0, 10.0), "max_prediction_error_m": above(0.0, 10.0),
+    "max_prediction_error_deg": above(0.0, 180.0), "initial_scale_std": closed(0.0, 1.0),
+    "metric_scale_std": above(0.0, 1.0), "realign_window_s": above(0.0, 60.0), "max_realign_deg": above(0.0, 90.0),
+}

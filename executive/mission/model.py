@@ -6,6 +6,7 @@ positions in the inertial frame I have z pointing down, as in the paper.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -13,7 +14,9 @@ from executive import plugins
 from executive.health import Geofence
 from executive.params import (FailsafeParams, HoverParams, LandParams, RealignParams, SafeThrustParams,
                               TakeoffParams)
+from executive.mission.geometry import check_geometry
 from executive.mission.schema import PluginSection, load_file, load_text
+from hal.ranges import above, check_ranges, closed
 from hal.sim.world import World
 from hal.vehicle import VehicleParams
 
@@ -29,12 +32,16 @@ class Waypoint:
     timeout_s: float = 30.0
 
     def validate(self) -> None:
-        if self.height_m <= 0:
-            raise ValueError(f"height_m: must be > 0, got {self.height_m}")
-        if self.acceptance_rms_m <= 0:
-            raise ValueError(f"acceptance_rms_m: must be > 0, got {self.acceptance_rms_m}")
-        if self.dwell_s < 0 or self.timeout_s <= 0:
-            raise ValueError("timeout_s: dwell_s must be >= 0 and timeout_s > 0")
+        check_ranges(self, WAYPOINT_RANGES)
+
+
+WAYPOINT_RANGES = {
+    "xy_m": closed(-1000.0, 1000.0),
+    "height_m": closed(0.3, 100.0),  # the estimators see the ground from 0.15 m; the vehicle's sphere is 0.3 m
+    "acceptance_rms_m": above(0.0, 10.0),
+    "dwell_s": closed(0.0, 86400.0),
+    "timeout_s": above(0.0, 86400.0),
+}
 
 
 @dataclass(frozen=True)
@@ -47,10 +54,10 @@ class Plan:
     cruise_speed_m_s: float = 0.5  # the setpoint moves along each leg at this speed; 0 steps (paper)
 
     def validate(self) -> None:
-        if self.takeoff_height_m <= 0:
-            raise ValueError(f"takeoff_height_m: must be > 0, got {self.takeoff_height_m}")
-        if self.cruise_speed_m_s < 0:
-            raise ValueError(f"cruise_speed_m_s: must be >= 0, got {self.cruise_speed_m_s}")
+        check_ranges(self, PLAN_RANGES)
+
+
+PLAN_RANGES = {"takeoff_height_m": closed(0.3, 100.0), "cruise_speed_m_s": closed(0.0, 10.0)}
 
 
 @dataclass(frozen=True)
@@ -75,12 +82,20 @@ class Mission:
     max_time_s: float = 300.0
 
     def validate(self) -> None:
-        if not self.max_time_s > 0:
-            raise ValueError(f"max_time_s: must be > 0, got {self.max_time_s}")
+        """Ranges, then the geometry check (every waypoint and leg inside the geofence and clear of walls)."""
+        check_ranges(self, MISSION_RANGES)
+        check_geometry(self)
 
 
+MISSION_RANGES = {
+    "seed": closed(0, 10 ** 9),  # numpy and pycolmap's RANSAC (a C int, seed + attempts) accept it
+    "max_time_s": above(0.0, 86400.0),
+}
+
+
+@functools.lru_cache(maxsize=None)
 def resolve(section: str, name: str) -> type:
-    """Plugin lookup for the loader: the mission key names the plugin kind."""
+    """Plugin lookup for the loader: the mission key names the plugin kind (entry points read once)."""
     return plugins.load(section, name)
 
 
@@ -98,7 +113,7 @@ def _with_plugin_defaults(mission: Mission) -> Mission:
     """Fill in the parameters of plugins the file chose without giving any."""
     for section in ("backend", "estimator", "controller"):
         chosen: PluginSection = getattr(mission, section)
-        params_cls = getattr(plugins.load(section, chosen.name), "Params", None)
+        params_cls = getattr(resolve(section, chosen.name), "Params", None)
         if chosen.params is None and params_cls is not None:
             mission = replace(mission, **{section: PluginSection(chosen.name, params_cls())})
     return mission

@@ -15,6 +15,7 @@ import numpy as np
 
 from hal.backend import Clock, HalError, VehicleBackend
 from hal.lockstep import RealtimePacer
+from hal.ranges import above, check_ranges, closed
 from hal.sim.camera import CameraParams, CameraRenderer, Exposure, R_HC_DOWN
 from hal.sim.dynamics import Battery, PhysicsParams, PointMassVehicle
 from hal.sim.faults import REGION_KINDS, TIMED_KINDS, FaultSchedule, FaultSpec
@@ -44,32 +45,31 @@ class SimParams:
     command_timeout_s: float = 0.1  # vehicle watchdog: an older command is replaced by level attitude
 
     def validate(self) -> None:
-        """Raise ValueError naming the first bad field."""
-        positive = {
-            "physics_rate_hz": self.physics_rate_hz, "imu.rate_hz": self.imu.rate_hz,
-            "imu.attitude_rate_hz": self.imu.attitude_rate_hz, "camera.rate_hz": self.camera.rate_hz,
-            "camera.width": self.camera.width, "camera.height": self.camera.height,
-            "wind.gust_tau_s": self.wind.gust_tau_s, "truth_history_s": self.truth_history_s,
-            "command_timeout_s": self.command_timeout_s,
-            "physics.battery_capacity_wh": self.physics.battery_capacity_wh,
-            "physics.collision_radius_m": self.physics.collision_radius_m,
-        }
-        for name, value in positive.items():
-            if not value > 0:
-                raise ValueError(f"{name}: must be > 0, got {value}")
-        if self.physics_rate_hz < 500:
-            raise ValueError(f"physics_rate_hz: must be >= 500 for RK4 accuracy, got {self.physics_rate_hz}")
-        for name in ("imu.rate_hz", "camera.rate_hz", "imu.attitude_rate_hz"):
-            if positive[name] > self.physics_rate_hz:
-                raise ValueError(f"{name}: {positive[name]} exceeds physics_rate_hz {self.physics_rate_hz}")
-        if not 0 < self.camera.hfov_deg < 170:
-            raise ValueError(f"camera.hfov_deg: must be in (0, 170), got {self.camera.hfov_deg}")
-        if self.start_height_m < 0:
-            raise ValueError(f"start_height_m: must be >= 0, got {self.start_height_m}")
-        if self.wind.gust_std_m_s < 0 or self.camera.noise_std < 0:
-            raise ValueError("wind.gust_std_m_s and camera.noise_std must be >= 0")
-        if not 0 < self.physics.battery_soc_initial <= 1:
-            raise ValueError(f"physics.battery_soc_initial: must be in (0, 1], got {self.physics.battery_soc_initial}")
+        """Raise ValueError naming the first bad field (nested sections prefixed: "imu.rate_hz: ...")."""
+        check_ranges(self, SIM_RANGES)
+        if len(self.faults) > MAX_FAULTS:
+            raise ValueError(f"faults: at most {MAX_FAULTS} faults, got {len(self.faults)}")
+        for name in ("physics", "imu", "camera", "wind"):
+            try:
+                getattr(self, name).validate()
+            except ValueError as exc:
+                raise ValueError(f"{name}.{exc}") from None
+        rates = {"imu.rate_hz": self.imu.rate_hz, "camera.rate_hz": self.camera.rate_hz,
+                 "imu.attitude_rate_hz": self.imu.attitude_rate_hz}
+        for name, rate in rates.items():
+            if rate > self.physics_rate_hz:
+                raise ValueError(f"{name}: {rate:g} exceeds physics_rate_hz {self.physics_rate_hz:g}")
+
+
+SIM_RANGES = {
+    "physics_rate_hz": closed(500.0, 5000.0),  # >= 500 Hz for RK4 accuracy
+    "start_xy_m": closed(-1000.0, 1000.0),
+    "start_height_m": closed(0.0, 100.0),
+    "start_yaw_rad": closed(-2 * math.pi, 2 * math.pi),
+    "truth_history_s": above(0.0, 60.0),
+    "command_timeout_s": above(0.0, 10.0),
+}
+MAX_FAULTS = 64
 
 
 class SimClock(Clock):

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from hal.ranges import above, between, check_ranges, closed
 from hal.sim.ground import GroundTexture
 from hal.types import CameraCalibration
 
@@ -32,6 +33,9 @@ class CameraParams:
     illumination_amplitude: float = 0.08  # slow brightness change, fraction of gain
     illumination_period_s: float = 23.0
 
+    def validate(self) -> None:
+        check_ranges(self, CAMERA_RANGES)
+
     def calibration(self) -> CameraCalibration:
         fx = (self.width / 2.0) / math.tan(math.radians(self.hfov_deg) / 2.0)
         return CameraCalibration(
@@ -40,6 +44,18 @@ class CameraParams:
             R_HC=tuple(tuple(float(v) for v in row) for row in R_HC_DOWN),
             t_H_cam_m=tuple(float(v) for v in self.mount_offset_H_m),
         )
+
+
+CAMERA_RANGES = {
+    "rate_hz": above(0.0, 240.0),
+    "width": closed(64, 4096),
+    "height": closed(64, 4096),
+    "hfov_deg": between(0.0, 170.0),
+    "noise_std": closed(0.0, 100.0),
+    "mount_offset_H_m": closed(-1.0, 1.0),
+    "illumination_amplitude": closed(0.0, 0.9),
+    "illumination_period_s": above(0.0, 3600.0),
+}
 
 
 @dataclass(frozen=True)

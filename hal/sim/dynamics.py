@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm
 
+from hal.ranges import above, check_ranges, closed
 from hal.vehicle import VehicleParams
 
 
@@ -47,6 +48,26 @@ class PhysicsParams:
     power_per_thrust15_w: float = 4.2  # electrical power = k * T^1.5 (about 170 W at hover)
     thrust_voltage_exponent: float = 2.0  # thrust ~ rpm^2 ~ V^2 at a fixed command
     thrust_calibration_v: float = 11.7  # the voltage at which T = T* exactly
+
+    def validate(self) -> None:
+        check_ranges(self, PHYSICS_RANGES)
+
+
+PHYSICS_RANGES = {
+    "drag_n_s_m": closed(0.0, 10.0),
+    "tilt_trim_error_rad": closed(-0.2, 0.2),
+    "gear_height_m": closed(0.0, 1.0),
+    "crash_speed_m_s": above(0.0, 20.0),
+    "crash_tilt_rad": above(0.0, 1.5),
+    "collision_radius_m": closed(0.05, 5.0),
+    "battery_cells": closed(1, 12),
+    "battery_capacity_wh": above(0.0, 1000.0),
+    "battery_soc_initial": above(0.0, 1.0),
+    "battery_internal_ohm": closed(0.0, 1.0),
+    "power_per_thrust15_w": closed(0.0, 100.0),
+    "thrust_voltage_exponent": closed(0.0, 4.0),
+    "thrust_calibration_v": above(0.0, 100.0),
+}
 
 
 class Battery:

@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from hal.ranges import above, between, check_range, check_ranges, closed
+
 TIMED_KINDS = ("camera_blackout", "occlusion", "brightness", "imu_bias_step", "link_drop", "gusts")
 REGION_KINDS = ("textureless_region", "checker_region")
 FAULT_KINDS = TIMED_KINDS + REGION_KINDS
@@ -33,24 +35,15 @@ class FaultSpec:
     def __post_init__(self) -> None:
         if self.kind not in FAULT_KINDS:
             raise ValueError(f"kind: unknown fault {self.kind!r}; known: {', '.join(FAULT_KINDS)}")
-        if self.start_s < 0:
-            raise ValueError(f"start_s: must be >= 0, got {self.start_s}")
-        if not self.duration_s > 0:
-            raise ValueError(f"duration_s: must be > 0, got {self.duration_s}")
-        if self.kind == "occlusion" and not 0.0 < self.fraction < 1.0:
-            raise ValueError(f"fraction: must be in (0, 1), got {self.fraction}")
-        if self.kind == "brightness" and not self.gain > 0:
-            raise ValueError(f"gain: must be > 0, got {self.gain}")
-        if self.kind == "gusts" and self.gust_std_m_s < 0:
-            raise ValueError(f"gust_std_m_s: must be >= 0, got {self.gust_std_m_s}")
+        check_ranges(self, FAULT_RANGES)
+        if not (math.isinf(self.duration_s) and self.duration_s > 0):  # left out: the whole flight
+            check_range("duration_s", self.duration_s, FAULT_DURATION_S)
         if self.kind in REGION_KINDS:
             if self.region_m is None:
                 raise ValueError(f"region_m: {self.kind} needs [x_min, y_min, x_max, y_max]")
             x0, y0, x1, y1 = self.region_m
             if not (x1 > x0 and y1 > y0):
                 raise ValueError(f"region_m: needs x_max > x_min and y_max > y_min, got {list(self.region_m)}")
-            if self.cell_m <= 0:
-                raise ValueError(f"cell_m: must be > 0, got {self.cell_m}")
 
     def active(self, t_s: float) -> bool:
         return self.start_s <= t_s < self.start_s + self.duration_s
@@ -59,6 +52,19 @@ class FaultSpec:
     def permanent(self) -> bool:
         """In force for the whole flight (no start time, no duration)."""
         return self.start_s == 0.0 and math.isinf(self.duration_s)
+
+
+FAULT_RANGES = {
+    "start_s": closed(0.0, 86400.0),
+    "fraction": between(0.0, 1.0),
+    "gain": above(0.0, 100.0),
+    "accel_bias_m_s2": closed(-10.0, 10.0),
+    "gyro_bias_rad_s": closed(-1.0, 1.0),
+    "gust_std_m_s": closed(0.0, 10.0),
+    "region_m": closed(-1000.0, 1000.0),
+    "cell_m": closed(0.01, 100.0),
+}
+FAULT_DURATION_S = above(0.0, 86400.0)
 
 
 class FaultSchedule:

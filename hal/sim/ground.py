@@ -15,6 +15,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from hal.ranges import above, check_ranges, closed
+
 SKIMAGE_TEXTURES = ("gravel", "grass", "brick")
 
 
@@ -28,6 +30,17 @@ class GroundRegion:
     x_max_m: float
     y_max_m: float
     cell_m: float = 0.1  # checker cell size
+
+    def validate(self) -> None:
+        if self.kind not in ("textureless", "checker"):
+            raise ValueError(f"kind: must be textureless or checker, got {self.kind!r}")
+        check_ranges(self, REGION_RANGES)
+        if not (self.x_max_m > self.x_min_m and self.y_max_m > self.y_min_m):
+            raise ValueError("x_max_m: needs x_max_m > x_min_m and y_max_m > y_min_m")
+
+
+REGION_RANGES = {"x_min_m": closed(-1000.0, 1000.0), "y_min_m": closed(-1000.0, 1000.0),
+                 "x_max_m": closed(-1000.0, 1000.0), "y_max_m": closed(-1000.0, 1000.0), "cell_m": closed(0.01, 100.0)}
 
 
 @dataclass(frozen=True)
@@ -44,12 +57,23 @@ class GroundSpec:
     regions: tuple[GroundRegion, ...] = ()
 
     def validate(self) -> None:
-        if not self.size_m > 0:
-            raise ValueError(f"size_m: must be > 0, got {self.size_m}")
+        check_ranges(self, GROUND_RANGES)
+        if len(self.regions) > MAX_REGIONS:
+            raise ValueError(f"regions: at most {MAX_REGIONS} regions, got {len(self.regions)}")
+        for index, region in enumerate(self.regions):
+            try:
+                region.validate()
+            except ValueError as exc:
+                raise ValueError(f"regions[{index}].{exc}") from None
         if not 0 < self.resolution_m_px <= self.size_m / 64:
             raise ValueError(f"resolution_m_px: must be in (0, size_m / 64], got {self.resolution_m_px}")
         if self.size_m / self.resolution_m_px > 16384:
             raise ValueError(f"resolution_m_px: {self.size_m / self.resolution_m_px:.0f} px a side is over 16384")
+
+
+GROUND_RANGES = {"x_min_m": closed(-1000.0, 1000.0), "y_min_m": closed(-1000.0, 1000.0),
+                 "size_m": above(0.0, 1000.0), "seed": closed(0, 10 ** 9)}
+MAX_REGIONS = 64
 
 
 class GroundTexture:

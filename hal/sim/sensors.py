@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hal.ranges import above, check_ranges, closed
+
 
 @dataclass(frozen=True)
 class ImuParams:
@@ -25,6 +27,21 @@ class ImuParams:
     attitude_noise_rad: float = 0.003
     yaw_drift_rad_s: float = 0.0005  # the onboard yaw estimate integrates gyro drift
 
+    def validate(self) -> None:
+        check_ranges(self, IMU_RANGES)
+
+
+IMU_RANGES = {
+    "rate_hz": above(0.0, 2000.0),
+    "accel_noise_density": closed(0.0, 1.0),
+    "gyro_noise_density": closed(0.0, 1.0),
+    "accel_bias_walk": closed(0.0, 1.0),
+    "gyro_bias_walk": closed(0.0, 1.0),
+    "attitude_rate_hz": above(0.0, 1000.0),
+    "attitude_noise_rad": closed(0.0, 0.5),
+    "yaw_drift_rad_s": closed(0.0, 0.1),
+}
+
 
 @dataclass(frozen=True)
 class WindParams:
@@ -33,6 +50,12 @@ class WindParams:
     mean_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     gust_std_m_s: float = 0.3
     gust_tau_s: float = 1.5
+
+    def validate(self) -> None:
+        check_ranges(self, WIND_RANGES)
+
+
+WIND_RANGES = {"mean_m_s": closed(-20.0, 20.0), "gust_std_m_s": closed(0.0, 10.0), "gust_tau_s": above(0.0, 600.0)}
 
 
 class NormalStream:

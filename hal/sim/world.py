@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hal.ranges import above, check_range, check_ranges, closed
 from hal.sim.ground import GroundSpec
 
 
@@ -42,16 +43,17 @@ class Wall:
         return math.hypot(self.end_m[0] - self.start_m[0], self.end_m[1] - self.start_m[1])
 
     def validate(self) -> None:
+        check_ranges(self, WALL_RANGES)
+        if len(self.openings) > MAX_OPENINGS:
+            raise ValueError(f"openings: at most {MAX_OPENINGS} openings in a wall, got {len(self.openings)}")
         if self.length_m <= 0:
             raise ValueError("end_m: a wall needs two different footprint points")
-        if self.height_m <= 0 or self.thickness_m <= 0:
-            raise ValueError("height_m: height and thickness must be > 0")
-        for i, o in enumerate(self.openings):
-            if o.diameter_m <= 0:
-                raise ValueError(f"openings[{i}]: diameter_m must be > 0")
-            if not (o.radius_m <= o.center_along_m <= self.length_m - o.radius_m
-                    and o.radius_m <= o.center_height_m <= self.height_m - o.radius_m):
-                raise ValueError(f"openings[{i}]: the opening does not fit inside the wall")
+        for i, o in enumerate(self.openings):  # each opening fits inside the wall
+            check_range(f"openings[{i}].diameter_m", o.diameter_m, above(0.0, min(self.length_m, self.height_m)))
+            check_range(f"openings[{i}].center_along_m", o.center_along_m,
+                        closed(o.radius_m, self.length_m - o.radius_m))
+            check_range(f"openings[{i}].center_height_m", o.center_height_m,
+                        closed(o.radius_m, self.height_m - o.radius_m))
 
     def local(self, r_I: np.ndarray) -> tuple[float, float, float]:
         """(along, normal, height) of a point: along the wall from start, signed normal distance, height."""
@@ -122,3 +124,82 @@ class World:
             if abs(normal) < margin_m + wall.thickness_m / 2:
                 near.append(index)
         return near
+
+
+# -- Stated ranges of a wall, and the clearance of a straight leg (the mission file's geometry check) ----------
+
+WALL_RANGES = {"start_m": closed(-1000.0, 1000.0), "end_m": closed(-1000.0, 1000.0),
+               "height_m": above(0.0, 100.0), "thickness_m": above(0.0, 10.0)}
+MAX_OPENINGS = 8
+
+
+def wall_clearance(wall: Wall, r_I: np.ndarray) -> float:
+    """Room around r_I: a sphere of radius r there touches solid wall exactly when this is < r (the test of
+    `Wall.collides`). It changes by at most the distance moved, so a point with clearance c can move by
+    c - r and still keep a sphere of radius r clear."""
+    return _clearance_local(wall, *wall.local(r_I))
+
+
+def _clearance_local(wall: Wall, along: float, normal: float, height: float) -> float:
+    """`wall_clearance` of a point given in the wall's (along, normal, height) coordinates."""
+    d = max(0.0, abs(normal) - wall.thickness_m / 2.0)
+    to_rectangle = math.hypot(max(0.0, -along, along - wall.length_m), max(0.0, -height, height - wall.height_m))
+    clearance = math.hypot(d, to_rectangle)
+    for opening in wall.openings:
+        inside = opening.radius_m - math.hypot(along - opening.center_along_m, height - opening.center_height_m)
+        if inside > 0.0:
+            clearance = max(clearance, math.hypot(d, inside))
+    return clearance
+
+
+def leg_touches(wall: Wall, r0_I: np.ndarray, r1_I: np.ndarray, radius_m: float, tolerance_m: float = 0.01) -> bool:
+    """True when a sphere of radius_m moving straight from r0 to r1 touches the wall's solid part or comes
+    within tolerance_m of it. Exact where the sphere nears the wall's slab (the distance to a box is convex
+    along a line); inside that stretch, openings are checked by sphere tracing on `wall_clearance`."""
+    reach = radius_m + tolerance_m
+    p0, p1 = wall.local(r0_I), wall.local(r1_I)
+    v = tuple(b - a for a, b in zip(p0, p1))
+    near = _near_box(p0, v, (0.0, -wall.thickness_m / 2.0, 0.0), (wall.length_m, wall.thickness_m / 2.0, wall.height_m),
+                     reach)
+    if near is None:
+        return False
+    if not wall.openings:
+        return True
+    length = math.sqrt(sum(c * c for c in v))
+    s, s_end = near
+    while True:
+        room = _clearance_local(wall, *(a + s * b for a, b in zip(p0, v))) - radius_m
+        if room < tolerance_m:
+            return True
+        if s >= s_end:
+            return False
+        s = min(s_end, s + room / length) if length > 0.0 else s_end
+
+
+def _near_box(p: tuple[float, ...], v: tuple[float, ...], lo: tuple[float, ...], hi: tuple[float, ...],
+              reach: float) -> tuple[float, float] | None:
+    """The s in [0, 1] at which p + s v is closer than reach to the box [lo, hi], or None. The squared
+    distance is quadratic in s between the points where a coordinate crosses a face, so each piece is solved."""
+    cuts = sorted({0.0, 1.0} | {(bound - p[i]) / v[i] for i in range(3) if v[i] != 0.0 for bound in (lo[i], hi[i])
+                                if 0.0 < (bound - p[i]) / v[i] < 1.0})
+    found: list[float] = []
+    for s0, s1 in zip(cuts, cuts[1:]):
+        mid = 0.5 * (s0 + s1)
+        qa = qb = qc = 0.0
+        for i in range(3):
+            x = p[i] + mid * v[i]
+            if x < lo[i] or x > hi[i]:
+                a, b = (lo[i] - p[i], -v[i]) if x < lo[i] else (p[i] - hi[i], v[i])
+                qa, qb, qc = qa + b * b, qb + 2.0 * a * b, qc + a * a
+        qc -= reach * reach
+        if qa == 0.0:
+            if qc < 0.0:
+                found += [s0, s1]
+            continue
+        disc = qb * qb - 4.0 * qa * qc
+        if disc > 0.0:
+            root = math.sqrt(disc)
+            lo_s, hi_s = max(s0, (-qb - root) / (2.0 * qa)), min(s1, (-qb + root) / (2.0 * qa))
+            if lo_s <= hi_s:
+                found += [lo_s, hi_s]
+    return (min(found), max(found)) if found else None
