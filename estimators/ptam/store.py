@@ -1,18 +1,25 @@
-"""Stored maps: a COLMAP model plus the keyframe images and a small sidecar, written atomically.
+"""Stored maps: a COLMAP model plus the keyframe images and a small sidecar, swapped in atomically.
 
-Layout of a map directory:
-  sparse/       COLMAP binary model (pycolmap Reconstruction.write): cameras, rigs, frames, images
-                with every keypoint, points3D with their tracks; image id = keyframe id, point id = map point id
-  images/       the keyframe images (PNG), which the tracker searches and relocalises against
-  map.json      format, camera, map-to-inertial alignment (scale, R_IM, t_IM), metric flag, keyframe times
-  features.npz  ORB descriptors of every keyframe keypoint (relocalisation)
-The directory is written next to the target and renamed into place, so a reader never sees half a map.
+Layout of a map directory DIR (what `save_map` writes and `load_map` reads):
+  current       symlink to the version in force (v000003); replaced with os.replace, so at every instant it
+                names one complete, fsynced version: the previous map until the new one is whole
+  map.json      symlink to current/map.json (so a mission's `map_path` can name DIR/map.json)
+  v000003/      one version:
+    sparse/       COLMAP binary model (pycolmap Reconstruction.write): cameras, rigs, frames, images
+                  with every keypoint, points3D with their tracks; image id = keyframe id, point id = map point id
+    images/       the keyframe images (PNG), which the tracker searches and relocalises against
+    map.json      format, camera, map-to-inertial alignment (scale, R_IM, t_IM), metric flag, keyframe times
+    features.npz  ORB descriptors of every keyframe keypoint (relocalisation)
+A version is written as vNNNNNN.writing and renamed when complete; a save removes what killed saves left
+(partial versions, stray links) and the versions no longer current. A directory holding the files of one
+version directly (the earlier layout) is still read, and is converted by the next save.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -29,6 +36,9 @@ from estimators.ptam.mapdata import NO_POINT, Keyframe, Map
 
 FORMAT = "ptam-map/1"
 SIDECAR = "map.json"
+CURRENT = "current"
+VERSION = re.compile(r"(?:v(\d{6}))(?:\.writing)?")
+LEGACY = ("sparse", "images", "features.npz", SIDECAR)  # a version's files directly in the map directory
 
 
 class MapStoreError(ValueError):
@@ -50,25 +60,38 @@ def map_directory(path: str | Path) -> Path:
 
 
 def save_map(path: str | Path, the_map: Map, camera: CameraModel, alignment: MapAlignment, metric: bool) -> Path:
-    """Write the map to `path` (a directory), replacing any map there atomically; returns the directory."""
+    """Write the map as a new version under `path` (a directory) and make it current atomically; returns the
+    directory. Killed at any point, the directory still holds the previous map (or none, the first time)."""
     target = map_directory(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    staging = target.parent / f".{target.name}.writing-{os.getpid()}"
-    if staging.exists():
-        shutil.rmtree(staging)
-    (staging / "sparse").mkdir(parents=True)
-    (staging / "images").mkdir()
+    target.mkdir(parents=True, exist_ok=True)
+    _remove_leftovers(target)
+    version = f"v{_next_version(target):06d}"
+    staging = target / f"{version}.writing"
+    _write_version(staging, the_map, camera, alignment, metric)
+    _fsync_tree(staging)
+    os.replace(staging, target / version)
+    _fsync_dir(target)
+    _point(target, CURRENT, version)
+    _point(target, SIDECAR, f"{CURRENT}/{SIDECAR}")
+    _remove_leftovers(target)
+    return target
+
+
+def _write_version(folder: Path, the_map: Map, camera: CameraModel, alignment: MapAlignment, metric: bool) -> None:
+    """The files of one version: COLMAP model, keyframe images, descriptors, sidecar."""
+    (folder / "sparse").mkdir(parents=True)
+    (folder / "images").mkdir()
     kf_ids = sorted(the_map.keyframes)
     rec = build_reconstruction(the_map, camera, kf_ids, the_map.points.keys(), all_keypoints=True)
-    rec.write(str(staging / "sparse"))
+    rec.write(str(folder / "sparse"))
     descriptors = {}
     for kf_id in kf_ids:
         kf = the_map.keyframes[kf_id]
-        if not cv2.imwrite(str(staging / "images" / f"kf{kf_id:06d}.png"), kf.image):
-            raise OSError(f"could not write keyframe image {kf_id} under {staging}")
+        if not cv2.imwrite(str(folder / "images" / f"kf{kf_id:06d}.png"), kf.image):
+            raise OSError(f"could not write keyframe image {kf_id} under {folder}")
         if kf.descriptors is not None:
             descriptors[f"kf{kf_id}"] = kf.descriptors
-    np.savez_compressed(staging / "features.npz", **descriptors)
+    np.savez_compressed(folder / "features.npz", **descriptors)
     sidecar = {
         "format": FORMAT,
         "camera": {"width": camera.width, "height": camera.height, "fx": camera.fx, "fy": camera.fy,
@@ -78,20 +101,45 @@ def save_map(path: str | Path, the_map: Map, camera: CameraModel, alignment: Map
         "keyframes": [{"id": k, "t_s": the_map.keyframes[k].t_s} for k in kf_ids],
         "points": len(the_map.points),
     }
-    (staging / SIDECAR).write_text(json.dumps(sidecar, indent=1) + "\n")
-    _fsync_tree(staging)
-    retired = target.parent / f".{target.name}.old-{os.getpid()}"
-    if target.exists():
-        os.replace(target, retired)
-    os.replace(staging, target)
-    if retired.exists():
-        shutil.rmtree(retired)
-    return target
+    (folder / SIDECAR).write_text(json.dumps(sidecar, indent=1) + "\n")
+
+
+def _point(directory: Path, name: str, to: str) -> None:
+    """Make directory/name a symlink to `to` (relative) in one step: a new link renamed over the old."""
+    link = directory / f".{name}.{os.getpid()}.link"
+    if link.is_symlink() or link.exists():
+        link.unlink()
+    os.symlink(to, link)
+    os.replace(link, directory / name)
+    _fsync_dir(directory)
+
+
+def _next_version(directory: Path) -> int:
+    numbers = [int(m.group(1)) for p in directory.iterdir() if (m := VERSION.fullmatch(p.name))]
+    return max(numbers, default=0) + 1
+
+
+def _remove_leftovers(directory: Path) -> None:
+    """Remove what is not the current version: killed saves' partial versions and links, retired versions,
+    and the files of the earlier single-version layout once a current version exists."""
+    current = os.readlink(directory / CURRENT) if (directory / CURRENT).is_symlink() else None
+    for entry in directory.iterdir():
+        name = entry.name
+        stale = (VERSION.fullmatch(name) and name != current) or name.startswith(".") and name.endswith(".link")
+        legacy = current is not None and name in LEGACY and not entry.is_symlink()
+        if not (stale or legacy):
+            continue
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.rmtree(entry)
+        else:
+            entry.unlink()
+    _fsync_dir(directory)
 
 
 def load_map(path: str | Path) -> StoredMap:
-    """Read a stored map; MapStoreError with a one-line reason when it is missing or broken."""
-    directory = map_directory(path)
+    """Read a stored map (the current version, resolved once); MapStoreError with a one-line reason when it is
+    missing or broken."""
+    directory = current_version(map_directory(path))
     sidecar_path = directory / SIDECAR
     if not sidecar_path.is_file():
         raise MapStoreError(f"{sidecar_path}: no stored map here (missing {SIDECAR})")
@@ -134,8 +182,24 @@ def load_map(path: str | Path) -> StoredMap:
     return StoredMap(the_map, camera, alignment, bool(sidecar["metric"]))
 
 
+def current_version(directory: Path) -> Path:
+    """The folder holding the map files: the target of `current`, or the directory itself (earlier layout)."""
+    link = directory / CURRENT
+    return (directory / os.readlink(link)) if link.is_symlink() else directory
+
+
 def _fsync_tree(root: Path) -> None:
+    """Every file and folder under root on disk (folders too, so their entries survive a power cut)."""
     for dirpath, _, filenames in os.walk(root):
         for name in filenames:
             with open(os.path.join(dirpath, name), "rb") as handle:
                 os.fsync(handle.fileno())
+        _fsync_dir(Path(dirpath))
+
+
+def _fsync_dir(directory: Path) -> None:
+    fd = os.open(directory, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
