@@ -49,7 +49,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     with Progress("replay") as bar:
         report = replay(Path(args.log), args.estimator, progress=bar.update)
     verdict = "identical" if report.identical else "DIFFERENT"
-    print(f"{args.log}: decision trace {verdict} over {report.steps_replayed} of {report.steps_logged} steps")
+    cut = f" (log truncated at step {report.steps_logged}: the run was killed)" if report.truncated else ""
+    print(f"{args.log}: decision trace {verdict} over {report.steps_replayed} of {report.steps_logged} steps{cut}")
     if report.first_difference:
         print(f"  first difference: {report.first_difference}")
     return 0 if report.identical else 2
@@ -118,10 +119,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_graph)
 
     from estimators.ptam.cli import add_parsers
+    from executive import logtools
     from executive.control import cli_design
 
     cli_design.add_parser(sub)
     add_parsers(sub)
+    logtools.add_parser(sub)
     return parser
 
 

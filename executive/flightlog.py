@@ -17,14 +17,15 @@ from __future__ import annotations
 import base64
 import json
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, BinaryIO, Iterator
 
 import numpy as np
 from mcap.reader import StreamReader
 from mcap.records import Channel, Message
-from mcap.writer import CompressionType, Writer
+from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 from estimators.base import PoseEstimate, RealignResult, TrackingQuality
 from executive.tick import StepRecord, Transition
@@ -185,22 +186,39 @@ class LogMessage:
     data: dict
 
 
+def mcap_records(f: BinaryIO) -> Iterator[Any]:
+    """Every record of an MCAP stream in file order (chunks opened into their records); a truncated tail
+    (a killed run's log) ends the iteration quietly."""
+    records = StreamReader(f).records
+    while True:
+        try:
+            r = next(records)
+        except StopIteration:
+            return
+        except Exception:  # a partial record at the end of a killed run's log
+            return
+        yield r
+
+
 def read_log(path: Path) -> Iterator[LogMessage]:
     """Every message in file order; a truncated tail (killed run) ends the iteration quietly."""
     channels: dict[int, str] = {}
     with open(path, "rb") as f:
-        records = StreamReader(f).records  # chunks are opened into their records
-        while True:
-            try:
-                r = next(records)
-            except StopIteration:
-                return
-            except Exception:  # a partial record at the end of a killed run's log
-                return
+        for r in mcap_records(f):
             if isinstance(r, Channel):
                 channels[r.id] = r.topic
             elif isinstance(r, Message):
                 yield LogMessage(channels.get(r.channel_id, "?"), r.log_time / 1e9, json.loads(r.data))
+
+
+def log_is_complete(path: Path) -> bool:
+    """True when the log ends with the MCAP closing magic, which the writer adds when it finishes: a log cut
+    by a kill does not (only a stream reader reads it; `executive log recover` makes an indexed copy)."""
+    with open(path, "rb") as f:
+        if f.seek(0, os.SEEK_END) < 2 * len(MCAP0_MAGIC):
+            return False
+        f.seek(-len(MCAP0_MAGIC), os.SEEK_END)
+        return f.read() == MCAP0_MAGIC
 
 
 def load_steps(path: Path) -> tuple[dict, list[dict], list[dict]]:

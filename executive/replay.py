@@ -17,7 +17,8 @@ import numpy as np
 
 from estimators.base import Estimator, EstimatorContext, PoseEstimate, RealignResult
 from executive import plugins
-from executive.flightlog import decode_batch, decode_pose, decode_realign, encode_command, load_steps, read_log
+from executive.flightlog import (decode_batch, decode_pose, decode_realign, encode_command, load_steps,
+                                 log_is_complete, read_log)
 from executive.mission.model import load_mission_text
 from executive.tick import Executive, StepRecord
 from hal.backend import Clock, VehicleBackend
@@ -119,6 +120,7 @@ class ReplayReport:
     steps_logged: int
     steps_replayed: int
     first_difference: str | None
+    truncated: bool = False  # the log was cut by a kill: the trace covers the steps written before it
 
 
 def decision(step: dict) -> tuple:
@@ -186,7 +188,7 @@ def replay(path: Path, estimator_name: str | None = None, progress=None) -> Repl
             break
     if first is None and len(replayed) != len(steps):
         first = f"the replay ran {len(replayed)} steps of {len(steps)}"
-    return ReplayReport(first is None, len(steps), len(replayed), first)
+    return ReplayReport(first is None, len(steps), len(replayed), first, truncated=not log_is_complete(path))
 
 
 def _tuples(d: dict) -> dict:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import json
 import os
 import signal
 import subprocess
@@ -14,8 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from executive.cli import main
 from executive.flight import Outputs, run_mission
-from executive.flightlog import decode_pose, load_steps
+from executive.flightlog import decode_pose, load_steps, read_log
 from executive.mission.model import load_mission
 from executive.plot import plot_log
 from executive.replay import replay
@@ -133,8 +135,10 @@ def test_plots_are_written_and_not_empty(emav_flight, tmp_path):
     assert all(p.stat().st_size > 15_000 for p in written)
 
 
-def test_a_killed_run_leaves_a_readable_log(tmp_path):
-    out = tmp_path / "killed"
+@pytest.fixture(scope="module")
+def killed_log(tmp_path_factory) -> Path:
+    """The flight log of a run killed (SIGKILL) in the middle of the hover."""
+    out = tmp_path_factory.mktemp("killed")
     proc = subprocess.Popen([sys.executable, "-m", "executive.cli", "run", str(MISSIONS / "hover_60s.yaml"),
                              "--out", str(out), "--no-rerun"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     log = out / "flight.mcap"
@@ -143,11 +147,63 @@ def test_a_killed_run_leaves_a_readable_log(tmp_path):
         time.sleep(0.1)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(timeout=30)
-    info, steps, _ = load_steps(log)
+    return log
+
+
+def test_a_killed_run_leaves_a_readable_log(killed_log):
+    info, steps, _ = load_steps(killed_log)
     assert info["mission_path"].endswith("hover_60s.yaml")
     assert len(steps) > 50
     times = [s["t_s"] for s in steps]
     assert times == sorted(times)
+
+
+def test_replay_of_a_killed_run_says_the_log_is_truncated(killed_log, emav_flight, capsys):
+    _, steps, _ = load_steps(killed_log)
+    assert main(["replay", str(killed_log)]) == 0
+    n = len(steps)
+    assert capsys.readouterr().out.splitlines()[-1] == (
+        f"{killed_log}: decision trace identical over {n} of {n} steps (log truncated at step {n}: the run was killed)")
+    _, out = emav_flight
+    assert not replay(out / "flight.mcap").truncated
+
+
+def test_log_recover_writes_a_copy_the_standard_mcap_reader_opens(killed_log, tmp_path, capsys):
+    from mcap.reader import make_reader
+
+    with open(killed_log, "rb") as f, pytest.raises(Exception):
+        list(make_reader(f).iter_messages())  # what standard tools do with the cut log
+    messages = list(read_log(killed_log))
+    steps = sum(m.topic == "/executive/step" for m in messages)
+    recovered = tmp_path / "recovered.mcap"
+    assert main(["log", "recover", str(killed_log), "--out", str(recovered)]) == 0
+    assert capsys.readouterr().out.strip() == (f"wrote {recovered}: {len(messages)} messages, {steps} steps, indexed "
+                                               f"({killed_log} was cut by a kill after step {steps})")
+    with open(recovered, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        read = [(channel.topic, message.log_time, message.data) for _, channel, message in reader.iter_messages()]
+        assert [m.name for m in reader.iter_metadata()] == ["executive.recovered"]
+    assert summary.statistics.message_count == len(messages) == len(read)
+    assert summary.chunk_indexes and sorted(c.topic for c in summary.channels.values()) == [
+        "/camera/image", "/executive/step", "/mission", "/sim/truth"]
+    assert [(t, json.loads(d)) for t, _, d in read] == [(m.topic, m.data) for m in messages]
+    assert [round(lt / 1e9, 9) for _, lt, _ in read] == [round(m.t_s, 9) for m in messages]
+    assert replay(recovered).identical and not replay(recovered).truncated
+
+
+def test_log_recover_refuses_what_it_cannot_recover(killed_log, tmp_path, capsys):
+    (tmp_path / "notes.txt").write_text("not a log\n")
+    for argv in (["log", "recover", str(tmp_path / "notes.txt"), "--out", str(tmp_path / "x.mcap")],
+                 ["log", "recover", str(tmp_path / "absent.mcap")],
+                 ["log", "recover", str(tmp_path)],
+                 ["log", "recover", str(killed_log), "--out", str(killed_log)]):
+        assert main(argv) == 1
+        err = capsys.readouterr().err
+        assert err.startswith("error: ") and err.count("\n") == 1, err
+    assert killed_log.stat().st_size > 400_000
+    default = main(["log", "recover", str(killed_log)])
+    assert default == 0 and (killed_log.parent / "flight.recovered.mcap").is_file()
 
 
 def test_a_flight_records_a_euroc_dataset(tmp_path):
