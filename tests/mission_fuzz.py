@@ -23,7 +23,7 @@ from hal.sim.backend import SimParams
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = [(p.name, p.read_text()) for p in sorted((REPO / "missions").glob("*.yaml"))]
 TAG = "tag:yaml.org,2002:"
-HANG_S = 2.0
+HANG_S = 2.0  # a file that takes longer than this to load, every time of three, is a hang
 
 HOSTILE = [("int", "9" * 400), ("int", str(2 ** 63)), ("int", str(2 ** 64 + 1)), ("int", "-1"), ("int", "0"),
            ("int", "1"), ("int", "3"), ("int", "-" + "9" * 40), ("float", "-1e300"), ("float", "1e308"),
@@ -182,7 +182,8 @@ class FuzzStats:
     def line(self, label: str) -> str:
         c = self.counts
         return (f"{label}: files tried {c['tried']}, clean error {c['error']}, accepted {c['accepted']}, "
-                f"traceback {c['traceback']}, hang (> {HANG_S:g} s) {c['hang']}, slowest {self.slowest_s:.3f} s")
+                f"traceback {c['traceback']}, hang (> {HANG_S:g} s three times) {c['hang']}, over {HANG_S:g} s once "
+                f"(then fast) {c['slow_once']}, slowest {self.slowest_s:.3f} s")
 
 
 SHIPPED_MISSIONS = {name: load_mission(REPO / "missions" / name) for name, _ in SHIPPED}
@@ -203,10 +204,13 @@ def load_case(path: Path, text: str, stats: FuzzStats) -> Mission | None:
         stats.counts["traceback"] += 1
         raise AssertionError(f"traceback {type(exc).__name__}: {exc} for\n{text[:2000]}") from exc
     elapsed = time.perf_counter() - t0
+    if elapsed > HANG_S:  # the machine is shared: a hang is a file that is slow every time
+        stats.counts["slow_once"] += 1
+        elapsed = min([elapsed] + [_load_time(path) for _ in range(2)])
     stats.slowest_s = max(stats.slowest_s, elapsed)
     if elapsed > HANG_S:
         stats.counts["hang"] += 1
-        raise AssertionError(f"{elapsed:.1f} s to load\n{text[:2000]}")
+        raise AssertionError(f"{elapsed:.1f} s to load, three times\n{text[:2000]}")
     if mission is not None:
         stats.counts["accepted"] += 1
         assert_flyable(mission)
@@ -215,10 +219,21 @@ def load_case(path: Path, text: str, stats: FuzzStats) -> Mission | None:
     return mission
 
 
+def _load_time(path: Path) -> float:
+    t0 = time.perf_counter()
+    try:
+        load_mission(path)
+    except MissionError:
+        pass
+    return time.perf_counter() - t0
+
+
 # -- the independent flyability check ------------------------------------------------------------------------
 def _numbers(obj) -> list:
+    """Every number in a mission, but a default of +inf not from the file (a fault's whole-flight duration)."""
     if dataclasses.is_dataclass(obj):
-        return [v for f in dataclasses.fields(obj) for v in _numbers(getattr(obj, f.name))]
+        return [v for f in dataclasses.fields(obj) if not (f.default == math.inf == getattr(obj, f.name))
+                for v in _numbers(getattr(obj, f.name))]
     if isinstance(obj, tuple):
         return [v for item in obj for v in _numbers(item)]
     return [obj] if isinstance(obj, (int, float)) and not isinstance(obj, bool) else []

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -16,7 +17,7 @@ import numpy as np
 from estimators.ptam.camera import CameraModel
 from estimators.ptam.frames import MapAlignment, Pose
 from estimators.ptam.mapdata import Keyframe, Map
-from estimators.ptam.store import save_map
+from estimators.ptam.store import load_map, save_map
 
 REPO = Path(__file__).resolve().parents[1]
 STEPS = ("mkdir", "replace", "symlink", "unlink", "rmdir", "fsync")
@@ -80,3 +81,23 @@ def die_in_a_subprocess(directory: Path, kill_at: int) -> int:
             "    k.save(Path(sys.argv[1]), k.synthetic_map(3, 15, seed=1))\n")
     return subprocess.run([sys.executable, "-c", code, str(directory), str(kill_at)], cwd=REPO,
                           capture_output=True, timeout=120).returncode
+
+
+def steps_of_replacing(tmp_path: Path, old, new) -> tuple[list[str], int]:
+    """The file-system steps of a save over an existing map, and the index of the one that swaps `current`."""
+    save(tmp_path / "probe", old)
+    with steps_of_a_save() as steps:
+        save(tmp_path / "probe", new)
+    return steps, [i for i, name in enumerate(steps) if name == "replace"][1]
+
+
+def assert_holds(directory: Path, expected) -> None:
+    for path in (directory, directory / "map.json"):
+        stored = load_map(path)
+        assert sorted(stored.the_map.keyframes) == sorted(expected.keyframes)
+        assert sorted(stored.the_map.points) == sorted(expected.points)
+
+
+def tree(parent: Path) -> list[str]:
+    """Every path under parent, version numbers left out: what a save leaves, whatever its layout."""
+    return sorted(re.sub(r"v\d{6}", "vN", str(p.relative_to(parent))) for p in parent.rglob("*"))

@@ -289,6 +289,31 @@ def test_wall_clearance_is_the_simulators_collision_test():
     assert np.all(np.array(change) <= np.linalg.norm(moved - points, axis=1) + 1e-12)
 
 
+def test_a_leg_is_clear_exactly_when_every_point_on_it_is():
+    """leg_touches against 2 mm samples of the leg: a clear leg has no point where Wall.collides; a leg said
+    to touch has a point closer than the radius plus the 1 cm tolerance."""
+    import numpy as np
+
+    from hal.sim.world import Opening, Wall, leg_touches, wall_clearance
+
+    rng = np.random.default_rng(8)
+    wall = Wall((2.0, -2.0), (2.0, 2.0), height_m=2.5, openings=(Opening(2.0, 1.0, 1.0),))
+    verdicts = []
+    for _ in range(250):
+        r0 = np.array([rng.uniform(0.5, 1.8), rng.uniform(-1.0, 1.0), -rng.uniform(0.4, 3.2)])
+        r1 = np.array([rng.uniform(2.2, 3.5), rng.uniform(-1.0, 1.0), -rng.uniform(0.4, 3.2)])
+        if rng.random() < 0.5:  # aim at the window
+            r0[1:], r1[1:] = rng.normal([0.0, -1.0], 0.15), rng.normal([0.0, -1.0], 0.15)
+        samples = r0 + np.linspace(0.0, 1.0, int(np.linalg.norm(r1 - r0) / 0.002) + 2)[:, None] * (r1 - r0)
+        touches = leg_touches(wall, r0, r1, 0.3)
+        if touches:
+            assert min(wall_clearance(wall, r) for r in samples) < 0.3 + 0.01 + 1e-9
+        else:
+            assert not any(wall.collides(r, 0.3) for r in samples)
+        verdicts.append(touches)
+    assert 30 < sum(verdicts) < 220
+
+
 MINIMAL_ITEMS = {"Waypoint": {"xy_m": [0.0, 0.0], "height_m": 1.0},
                  "Wall": {"start_m": [10.0, 0.0], "end_m": [10.0, 4.0]},
                  "Opening": {"center_along_m": 2.0, "center_height_m": 1.0},

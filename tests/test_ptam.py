@@ -7,11 +7,9 @@ samples and the calibration. Whole missions through the executive are marked sit
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import math
 import os
-import re
 import shutil
 from pathlib import Path
 
@@ -31,7 +29,8 @@ from estimators.ptam.quality import QualityMonitor, QualityParams
 from estimators.ptam.realign import gravity_correction
 from estimators.ptam.scale_ekf import ScaleEkf, ScaleEkfParams
 from estimators.ptam.store import MapStoreError, load_map, save_map
-from tests.store_kills import Killed, die_in_a_subprocess, save, steps_of_a_save, synthetic_map
+from tests.store_kills import (Killed, assert_holds, die_in_a_subprocess, save, steps_of_a_save, steps_of_replacing,
+                               synthetic_map, tree)
 from hal.sim.backend import SimBackend, SimParams
 from hal.sim.camera import CameraRenderer, Exposure, R_HC_DOWN
 from hal.sim.faults import FaultSpec
@@ -330,32 +329,12 @@ def test_a_missing_map_is_a_one_line_error(tmp_path):
         load_map(tmp_path / "nothing")
 
 
-def _steps_of_replacing(tmp_path: Path, old, new) -> tuple[list[str], int]:
-    """The file-system steps of a save over an existing map, and the index of the one that swaps `current`."""
-    save(tmp_path / "probe", old)
-    with steps_of_a_save() as steps:
-        save(tmp_path / "probe", new)
-    return steps, [i for i, name in enumerate(steps) if name == "replace"][1]
-
-
-def _assert_holds(directory: Path, expected) -> None:
-    for path in (directory, directory / "map.json"):
-        stored = load_map(path)
-        assert sorted(stored.the_map.keyframes) == sorted(expected.keyframes)
-        assert sorted(stored.the_map.points) == sorted(expected.points)
-
-
-def _tree(parent: Path) -> list[str]:
-    """Every path under parent, version numbers left out: what a save leaves, whatever its layout."""
-    return sorted(re.sub(r"v\d{6}", "vN", str(p.relative_to(parent))) for p in parent.rglob("*"))
-
-
 def test_a_save_killed_at_any_step_leaves_a_loadable_map_and_the_next_save_cleans_up(tmp_path):
     """Killed before each of its file-system steps, a save over a map leaves that map (the new one once
     `current` is swapped); the next save leaves exactly what one clean save leaves (no partial versions,
     no stray links, nothing next to the map directory)."""
     old, new = synthetic_map(2, 10), synthetic_map(3, 15, seed=1)
-    steps, swap = _steps_of_replacing(tmp_path, old, new)
+    steps, swap = steps_of_replacing(tmp_path, old, new)
     save(tmp_path / "clean" / "map", old)
     assert len(steps) > 10
     for kill_at in range(len(steps)):
@@ -363,44 +342,47 @@ def test_a_save_killed_at_any_step_leaves_a_loadable_map_and_the_next_save_clean
         save(directory, old)
         with pytest.raises(Killed), steps_of_a_save(kill_at):
             save(directory, new)
-        _assert_holds(directory, new if kill_at > swap else old)
+        assert_holds(directory, new if kill_at > swap else old)
         save(directory, old)
-        _assert_holds(directory, old)
-        assert _tree(directory.parent) == _tree(tmp_path / "clean"), steps[kill_at]
+        assert_holds(directory, old)
+        assert tree(directory.parent) == tree(tmp_path / "clean"), steps[kill_at]
 
 
 def test_a_save_killed_by_the_os_between_the_renames_leaves_the_previous_map(tmp_path):
     """os._exit in a real subprocess: before the version's rename, between it and the swap, just after."""
     old, new = synthetic_map(2, 10), synthetic_map(3, 15, seed=1)
-    steps, swap = _steps_of_replacing(tmp_path, old, new)
+    steps, swap = steps_of_replacing(tmp_path, old, new)
     save(tmp_path / "clean" / "map", new)
     first_rename = steps.index("replace")
     for kill_at in (first_rename, swap, swap + 1):
         directory = tmp_path / f"died-at-{kill_at}" / "map"
         save(directory, old)
         assert die_in_a_subprocess(directory, kill_at) == 9
-        _assert_holds(directory, new if kill_at > swap else old)
+        assert_holds(directory, new if kill_at > swap else old)
         save(directory, new)
-        assert _tree(directory.parent) == _tree(tmp_path / "clean")
+        assert tree(directory.parent) == tree(tmp_path / "clean")
 
 
 def test_a_map_in_the_earlier_layout_is_read_and_converted_atomically(tmp_path):
+    """A directory holding one map's files directly is read; a save converting it, killed at any step,
+    leaves the old map or the new one; done, it leaves what a save into an empty directory leaves."""
     old, new = synthetic_map(2, 10), synthetic_map(3, 15, seed=1)
     legacy = tmp_path / "legacy"
     save(tmp_path / "made", old)
     shutil.copytree(tmp_path / "made" / os.readlink(tmp_path / "made" / "current"), legacy)
-    _assert_holds(legacy, old)
+    assert_holds(legacy, old)
+    shutil.copytree(legacy, tmp_path / "converted")
     with steps_of_a_save() as steps:
-        save(tmp_path / "again", new)
-    for kill_at in range(len(steps) + 8):
+        save(tmp_path / "converted", new)
+    swap = [i for i, name in enumerate(steps) if name == "replace"][1]
+    save(tmp_path / "fresh", new)
+    assert tree(tmp_path / "converted") == tree(tmp_path / "fresh")
+    for kill_at in range(len(steps)):
         directory = tmp_path / f"legacy-{kill_at}"
         shutil.copytree(legacy, directory)
-        with contextlib.suppress(Killed), steps_of_a_save(kill_at):
+        with pytest.raises(Killed), steps_of_a_save(kill_at):
             save(directory, new)
-        stored = load_map(directory)
-        assert len(stored.the_map.keyframes) in (2, 3)
-    save(directory, new)
-    assert _tree(directory) == _tree(tmp_path / "again")
+        assert load_map(directory).the_map.keyframes.keys() == (new if kill_at > swap else old).keyframes.keys()
 
 
 def test_a_takeoff_from_a_stored_map_needs_no_bootstrap(hover_flight, tmp_path):

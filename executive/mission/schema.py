@@ -2,7 +2,9 @@
 
 Unknown keys are errors. Types come from the dataclass annotations (float, int, bool, str,
 fixed and variable tuples, optional values, nested dataclasses); value checks come from
-each dataclass's ``__post_init__`` or ``validate()`` raising ValueError("field: reason").
+each dataclass's ``__post_init__`` or ``validate()`` raising ValueError("field.sub[i]: reason"), pointed
+at that node. Before anything is built the nesting depth and the size with every alias expanded are
+bounded; every float is finite; every YAML, tag and construction error is a MissionError.
 """
 
 from __future__ import annotations
