@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hal.ranges import above, between, check_range, check_ranges, closed
 from hal.types import CameraCalibration
 
 TIMED_KINDS = ("camera_blackout", "occlusion", "brightness", "imu_bias_step", "link_drop", "gusts")
@@ -43,24 +44,15 @@ class FaultSpec:
     def __post_init__(self) -> None:
         if self.kind not in FAULT_KINDS:
             raise ValueError(f"kind: unknown fault {self.kind!r}; known: {', '.join(FAULT_KINDS)}")
-        if self.start_s < 0:
-            raise ValueError(f"start_s: must be >= 0, got {self.start_s}")
-        if not self.duration_s > 0:
-            raise ValueError(f"duration_s: must be > 0, got {self.duration_s}")
-        if self.kind == "occlusion" and not 0.0 < self.fraction < 1.0:
-            raise ValueError(f"fraction: must be in (0, 1), got {self.fraction}")
-        if self.kind == "brightness" and not self.gain > 0:
-            raise ValueError(f"gain: must be > 0, got {self.gain}")
-        if self.kind == "gusts" and self.gust_std_m_s < 0:
-            raise ValueError(f"gust_std_m_s: must be >= 0, got {self.gust_std_m_s}")
+        check_ranges(self, FAULT_RANGES)
+        if not (math.isinf(self.duration_s) and self.duration_s > 0):  # left out: the whole flight
+            check_range("duration_s", self.duration_s, FAULT_DURATION_S)
         if self.kind in REGION_KINDS:
             if self.region_m is None:
                 raise ValueError(f"region_m: {self.kind} needs [x_min, y_min, x_max, y_max]")
             x0, y0, x1, y1 = self.region_m
             if not (x1 > x0 and y1 > y0):
                 raise ValueError(f"region_m: needs x_max > x_min and y_max > y_min, got {list(self.region_m)}")
-            if self.cell_m <= 0:
-                raise ValueError(f"cell_m: must be > 0, got {self.cell_m}")
 
     def active(self, t_s: float) -> bool:
         return self.start_s <= t_s < self.start_s + self.duration_s
@@ -69,6 +61,19 @@ class FaultSpec:
     def permanent(self) -> bool:
         """In force for the whole flight (no start time, no duration)."""
         return self.start_s == 0.0 and math.isinf(self.duration_s)
+
+
+FAULT_RANGES = {
+    "start_s": closed(0.0, 86400.0),
+    "fraction": between(0.0, 1.0),
+    "gain": above(0.0, 100.0),
+    "accel_bias_m_s2": closed(-10.0, 10.0),
+    "gyro_bias_rad_s": closed(-1.0, 1.0),
+    "gust_std_m_s": closed(0.0, 10.0),
+    "region_m": closed(-1000.0, 1000.0),
+    "cell_m": closed(0.01, 100.0),
+}
+FAULT_DURATION_S = above(0.0, 86400.0)
 
 
 R_HC_DOWN = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
@@ -88,6 +93,9 @@ class CameraParams:
     illumination_amplitude: float = 0.08  # slow brightness change, fraction of gain
     illumination_period_s: float = 23.0
 
+    def validate(self) -> None:
+        check_ranges(self, CAMERA_RANGES)
+
     def calibration(self) -> CameraCalibration:
         fx = (self.width / 2.0) / math.tan(math.radians(self.hfov_deg) / 2.0)
         return CameraCalibration(
@@ -96,6 +104,18 @@ class CameraParams:
             R_HC=tuple(tuple(float(v) for v in row) for row in R_HC_DOWN),
             t_H_cam_m=tuple(float(v) for v in self.mount_offset_H_m),
         )
+
+
+CAMERA_RANGES = {
+    "rate_hz": above(0.0, 240.0),
+    "width": closed(64, 4096),
+    "height": closed(64, 4096),
+    "hfov_deg": between(0.0, 170.0),
+    "noise_std": closed(0.0, 100.0),
+    "mount_offset_H_m": closed(-1.0, 1.0),
+    "illumination_amplitude": closed(0.0, 0.9),
+    "illumination_period_s": above(0.0, 3600.0),
+}
 
 
 @dataclass(frozen=True)
@@ -116,6 +136,26 @@ class PhysicsParams:
     thrust_voltage_exponent: float = 2.0  # thrust ~ rpm^2 ~ V^2 at a fixed command
     thrust_calibration_v: float = 11.7  # the voltage at which T = T* exactly
 
+    def validate(self) -> None:
+        check_ranges(self, PHYSICS_RANGES)
+
+
+PHYSICS_RANGES = {
+    "drag_n_s_m": closed(0.0, 10.0),
+    "tilt_trim_error_rad": closed(-0.2, 0.2),
+    "gear_height_m": closed(0.0, 1.0),
+    "crash_speed_m_s": above(0.0, 20.0),
+    "crash_tilt_rad": above(0.0, 1.5),
+    "collision_radius_m": closed(0.05, 5.0),
+    "battery_cells": closed(1, 12),
+    "battery_capacity_wh": above(0.0, 1000.0),
+    "battery_soc_initial": above(0.0, 1.0),
+    "battery_internal_ohm": closed(0.0, 1.0),
+    "power_per_thrust15_w": closed(0.0, 100.0),
+    "thrust_voltage_exponent": closed(0.0, 4.0),
+    "thrust_calibration_v": above(0.0, 100.0),
+}
+
 
 @dataclass(frozen=True)
 class ImuParams:
@@ -130,6 +170,21 @@ class ImuParams:
     attitude_noise_rad: float = 0.003
     yaw_drift_rad_s: float = 0.0005  # the onboard yaw estimate integrates gyro drift
 
+    def validate(self) -> None:
+        check_ranges(self, IMU_RANGES)
+
+
+IMU_RANGES = {
+    "rate_hz": above(0.0, 2000.0),
+    "accel_noise_density": closed(0.0, 1.0),
+    "gyro_noise_density": closed(0.0, 1.0),
+    "accel_bias_walk": closed(0.0, 1.0),
+    "gyro_bias_walk": closed(0.0, 1.0),
+    "attitude_rate_hz": above(0.0, 1000.0),
+    "attitude_noise_rad": closed(0.0, 0.5),
+    "yaw_drift_rad_s": closed(0.0, 0.1),
+}
+
 
 @dataclass(frozen=True)
 class WindParams:
@@ -138,6 +193,12 @@ class WindParams:
     mean_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     gust_std_m_s: float = 0.3
     gust_tau_s: float = 1.5
+
+    def validate(self) -> None:
+        check_ranges(self, WIND_RANGES)
+
+
+WIND_RANGES = {"mean_m_s": closed(-20.0, 20.0), "gust_std_m_s": closed(0.0, 10.0), "gust_tau_s": above(0.0, 600.0)}
 
 
 @dataclass(frozen=True)
@@ -158,29 +219,28 @@ class SimParams:
     command_timeout_s: float = 0.1  # vehicle watchdog: an older command is replaced by level attitude
 
     def validate(self) -> None:
-        """Raise ValueError naming the first bad field."""
-        positive = {
-            "physics_rate_hz": self.physics_rate_hz, "imu.rate_hz": self.imu.rate_hz,
-            "imu.attitude_rate_hz": self.imu.attitude_rate_hz, "camera.rate_hz": self.camera.rate_hz,
-            "camera.width": self.camera.width, "camera.height": self.camera.height,
-            "wind.gust_tau_s": self.wind.gust_tau_s, "truth_history_s": self.truth_history_s,
-            "command_timeout_s": self.command_timeout_s,
-            "physics.battery_capacity_wh": self.physics.battery_capacity_wh,
-            "physics.collision_radius_m": self.physics.collision_radius_m,
-        }
-        for name, value in positive.items():
-            if not value > 0:
-                raise ValueError(f"{name}: must be > 0, got {value}")
-        if self.physics_rate_hz < 500:
-            raise ValueError(f"physics_rate_hz: must be >= 500 for RK4 accuracy, got {self.physics_rate_hz}")
-        for name in ("imu.rate_hz", "camera.rate_hz", "imu.attitude_rate_hz"):
-            if positive[name] > self.physics_rate_hz:
-                raise ValueError(f"{name}: {positive[name]} exceeds physics_rate_hz {self.physics_rate_hz}")
-        if not 0 < self.camera.hfov_deg < 170:
-            raise ValueError(f"camera.hfov_deg: must be in (0, 170), got {self.camera.hfov_deg}")
-        if self.start_height_m < 0:
-            raise ValueError(f"start_height_m: must be >= 0, got {self.start_height_m}")
-        if self.wind.gust_std_m_s < 0 or self.camera.noise_std < 0:
-            raise ValueError("wind.gust_std_m_s and camera.noise_std must be >= 0")
-        if not 0 < self.physics.battery_soc_initial <= 1:
-            raise ValueError(f"physics.battery_soc_initial: must be in (0, 1], got {self.physics.battery_soc_initial}")
+        """Raise ValueError naming the first bad field (nested sections prefixed: "imu.rate_hz: ...")."""
+        check_ranges(self, SIM_RANGES)
+        if len(self.faults) > MAX_FAULTS:
+            raise ValueError(f"faults: at most {MAX_FAULTS} faults, got {len(self.faults)}")
+        for name in ("physics", "imu", "camera", "wind"):
+            try:
+                getattr(self, name).validate()
+            except ValueError as exc:
+                raise ValueError(f"{name}.{exc}") from None
+        rates = {"imu.rate_hz": self.imu.rate_hz, "camera.rate_hz": self.camera.rate_hz,
+                 "imu.attitude_rate_hz": self.imu.attitude_rate_hz}
+        for name, rate in rates.items():
+            if rate > self.physics_rate_hz:
+                raise ValueError(f"{name}: {rate:g} exceeds physics_rate_hz {self.physics_rate_hz:g}")
+
+
+SIM_RANGES = {
+    "physics_rate_hz": closed(500.0, 5000.0),  # >= 500 Hz for RK4 accuracy
+    "start_xy_m": closed(-1000.0, 1000.0),
+    "start_height_m": closed(0.0, 100.0),
+    "start_yaw_rad": closed(-2 * math.pi, 2 * math.pi),
+    "truth_history_s": above(0.0, 60.0),
+    "command_timeout_s": above(0.0, 10.0),
+}
+MAX_FAULTS = 64
