@@ -19,10 +19,12 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from estimators.base import Estimator, EstimatorSnapshot, MapInfo, PoseEstimate, RealignResult
+from hal.ranges import above, check_range, check_ranges, closed
 from hal.types import SensorBatch
 
 ESTIMATOR_FAULT_KINDS = ("pose_delay", "estimator_exception", "mapper_death")
 MAX_POSE_DELAY_S = 2.0
+MAX_ESTIMATOR_FAULTS = 64
 
 log = logging.getLogger("executive")
 
@@ -43,15 +45,16 @@ class EstimatorFault:
     def validate(self) -> None:
         if self.kind not in ESTIMATOR_FAULT_KINDS:
             raise ValueError(f"kind: unknown estimator fault {self.kind!r}; known: {', '.join(ESTIMATOR_FAULT_KINDS)}")
-        if self.start_s < 0:
-            raise ValueError(f"start_s: must be >= 0, got {self.start_s}")
-        if not self.duration_s > 0:
-            raise ValueError(f"duration_s: must be > 0, got {self.duration_s}")
-        if self.kind == "pose_delay" and not 0 < self.delay_s <= MAX_POSE_DELAY_S:
-            raise ValueError(f"delay_s: must be in (0, {MAX_POSE_DELAY_S}], got {self.delay_s}")
+        check_ranges(self, ESTIMATOR_FAULT_RANGES)
+        if not (math.isinf(self.duration_s) and self.duration_s > 0):  # left out: until the end of the flight
+            check_range("duration_s", self.duration_s, ESTIMATOR_FAULT_DURATION_S)
 
     def active(self, t_s: float) -> bool:
         return self.start_s <= t_s < self.start_s + self.duration_s
+
+
+ESTIMATOR_FAULT_RANGES = {"start_s": closed(0.0, 86400.0), "delay_s": above(0.0, MAX_POSE_DELAY_S)}
+ESTIMATOR_FAULT_DURATION_S = above(0.0, 86400.0)
 
 
 class FaultyEstimator(Estimator):

@@ -190,6 +190,23 @@ def test_a_bad_campaign_file_names_file_line_and_key(tmp_path):
         CampaignPlan(path)
 
 
+@pytest.mark.parametrize("old, new, error", [
+    ("magnitude: [0.2, 0.8]", "magnitude: [0.2, 1.5]", r"faults\[1\]\.magnitude\[1\]: must be in \(0, 1\), got 1.5"),
+    ("magnitude: [0.02, 0.3]", "magnitude: [0.02, 3.0]", r"faults\[11\]\.magnitude\[1\]: must be in \(0, 2\], got 3"),
+    ("duration_s: [0.1, 5.0]}", "duration_s: [0.1, 1e9]}", r"faults\[10\]\.duration_s\[1\]: must be in \[0.001, 86400\]"),
+    ("cases: 300", "cases: -1", r"estimators\[1\]\.cases: must be in \[0, 1000000\], got -1"),
+    ("seed: 2026", "seed: 99999999999999999999", r"seed: must be in \[0, 1000000000\], got an integer of ~"),
+])
+def test_every_number_of_a_campaign_file_has_a_stated_range(tmp_path, old, new, error):
+    """A fault's magnitude is bounded by the range of the field it becomes (occlusion fraction, pose delay)."""
+    path = tmp_path / "c.yaml"
+    text = FAULTS.read_text().replace("../", str(ROOT / "missions") + "/")
+    assert old in text
+    path.write_text(text.replace(old, new, 1))
+    with pytest.raises(MissionError, match=r"c.yaml:\d+:\d+: " + error):
+        CampaignPlan(path)
+
+
 # -- results ----------------------------------------------------------------------------------------------
 def _row(case_id: int, truth: str = "landed") -> dict:
     from executive.campaign.results import SCHEMA

@@ -318,7 +318,7 @@ MINIMAL_ITEMS = {"Waypoint": {"xy_m": [0.0, 0.0], "height_m": 1.0},
                  "Wall": {"start_m": [10.0, 0.0], "end_m": [10.0, 4.0]},
                  "Opening": {"center_along_m": 2.0, "center_height_m": 1.0},
                  "GroundRegion": {"kind": "checker", "x_min_m": 0.0, "y_min_m": 0.0, "x_max_m": 1.0, "y_max_m": 1.0},
-                 "FaultSpec": {"kind": "occlusion"}}
+                 "FaultSpec": {"kind": "occlusion"}, "EstimatorFault": {"kind": "pose_delay"}}
 
 
 def _numeric_fields(cls: type, prefix: tuple = ()):
@@ -368,7 +368,8 @@ def _put(doc: dict, path: tuple, value) -> None:
 
 
 def test_every_number_of_a_mission_has_a_stated_range(tmp_path):
-    """Each numeric key of the mission and of the sim, mocap and ptam parameters refuses +-1e12: "must be in"."""
+    """Each numeric key of the mission (estimator faults too) and of the sim, mocap and ptam parameters refuses
+    +-1e12: "must be in"."""
     from estimators.mocap.estimator import MocapParams
     from estimators.ptam.params import PtamParams
     from executive.mission.model import Mission
@@ -386,7 +387,7 @@ def test_every_number_of_a_mission_has_a_stated_range(tmp_path):
                 err = error_of(tmp_path, yaml.safe_dump(doc))
                 assert "must be in" in err.reason, (path, big, str(err))
                 checked.append(path)
-    assert len(checked) > 250  # 143 numeric keys, each both ways
+    assert len(checked) > 250  # 146 numeric keys, each both ways
 
 
 # -- the fuzz run: mutated shipped missions through load_mission, the CLI, and a few short flights -----------------

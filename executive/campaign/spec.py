@@ -1,19 +1,24 @@
 """The campaign file's model: base missions, estimators with their case counts, backends, grounds, faults.
 
-Loaded with the missions' typed loader, so a bad key is one line naming file, line, column and key.
+Loaded with the missions' typed loader, so a bad key is one line naming file, line, column and key, and
+every number is in a stated range (a fault's magnitude in the range of the field it becomes).
 Paths are relative to the campaign file. Each fault distribution names a campaign fault kind
 (`FAULT_KINDS`: what its `magnitude` means, and whether it is a simulator or an estimator fault).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from executive import plugins
+from executive.estimator_faults import ESTIMATOR_FAULT_RANGES
+from executive.mission.model import MISSION_RANGES
 from executive.mission.schema import load_file
+from hal.ranges import Interval, above, check_range, check_ranges, closed
+from hal.simparams import FAULT_RANGES
+from hal.world import SKIMAGE_TEXTURES
 
 
 @dataclass(frozen=True)
@@ -40,11 +45,26 @@ FAULT_KINDS = {
     "mapper_death": FaultKind("estimator", "mapper_death", "start_s"),
 }
 AXES = ("x", "y", "z", "random")
+START_S = closed(0.0, 86400.0)
+DURATION_S = closed(1e-3, 86400.0)
+MAGNITUDE_RANGES = {
+    "fraction": FAULT_RANGES["fraction"], "gain": FAULT_RANGES["gain"],
+    "accel_bias_m_s2": closed(0.0, FAULT_RANGES["accel_bias_m_s2"].hi),  # the length of the bias vector
+    "gyro_bias_rad_s": closed(0.0, FAULT_RANGES["gyro_bias_rad_s"].hi),
+    "gust_std_m_s": FAULT_RANGES["gust_std_m_s"], "side_m": above(0.0, 100.0),
+    "delay_s": ESTIMATOR_FAULT_RANGES["delay_s"],
+}
+"""The range of a fault's `magnitude` bounds, by what it becomes; kinds whose magnitude is a time ignore it."""
+UNUSED_MAGNITUDE = closed(0.0, 86400.0)
 
 
-def _check_range(name: str, value: tuple[float, float] | None, minimum: float = 0.0) -> None:
-    if value is not None and not minimum <= value[0] <= value[1] < math.inf:
-        raise ValueError(f"{name}: needs {minimum} <= low <= high, got {list(value)}")
+def _check_bounds(name: str, value: tuple[float, float] | None, interval: Interval) -> None:
+    """A [low, high] range to sample from: both ends inside the interval, low <= high."""
+    if value is None:
+        return
+    check_range(name, value, interval)
+    if not value[0] <= value[1]:
+        raise ValueError(f"{name}: needs low <= high, got {list(value)}")
 
 
 @dataclass(frozen=True)
@@ -77,9 +97,10 @@ class FaultDistribution:
         if self.kind not in FAULT_KINDS:
             raise ValueError(f"kind: unknown campaign fault {self.kind!r}; known: {', '.join(FAULT_KINDS)}")
         what = FAULT_KINDS[self.kind].magnitude
-        _check_range("start_s", self.start_s)
-        _check_range("duration_s", self.duration_s, 1e-3)
-        _check_range("magnitude", self.magnitude)
+        _check_bounds("start_s", self.start_s, START_S)
+        _check_bounds("duration_s", self.duration_s, DURATION_S)
+        _check_bounds("magnitude", self.magnitude, MAGNITUDE_RANGES.get(what, UNUSED_MAGNITUDE))
+        check_ranges(self, {"cell_m": FAULT_RANGES["cell_m"]})
         if what == "duration_s" and self.duration_s is None:
             raise ValueError(f"duration_s: {self.kind} needs a duration range (its magnitude)")
         if what == "start_s" and (self.start_s is None or self.duration_s is not None):
@@ -90,8 +111,6 @@ class FaultDistribution:
             raise ValueError("log_scale: needs a magnitude range above 0")
         if self.axis not in AXES:
             raise ValueError(f"axis: must be one of {', '.join(AXES)}, got {self.axis!r}")
-        if not self.cell_m > 0:
-            raise ValueError(f"cell_m: must be > 0, got {self.cell_m}")
 
 
 @dataclass(frozen=True)
@@ -111,8 +130,7 @@ class EstimatorChoice:
 
     def validate(self) -> None:
         _check_plugin("estimator", self.name)
-        if self.cases < 0:
-            raise ValueError(f"cases: must be >= 0, got {self.cases}")
+        check_ranges(self, {"cases": closed(0, 1_000_000)})
         if self.params is not None and not isinstance(self.params, dict):
             raise ValueError("params: expected a mapping of keys")
 
@@ -126,8 +144,7 @@ class BackendChoice:
 
     def validate(self) -> None:
         _check_plugin("backend", self.name)
-        if not self.weight > 0:
-            raise ValueError(f"weight: must be > 0, got {self.weight}")
+        check_ranges(self, {"weight": above(0.0, 1e6)})
 
 
 def _check_plugin(kind: str, name: str) -> None:
@@ -159,10 +176,7 @@ class Campaign:
         for key in ("missions", "estimators", "backends"):
             if not getattr(self, key):
                 raise ValueError(f"{key}: needs at least one entry")
-        if self.max_time_s is not None and not self.max_time_s > 0:
-            raise ValueError(f"max_time_s: must be > 0, got {self.max_time_s}")
-        from hal.world import SKIMAGE_TEXTURES
-
+        check_ranges(self, {"seed": MISSION_RANGES["seed"], "max_time_s": MISSION_RANGES["max_time_s"]})
         for i, ground in enumerate(self.grounds):
             if ground not in ("mosaic",) + SKIMAGE_TEXTURES:
                 raise ValueError(f"grounds[{i}]: unknown texture {ground!r}; known: mosaic, "

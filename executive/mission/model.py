@@ -11,7 +11,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from executive import plugins
-from executive.estimator_faults import EstimatorFault
+from executive.estimator_faults import MAX_ESTIMATOR_FAULTS, EstimatorFault
 from executive.health import Geofence
 from executive.params import (FailsafeParams, HoverParams, LandParams, RealignParams, SafeThrustParams,
                               TakeoffParams)
@@ -86,6 +86,8 @@ class Mission:
     def validate(self) -> None:
         """Ranges, then the geometry check (every waypoint and leg inside the geofence and clear of walls)."""
         check_ranges(self, MISSION_RANGES)
+        if len(self.estimator_faults) > MAX_ESTIMATOR_FAULTS:
+            raise ValueError(f"estimator_faults: at most {MAX_ESTIMATOR_FAULTS} faults, got {len(self.estimator_faults)}")
         check_geometry(self)
 
 
