@@ -198,7 +198,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     with Progress("replay") as bar:
         report = replay(log, args.estimator, progress=bar.update)
     verdict = "identical" if report.identical else "DIFFERENT"
-    print(f"{args.log}: decision trace {verdict} over {report.steps_replayed} of {report.steps_logged} steps")
+    cut = f" (log truncated at step {report.steps_logged}: the run was killed)" if report.truncated else ""
+    print(f"{args.log}: decision trace {verdict} over {report.steps_replayed} of {report.steps_logged} steps{cut}")
     if report.first_difference:
         print(f"  first difference: {report.first_difference}")
     return 0 if report.identical else 2
@@ -273,9 +274,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_graph)
 
     _add_map_and_estimate(sub)
+    from executive import logtools
     from executive.campaign import cli as cli_campaign
 
     cli_campaign.add_parser(sub)
+    logtools.add_parser(sub)
     from executive.plugins import add_command_parsers
 
     add_command_parsers(sub)

@@ -17,6 +17,8 @@ from typing import Any
 import numpy as np
 
 from executive.campaign.spec import FAULT_KINDS, Campaign, EstimatorChoice, FaultDistribution
+from executive.mission.model import MISSION_RANGES
+from hal.world import GROUND_RANGES
 
 _UNIFORMS = 8  # random numbers drawn per case after the seed, whatever the case uses
 
@@ -66,7 +68,7 @@ def sample_case(campaign: Campaign, case_id: int, paths_xy: list[list[tuple[floa
     """Case `case_id`; `paths_xy[m]` is base mission m's path (start and waypoints, x/y) for ground regions."""
     choice, j = _block(campaign, case_id)
     rng = np.random.default_rng(np.random.SeedSequence([campaign.seed, case_id]))
-    seed = int(rng.integers(0, 2 ** 31 - 1))
+    seed = int(rng.integers(0, MISSION_RANGES["seed"].hi + 1))
     u = rng.random(_UNIFORMS)
     mission_index = j % len(campaign.missions)
     weights = np.array([b.weight for b in campaign.backends])
@@ -74,7 +76,7 @@ def sample_case(campaign: Campaign, case_id: int, paths_xy: list[list[tuple[floa
     ground = ground_seed = None
     if campaign.grounds:
         ground = campaign.grounds[min(int(u[1] * len(campaign.grounds)), len(campaign.grounds) - 1)]
-        ground_seed = int(u[2] * 2 ** 31)
+        ground_seed = int(u[2] * GROUND_RANGES["seed"].hi)
     fault = None
     applicable = [f for f in campaign.faults if not f.estimators or choice.name in f.estimators]
     if applicable:
