@@ -18,8 +18,8 @@ from hal.types import AttitudeEstimate, ImuSample
 def specific_force_down(sample: ImuSample, attitude: AttitudeEstimate | None) -> float:
     """z_I component of the specific force (negative up), rotated with the onboard attitude estimate."""
     fx, fy, fz = sample.accel_H
-    if attitude is None:
-        return fz
+    if attitude is None or not (math.isfinite(attitude.roll_rad) and math.isfinite(attitude.pitch_rad)):
+        return fz  # no usable attitude this step (a backend let a non-finite one through): near level
     cr, sr = math.cos(attitude.roll_rad), math.sin(attitude.roll_rad)
     cp, sp = math.cos(attitude.pitch_rad), math.sin(attitude.pitch_rad)
     return -sp * fx + cp * sr * fy + cp * cr * fz

@@ -6,7 +6,8 @@ import math
 from dataclasses import dataclass, fields
 
 from estimators.base import PoseEstimate, TrackingQuality
-from hal.types import SensorBatch
+from hal.ranges import above, check_ranges, closed
+from hal.types import AttitudeEstimate, SensorBatch
 
 
 @dataclass(frozen=True)
@@ -47,9 +48,10 @@ class HealthParams:
     battery_filter_s: float = 2.0  # time constant of the voltage low-pass the battery checks use
 
     def validate(self) -> None:
-        for f in fields(self):
-            if not getattr(self, f.name) > 0:
-                raise ValueError(f"{f.name}: must be > 0, got {getattr(self, f.name)}")
+        check_ranges(self, {"pose_stale_s": above(0.0, 10.0), "max_pose_latency_s": above(0.0, 10.0),
+                            "link_timeout_s": above(0.0, 10.0),
+                            "battery_low_v": above(0.0, 100.0), "battery_critical_v": above(0.0, 100.0),
+                            "max_tilt_rad": above(0.0, math.pi), "battery_filter_s": above(0.0, 600.0)})
         if self.battery_critical_v >= self.battery_low_v:
             raise ValueError("battery_critical_v: must be below battery_low_v")
 
@@ -63,8 +65,10 @@ class Geofence:
     max_height_m: float = 10.0
 
     def validate(self) -> None:
-        if not (self.x_m[0] < self.x_m[1] and self.y_m[0] < self.y_m[1] and self.max_height_m > 0):
-            raise ValueError("x_m: the geofence needs min < max on x and y and a positive max_height_m")
+        check_ranges(self, {"x_m": closed(-1000.0, 1000.0), "y_m": closed(-1000.0, 1000.0),
+                            "max_height_m": above(0.0, 1000.0)})
+        if not (self.x_m[0] < self.x_m[1] and self.y_m[0] < self.y_m[1]):
+            raise ValueError("x_m: the geofence needs min < max on x and y")
 
     def contains(self, r_I) -> bool:
         x, y, z = (float(v) for v in r_I)
@@ -91,6 +95,15 @@ class BatteryFilter:
         return self.voltage_v
 
 
+def attitude_tilt(attitude: AttitudeEstimate | None) -> float | None:
+    """The tilt from level of the onboard attitude; None without a usable one. A non-finite roll or pitch
+    (a backend that let one through: the MAVLink edge drops and counts them) is no attitude this step, never
+    level and never excessive: the latter would cut the motors on a bad number."""
+    if attitude is None or not (math.isfinite(attitude.roll_rad) and math.isfinite(attitude.pitch_rad)):
+        return None
+    return math.acos(max(-1.0, min(1.0, math.cos(attitude.roll_rad) * math.cos(attitude.pitch_rad))))
+
+
 def check_health(now_s: float, batch: SensorBatch, latest: PoseEstimate | None, last_good: PoseEstimate | None,
                  estimator_failed: bool, expect_tracking: bool, params: HealthParams, fence: Geofence,
                  battery_v: float | None = None, controller_failed: bool = False,
@@ -103,10 +116,7 @@ def check_health(now_s: float, batch: SensorBatch, latest: PoseEstimate | None, 
     late = (expect_tracking and last_good is not None and last_good is latest
             and last_good.t_available_s - last_good.t_capture_s > params.max_pose_latency_s)
     volts = batch.battery_v if battery_v is None else battery_v
-    attitude = batch.attitude
-    tilt = 0.0
-    if attitude is not None:
-        tilt = math.acos(max(-1.0, min(1.0, math.cos(attitude.roll_rad) * math.cos(attitude.pitch_rad))))
+    tilt = attitude_tilt(batch.attitude)
     return HealthFlags(
         estimator_lost=lost,
         estimator_poor=expect_tracking and latest is not None and latest.quality is TrackingQuality.POOR,
@@ -117,7 +127,7 @@ def check_health(now_s: float, batch: SensorBatch, latest: PoseEstimate | None, 
         battery_low=volts is not None and volts < params.battery_low_v,
         battery_critical=volts is not None and volts < params.battery_critical_v,
         geofence_breach=last_good is not None and not fence.contains(last_good.r_I),
-        attitude_excessive=tilt > params.max_tilt_rad,
+        attitude_excessive=tilt is not None and tilt > params.max_tilt_rad,
         controller_fault=controller_failed,
         executive_fault=executive_failed,
     )

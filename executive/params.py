@@ -10,13 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from executive.health import Geofence, HealthParams
-
-
-def _positive(obj, *names: str) -> None:
-    for name in names:
-        value = getattr(obj, name)
-        if not value > 0:
-            raise ValueError(f"{name}: must be > 0, got {value}")
+from hal.ranges import Interval, above, between, check_ranges, closed
 
 
 @dataclass(frozen=True)
@@ -36,12 +30,11 @@ class TakeoffParams:
     acquire_retries: int = 2  # ...this many times (asking the estimator to re-bootstrap between)
 
     def validate(self) -> None:
-        _positive(self, "preflight_s", "start_thrust_ratio", "ramp_ratio_per_s", "liftoff_height_m",
-                  "blind_hover_height_m", "climb_rate_m_s", "timeout_s", "acquire_timeout_s")
-        if not self.start_thrust_ratio < 1.0 < self.max_thrust_ratio:
-            raise ValueError("max_thrust_ratio: need start_thrust_ratio < 1 < max_thrust_ratio")
-        if self.acquire_retries < 0:
-            raise ValueError(f"acquire_retries: must be >= 0, got {self.acquire_retries}")
+        check_ranges(self, {"preflight_s": above(0.0, 60.0), "start_thrust_ratio": between(0.0, 1.0),
+                            "ramp_ratio_per_s": above(0.0, 10.0), "max_thrust_ratio": Interval(1.0, 3.0, lo_open=True),
+                            "liftoff_height_m": above(0.0, 1.0), "blind_hover_height_m": above(0.0, 5.0),
+                            "climb_rate_m_s": above(0.0, 2.0), "timeout_s": above(0.0, 600.0),
+                            "acquire_timeout_s": above(0.0, 600.0), "acquire_retries": closed(0, 100)})
 
 
 @dataclass(frozen=True)
@@ -52,7 +45,7 @@ class HoverParams:
     converged_rms_m: float = 0.06
 
     def validate(self) -> None:
-        _positive(self, "window", "converged_rms_m")
+        check_ranges(self, {"window": closed(1, 1000), "converged_rms_m": above(0.0, 10.0)})
 
 
 @dataclass(frozen=True)
@@ -64,7 +57,7 @@ class RealignParams:
     timeout_s: float = 6.0  # give up waiting for convergence and go on without realigning
 
     def validate(self) -> None:
-        _positive(self, "distance_m", "timeout_s")
+        check_ranges(self, {"distance_m": above(0.0, 1000.0), "timeout_s": above(0.0, 600.0)})
 
 
 @dataclass(frozen=True)
@@ -78,9 +71,9 @@ class LandParams:
     touchdown_thrust_ratio: float = 0.88  # thrust at most this share of hover (in the air: >= 0.12 g down)
 
     def validate(self) -> None:
-        _positive(self, "descent_rate_m_s", "blind_below_m", "touchdown_window_s", "touchdown_accel_tol_g")
-        if not 0.5 < self.touchdown_thrust_ratio < 0.95:
-            raise ValueError(f"touchdown_thrust_ratio: must be in (0.5, 0.95), got {self.touchdown_thrust_ratio}")
+        check_ranges(self, {"descent_rate_m_s": above(0.0, 5.0), "blind_below_m": above(0.0, 10.0),
+                            "touchdown_window_s": above(0.0, 10.0), "touchdown_accel_tol_g": above(0.0, 0.5),
+                            "touchdown_thrust_ratio": between(0.5, 0.95)})
         if not self.touchdown_accel_tol_g < 1.0 - self.touchdown_thrust_ratio:
             raise ValueError("touchdown_accel_tol_g: must be below 1 - touchdown_thrust_ratio, or the air would "
                              "pass for the ground")
@@ -100,10 +93,10 @@ class SafeThrustParams:
     floor_thrust_ratio: float = 0.7
 
     def validate(self) -> None:
-        _positive(self, "timeout_s", "blind_descent_rate_m_s", "descent_gain", "brake_time_constant_s",
-                  "brake_max_tilt_rad", "ceiling_drop_per_s")
-        if not 0.5 <= self.floor_thrust_ratio < 0.95:
-            raise ValueError(f"floor_thrust_ratio: must be in [0.5, 0.95), got {self.floor_thrust_ratio}")
+        check_ranges(self, {"timeout_s": above(0.0, 600.0), "blind_descent_rate_m_s": above(0.0, 5.0),
+                            "descent_gain": above(0.0, 10.0), "brake_time_constant_s": above(0.0, 10.0),
+                            "brake_max_tilt_rad": above(0.0, 0.5), "ceiling_drop_per_s": above(0.0, 1.0),
+                            "floor_thrust_ratio": Interval(0.5, 0.95, hi_open=True)})
 
 
 @dataclass(frozen=True)
@@ -115,10 +108,11 @@ class FailsafeParams:
     health: HealthParams = field(default_factory=HealthParams)
 
     def validate(self) -> None:
-        if self.clear_s < 0:
-            raise ValueError(f"clear_s: must be >= 0, got {self.clear_s}")
-        _positive(self, "hold_timeout_s")
-        self.health.validate()
+        check_ranges(self, {"clear_s": closed(0.0, 60.0), "hold_timeout_s": above(0.0, 3600.0)})
+        try:
+            self.health.validate()
+        except ValueError as exc:
+            raise ValueError(f"health.{exc}") from None
 
 
 @dataclass(frozen=True)

@@ -97,6 +97,8 @@ class VerticalEstimator:
             if dt <= 0.0:
                 continue
             a = 0.0
+            if not all(math.isfinite(v) for v in s.accel_H):
+                continue  # a sample a backend let through unchecked: skipped, never integrated
             if dt > p.max_imu_gap_s:
                 self.last_gap_s = max(self.last_gap_s, dt)
                 gap_total += dt

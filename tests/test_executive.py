@@ -736,3 +736,28 @@ def test_while_the_link_is_down_the_controller_is_held_and_starts_again_from_the
     assert h.controller.holds == [True, False]
     assert np.allclose(h.controller.resyncs[-1][0], (1.4, 0.1, -1.0))
     assert np.allclose(h.ctx.setpoint.r_I, (1.4, 0.1, -1.0), atol=0.02)
+
+
+@pytest.mark.parametrize("roll_rad", [float("nan"), float("inf"), -float("inf")])
+def test_a_non_finite_attitude_is_no_attitude_neither_level_nor_tumbling(roll_rad):
+    """A backend that lets a NaN or infinite roll through: no disarm (that would cut the motors on a bad
+    number), no exception in the tick; the health check reads it as no attitude this step."""
+    from executive.health import attitude_tilt
+
+    assert attitude_tilt(None) is None and attitude_tilt(_attitude(roll_rad)) is None
+    assert attitude_tilt(_attitude(0.3)) == pytest.approx(0.3)
+    h = Harness()
+    h.put("flight_hover")
+    h.track(HOVER)
+    h.backend.roll_rad = roll_rad
+    h.tick(5)
+    assert h.state == "flight_hover" and h.backend.armed and not h.ctx.flags.attitude_excessive
+    h.backend.roll_rad = 1.3  # a real tumble still disarms
+    h.tick()
+    assert h.state == "emergency" and not h.backend.armed
+
+
+def _attitude(roll_rad: float):
+    from hal.types import AttitudeEstimate
+
+    return AttitudeEstimate(0.0, roll_rad, 0.0, 0.0)

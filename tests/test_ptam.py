@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import shutil
 from pathlib import Path
 
 import cv2
@@ -33,6 +35,8 @@ from hal.sim.camera import CameraRenderer, Exposure
 from hal.simparams import R_HC_DOWN, FaultSpec, SimParams
 from hal.types import AttitudeCommand
 from tests.estimator_contract import MapBuildingContract, SimPilot
+from tests.store_kills import (Killed, assert_holds, die_in_a_subprocess, save, steps_of_a_save, steps_of_replacing,
+                               synthetic_map, tree)
 
 SIM_CAL = SimParams().camera.calibration()
 
@@ -278,6 +282,62 @@ def test_the_map_round_trip_keeps_every_keyframe_point_and_observation(hover_fli
 def test_a_missing_map_is_a_one_line_error(tmp_path):
     with pytest.raises(MapStoreError, match="no stored map"):
         load_map(tmp_path / "nothing")
+
+
+def test_a_save_killed_at_any_step_leaves_a_loadable_map_and_the_next_save_cleans_up(tmp_path):
+    """Killed before each of its file-system steps, a save over a map leaves that map (the new one once
+    `current` is swapped); the next save leaves exactly what one clean save leaves (no partial versions,
+    no stray links, nothing next to the map directory)."""
+    old, new = synthetic_map(2, 10), synthetic_map(3, 15, seed=1)
+    steps, swap = steps_of_replacing(tmp_path, old, new)
+    save(tmp_path / "clean" / "map", old)
+    assert len(steps) > 10
+    for kill_at in range(len(steps)):
+        directory = tmp_path / f"killed-at-{kill_at}" / "map"
+        save(directory, old)
+        with pytest.raises(Killed), steps_of_a_save(kill_at):
+            save(directory, new)
+        assert_holds(directory, new if kill_at > swap else old)
+        save(directory, old)
+        assert_holds(directory, old)
+        assert tree(directory.parent) == tree(tmp_path / "clean"), steps[kill_at]
+
+
+def test_a_save_killed_by_the_os_between_the_renames_leaves_the_previous_map(tmp_path):
+    """os._exit in a real subprocess: before the version's rename, between it and the swap, just after."""
+    old, new = synthetic_map(2, 10), synthetic_map(3, 15, seed=1)
+    steps, swap = steps_of_replacing(tmp_path, old, new)
+    save(tmp_path / "clean" / "map", new)
+    first_rename = steps.index("replace")
+    for kill_at in (first_rename, swap, swap + 1):
+        directory = tmp_path / f"died-at-{kill_at}" / "map"
+        save(directory, old)
+        assert die_in_a_subprocess(directory, kill_at) == 9
+        assert_holds(directory, new if kill_at > swap else old)
+        save(directory, new)
+        assert tree(directory.parent) == tree(tmp_path / "clean")
+
+
+def test_a_map_in_the_earlier_layout_is_read_and_converted_atomically(tmp_path):
+    """A directory holding one map's files directly is read; a save converting it, killed at any step,
+    leaves the old map or the new one; done, it leaves what a save into an empty directory leaves."""
+    old, new = synthetic_map(2, 10), synthetic_map(3, 15, seed=1)
+    legacy = tmp_path / "legacy"
+    save(tmp_path / "made", old)
+    shutil.copytree(tmp_path / "made" / os.readlink(tmp_path / "made" / "current"), legacy)
+    assert_holds(legacy, old)
+    shutil.copytree(legacy, tmp_path / "converted")
+    with steps_of_a_save() as steps:
+        save(tmp_path / "converted", new)
+    swap = [i for i, name in enumerate(steps) if name == "replace"][1]
+    save(tmp_path / "fresh", new)
+    assert tree(tmp_path / "converted") == tree(tmp_path / "fresh")
+    for kill_at in range(len(steps)):
+        directory = tmp_path / f"legacy-{kill_at}"
+        shutil.copytree(legacy, directory)
+        with pytest.raises(Killed), steps_of_a_save(kill_at):
+            save(directory, new)
+        assert load_map(directory).the_map.keyframes.keys() == (new if kill_at > swap else old).keyframes.keys()
 
 
 def test_a_takeoff_from_a_stored_map_needs_no_bootstrap(hover_flight, tmp_path):
