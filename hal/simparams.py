@@ -217,12 +217,12 @@ class BaroParams:
 
 @dataclass(frozen=True)
 class AutopilotParams:
-    """What the onboard autopilot does when the offboard commands stop, after ArduPilot's guided timeout and GCS
-    failsafe: level attitude holding its height on its barometric climb rate at once, a descent after
-    `offboard_loss_s` (FS_GCS_TIMEOUT), a disarm after the landing."""
+    """What the onboard autopilot does when the offboard commands stop: level attitude holding its height on its
+    barometric climb rate at once, a descent after `offboard_loss_s` (PX4's COM_OF_LOSS_T default, then its
+    land mode without a position), a disarm after the landing."""
 
     command_timeout_s: float = 0.1  # an older command is replaced by level attitude holding height
-    offboard_loss_s: float = 5.0  # no command for this long: the autopilot lands by itself
+    offboard_loss_s: float = 1.0  # no command for this long: the autopilot lands by itself
     loss_descent_m_s: float = 0.4
     auto_disarm_s: float = 1.0  # on the ground this long without commands: motors off
 
