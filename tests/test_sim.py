@@ -322,7 +322,7 @@ def test_the_autopilot_stops_applying_a_command_100_ms_after_the_last_write_and_
     assert sim._cmd.thrust_n == pytest.approx(sim.vehicle.hover_thrust_n, rel=0.02)  # on its climb rate
     assert any(e.startswith("autopilot: offboard commands stale") for _, e in sim.truth.events)
     height = sim.truth_state().height_m
-    clock.sleep_until(4.0)
+    clock.sleep_until(0.95)  # until the autopilot's loss time (1 s) it holds its height
     assert sim.truth_state().height_m == pytest.approx(height, abs=0.05)
 
 
