@@ -3,7 +3,9 @@
 Level attitude blind drifts off at the onboard trim error (paper Eq. 7 keeps only the thrust). At the loss
 the velocity is known from the last poses; the brake commands the deceleration that takes it to zero with
 a time constant, propagating the velocity on the commanded accelerations (a model, not an integral of the
-accelerometer), over the attitude that held the last hover (trim and wind).
+accelerometer), over the attitude that held the last hover (trim and wind). Poses that still arrive but
+too late for the controller (a delay spike) hold the place of the loss with a slow PD loop instead: at
+0.5 rad/s a few hundred milliseconds of delay cost a few degrees of phase.
 """
 
 from __future__ import annotations
@@ -29,17 +31,32 @@ class InertialCoast:
         self.time_constant_s = time_constant_s
         self.max_accel_m_s2 = vehicle.g_m_s2 * math.tan(max_tilt_rad)
         self._last_t: float | None = None
+        self.hold_r_I: np.ndarray | None = None  # where the late poses are held to (the first one's place)
+
+    HOLD_KP_PER_S2 = 0.25  # the slow hold on late poses: natural frequency 0.5 rad/s...
+    HOLD_KV_PER_S = 1.0  # ...damping 1
 
     @property
     def braking(self) -> bool:
         return float(np.linalg.norm(self.v_xy)) > 0.02
 
-    def command(self, now_s: float, thrust_n: float) -> AttitudeCommand:
-        """The attitude command for a vertical thrust `thrust_n` (the tilt is compensated)."""
+    def command(self, now_s: float, thrust_n: float, late_pose: tuple[np.ndarray, np.ndarray] | None = None
+                ) -> AttitudeCommand:
+        """The attitude command for a vertical thrust `thrust_n` (the tilt is compensated); `late_pose`, the
+        (position, velocity) of poses too late for the controller, holds the vehicle to where they began."""
         dt = 0.0 if self._last_t is None else max(0.0, now_s - self._last_t)
         self._last_t = now_s
         accel = np.zeros(2)
-        if self.braking:
+        if late_pose is not None:
+            r_I, v_I = late_pose
+            if self.hold_r_I is None:
+                self.hold_r_I = np.array(r_I[:2], float)
+            accel = -self.HOLD_KP_PER_S2 * (r_I[:2] - self.hold_r_I) - self.HOLD_KV_PER_S * v_I[:2]
+            self.v_xy = np.array(v_I[:2], float)  # the poses know the speed better than the model
+            norm = float(np.linalg.norm(accel))
+            if norm > self.max_accel_m_s2:
+                accel *= self.max_accel_m_s2 / norm
+        elif self.braking:
             accel = -self.v_xy / self.time_constant_s
             norm = float(np.linalg.norm(accel))
             if norm > self.max_accel_m_s2:

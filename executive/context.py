@@ -132,10 +132,18 @@ class MissionContext:
                                    st.brake_time_constant_s, st.brake_max_tilt_rad)
 
     def blind_attitude(self, thrust_n: float) -> AttitudeCommand:
-        """The attitude of the blind phases: coasting (brake, trim) when it was started, else level."""
+        """The attitude of the blind phases: coasting (brake, trim; a slow hold on poses that still come but too
+        late for the controller) when it was started, else level."""
         if self.coast is None:
             return self.level(thrust_n)
-        return self.coast.command(self.now_s, thrust_n)
+        return self.coast.command(self.now_s, thrust_n, self._late_pose())
+
+    def _late_pose(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(position, velocity) from GOOD poses of the last second, when the pose is late rather than lost."""
+        pose = self.poses.latest
+        if not (self.flags.pose_late and pose is not None and pose.has_pose and self.now_s - pose.t_capture_s < 1.0):
+            return None
+        return pose.r_I, self.poses.velocity_I(self.now_s)
 
     def hold_height_thrust(self) -> float:
         """Thrust that holds the height on the vertical filter, never above the hover estimate (Eq. 7)."""

@@ -39,7 +39,7 @@ mission:
   takeoff_height_m: 1.0
   waypoints:
     - {xy_m: [1.0, 0.0], height_m: 1.0}
-    - {xy_m: [2.2, 0.0], height_m: 1.0}
+    - {xy_m: [1.7, 0.0], height_m: 1.0}  # the realign stop before the window: 1 m of room to the wall
     - {xy_m: [3.8, 0.0], height_m: 1.0}
     - {xy_m: [4.6, 0.0], height_m: 1.0}
   land: true

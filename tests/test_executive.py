@@ -707,6 +707,10 @@ def test_poses_later_than_the_controller_can_take_are_not_flown_on():
     h.estimator.latency_s = 0.25
     h.tick(2)
     assert h.state == "safethrust" and "pose_late" in h.tick().flags
+    for k in range(20):  # the late poses show the vehicle drifting off along +x: held back to where they began
+        h.track((0.02 * k, 0.0, -1.0))
+        h.tick()
+    assert h.backend.writes[-1].pitch_rad > 0.02  # nose up: accelerating back along -x
 
 
 def test_a_touchdown_is_found_even_when_the_vertical_speed_estimate_has_drifted():
