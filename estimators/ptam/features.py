@@ -74,16 +74,24 @@ _ORB = None
 _RADIUS = 15
 _YY, _XX = np.mgrid[-_RADIUS:_RADIUS + 1, -_RADIUS:_RADIUS + 1]
 _DISC = (_XX ** 2 + _YY ** 2) <= _RADIUS ** 2
+_X_DISC, _Y_DISC = (_XX * _DISC).astype(np.int64), (_YY * _DISC).astype(np.int64)
 
 
 def ic_angles_deg(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """ORB's intensity-centroid orientation of each point, degrees (0 where the disc leaves the image)."""
+    """ORB's intensity-centroid orientation of each point, degrees (0 where the disc leaves the image).
+
+    The moments are integer sums over all discs at once (exact, so independent of summation order).
+    """
     h, w = image.shape
     angles = np.zeros(len(uv))
-    for i, (u, v) in enumerate(np.round(uv).astype(int)):
-        if _RADIUS <= u < w - _RADIUS and _RADIUS <= v < h - _RADIUS:
-            patch = image[v - _RADIUS:v + _RADIUS + 1, u - _RADIUS:u + _RADIUS + 1].astype(np.float32) * _DISC
-            angles[i] = np.degrees(np.arctan2(float((patch * _YY).sum()), float((patch * _XX).sum()))) % 360.0
+    u, v = np.round(np.asarray(uv, float).reshape(-1, 2)).astype(int).T
+    inside = np.flatnonzero((u >= _RADIUS) & (u < w - _RADIUS) & (v >= _RADIUS) & (v < h - _RADIUS))
+    if len(inside) == 0:
+        return angles
+    patches = image[v[inside, None, None] + _YY, u[inside, None, None] + _XX].astype(np.int64)
+    m01 = np.einsum("nij,ij->n", patches, _Y_DISC).astype(float)
+    m10 = np.einsum("nij,ij->n", patches, _X_DISC).astype(float)
+    angles[inside] = np.degrees(np.arctan2(m01, m10)) % 360.0
     return angles
 
 

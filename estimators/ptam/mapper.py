@@ -82,10 +82,12 @@ class MapperCore:
         self.map = Map()
         self._since_global = 0
         self.reports: list[MapperReport] = []
+        self._described: dict[int, int] = {}  # keyframe id -> leading keypoints with descriptors computed here
 
     def install(self, the_map: Map) -> MapSnapshot:
         """Take over a map (bootstrap result or a stored map), completing its relocalisation data."""
         self.map = the_map
+        self._described.clear()
         for kf_id in list(the_map.keyframes):
             self._describe(kf_id, keep_descriptors=True)
         self._since_global = 0
@@ -93,6 +95,7 @@ class MapperCore:
 
     def reset(self) -> MapSnapshot:
         self.map = Map()
+        self._described.clear()
         return self.map.snapshot()
 
     def add_keyframe(self, request: KeyframeRequest) -> MapSnapshot:
@@ -203,10 +206,21 @@ class MapperCore:
 
     def _describe(self, kf_id: int, keep_descriptors: bool = False) -> None:
         """What the tracker reads of a keyframe besides its points: ORB descriptors at its keypoints and a
-        thumbnail (relocalisation), its median scene depth (keyframe selection)."""
+        thumbnail (relocalisation), its median scene depth (keyframe selection).
+
+        Keypoints are only ever appended and a descriptor depends on its keypoint and the image alone, so
+        only the keypoints added since the last call are described (the same result as describing all)."""
         kf = self.map.keyframes[kf_id]
-        descriptors = kf.descriptors
-        if descriptors is None or len(descriptors) != len(kf.uv) or not keep_descriptors:
+        descriptors, thumb = kf.descriptors, kf.thumbnail
+        complete = descriptors is not None and len(descriptors) == len(kf.uv)
+        done = self._described.get(kf_id)
+        if done is None and not (keep_descriptors and complete):
             descriptors, _ = orb_descriptors(kf.image, kf.uv)
-        self.map.set_keyframe(replace(kf, descriptors=descriptors, thumbnail=thumbnail(kf.image),
+        elif done is not None and done < len(kf.uv):
+            added, _ = orb_descriptors(kf.image, kf.uv[done:])
+            descriptors = np.vstack((descriptors[:done], added))
+        if done is None:
+            thumb = thumbnail(kf.image)
+        self._described[kf_id] = len(kf.uv)
+        self.map.set_keyframe(replace(kf, descriptors=descriptors, thumbnail=thumb,
                                       median_depth=keyframe_median_depth(kf, self.map)))

@@ -18,7 +18,7 @@ from hal.lockstep import RealtimePacer
 from hal.sim.camera import CameraParams, CameraRenderer, Exposure, R_HC_DOWN
 from hal.sim.dynamics import Battery, PhysicsParams, PointMassVehicle
 from hal.sim.faults import REGION_KINDS, TIMED_KINDS, FaultSchedule, FaultSpec
-from hal.sim.ground import GroundRegion, GroundSpec, GroundTexture
+from hal.sim.ground import GroundRegion, GroundSpec, GroundTexture, ground_texture
 from hal.sim.sensors import Gusts, ImuModel, ImuParams, NormalStream, WindParams, R_IH, body_rates, specific_force_H
 from hal.sim.world import World
 from hal.types import (AttitudeCommand, AttitudeEstimate, CameraCalibration, CameraFrame, CommandLimits,
@@ -263,7 +263,7 @@ class SimBackend(VehicleBackend):
     def ground(self) -> GroundTexture:
         """The ground raster (built on first use: only camera rendering needs it)."""
         if self._ground is None:
-            self._ground = GroundTexture(self._ground_spec)
+            self._ground = ground_texture(self._ground_spec)
         return self._ground
 
     def camera_pose(self, euler: np.ndarray, r_I: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -423,7 +423,7 @@ class SimBackend(VehicleBackend):
             ground = self.ground()
             if painted:
                 extra = [self._timed_regions[i] for i in painted]
-                ground = GroundTexture(self._with_fault_regions(self._ground_spec, extra))
+                ground = ground_texture(self._with_fault_regions(self._ground_spec, extra))
             renderer = self._renderers[painted] = CameraRenderer(self.params.camera, ground, self.seed)
         R_IC, p_C = self.camera_pose(np.array(pose[0:3]), np.array(pose[3:6]))
         return renderer.render(R_IC.T.copy(), p_C, exposure)

@@ -53,7 +53,7 @@ class GroundSpec:
 
 
 class GroundTexture:
-    """A mip-mapped raster of the ground with its pixel-to-world mapping."""
+    """A mip-mapped raster of the ground with its pixel-to-world mapping (read-only once built)."""
 
     def __init__(self, spec: GroundSpec) -> None:
         self.spec = spec
@@ -61,6 +61,8 @@ class GroundTexture:
         self.levels: list[np.ndarray] = [base]
         while min(self.levels[-1].shape) > 256:
             self.levels.append(cv2.pyrDown(self.levels[-1]))
+        for level in self.levels:
+            level.flags.writeable = False  # shared between flights: see ground_texture
         self.mean_gray = float(base.mean())
 
     def world_from_texture(self, level: int) -> np.ndarray:
@@ -81,6 +83,13 @@ class GroundTexture:
             return 0
         level = int(math.floor(math.log2(gsd_m_px / self.spec.resolution_m_px)))
         return min(level, len(self.levels) - 1)
+
+
+@functools.lru_cache(maxsize=4)
+def ground_texture(spec: GroundSpec) -> GroundTexture:
+    """The texture of a ground spec, built once per process: a campaign's flights over the same ground
+    (one worker process flies many) skip the second-long raster build. Specs are frozen, textures read-only."""
+    return GroundTexture(spec)
 
 
 def _build_raster(spec: GroundSpec) -> np.ndarray:
