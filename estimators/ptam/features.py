@@ -41,6 +41,57 @@ def occupancy_mask(shape: tuple[int, int], uv: np.ndarray, radius_px: int) -> np
     return mask
 
 
+class Distinctiveness:
+    """The repetitive-texture test of one image (see `distinctive`), for corners asked about as needed.
+
+    Zero-mean NCC as OpenCV's TM_CCOEFF_NORMED, computed directly: a 7 x 7 correlation per corner
+    against the window deviations of the whole image, computed once (matchTemplate's DFT per corner
+    costs twice as much). A score counts as matchTemplate's does: in [max_similarity, 1.125) it
+    is a near-duplicate (rounding can carry an exact match a little over 1), far over 1 it is noise
+    in a flat window.
+    """
+
+    def __init__(self, image: np.ndarray, patch_px: int = 7, search_px: int = 32, exclusion_px: int = 6,
+                 max_similarity: float = 0.9) -> None:
+        self.small = cv2.pyrDown(image).astype(np.float32)
+        self.patch_px, self.search_px, self.exclusion_px = patch_px, search_px, exclusion_px
+        self.max_similarity = max_similarity
+        box = (patch_px, patch_px)
+        s1 = cv2.boxFilter(self.small, cv2.CV_64F, box, anchor=(0, 0), normalize=False,
+                           borderType=cv2.BORDER_CONSTANT)
+        s2 = cv2.sqrBoxFilter(self.small, cv2.CV_64F, box, anchor=(0, 0), normalize=False,
+                              borderType=cv2.BORDER_CONSTANT)
+        # Root of each window's sum of squared deviations (window at its top-left pixel).
+        self._window_norm = np.sqrt(np.maximum(s2 - s1 * s1 / (patch_px * patch_px), 0.0)).astype(np.float32)
+
+    def test(self, uv: np.ndarray) -> np.ndarray:
+        """Mask of the corners (full-resolution pixels) whose patch has no near-duplicate nearby."""
+        return np.array([self._one(u, v) for u, v in np.round(np.asarray(uv).reshape(-1, 2) / 2.0).astype(int)],
+                        bool)
+
+    def _one(self, u: int, v: int) -> bool:
+        small, n = self.small, self.patch_px
+        h, w = small.shape
+        half, reach = n // 2, self.search_px + n // 2
+        if u - half < 0 or v - half < 0 or u + half >= w or v + half >= h:
+            return False
+        patch = small[v - half:v + half + 1, u - half:u + half + 1]
+        mean, std = cv2.meanStdDev(patch)
+        if float(std[0, 0]) < 1.0:
+            return False
+        template = patch - np.float32(mean[0, 0])
+        x0, y0 = max(0, u - reach), max(0, v - reach)
+        x1, y1 = min(w, u + reach + 1), min(h, v + reach + 1)
+        rows, cols = y1 - y0 - n + 1, x1 - x0 - n + 1
+        num = cv2.filter2D(small[y0:y1, x0:x1], cv2.CV_32F, template, anchor=(0, 0),
+                           borderType=cv2.BORDER_CONSTANT)[:rows, :cols]
+        cu, cv_, e = u - half - x0, v - half - y0, self.exclusion_px
+        num[max(0, cv_ - e):cv_ + e + 1, max(0, cu - e):cu + e + 1] = -np.inf
+        denom = self._window_norm[y0:y0 + rows, x0:x0 + cols] * np.float32(np.sqrt(np.square(template).sum()))
+        similar = (num >= self.max_similarity * denom) & (num < 1.125 * denom) & (denom > 0)
+        return not similar.any()
+
+
 def distinctive(image: np.ndarray, uv: np.ndarray, patch_px: int = 7, search_px: int = 32,
                 exclusion_px: int = 6, max_similarity: float = 0.9) -> np.ndarray:
     """Mask of corners whose patch has no near-duplicate nearby (repetitive texture test).
@@ -50,24 +101,7 @@ def distinctive(image: np.ndarray, uv: np.ndarray, patch_px: int = 7, search_px:
     surroundings; the best score outside an exclusion zone around the corner must stay below
     max_similarity. A checkerboard scores ~0.94, natural textures mostly below 0.9.
     """
-    small = cv2.pyrDown(image).astype(np.float32)
-    h, w = small.shape
-    half, reach = patch_px // 2, search_px + patch_px // 2
-    ok = np.zeros(len(uv), bool)
-    for i, (u, v) in enumerate(np.round(np.asarray(uv) / 2.0).astype(int)):
-        if u - half < 0 or v - half < 0 or u + half >= w or v + half >= h:
-            continue
-        patch = small[v - half:v + half + 1, u - half:u + half + 1]
-        if float(patch.std()) < 1.0:
-            continue
-        x0, y0 = max(0, u - reach), max(0, v - reach)
-        x1, y1 = min(w, u + reach + 1), min(h, v + reach + 1)
-        scores = cv2.matchTemplate(small[y0:y1, x0:x1], patch, cv2.TM_CCOEFF_NORMED)
-        cu, cv_ = u - half - x0, v - half - y0
-        scores[max(0, cv_ - exclusion_px):cv_ + exclusion_px + 1,
-               max(0, cu - exclusion_px):cu + exclusion_px + 1] = -1.0
-        ok[i] = float(scores.max()) < max_similarity
-    return ok
+    return Distinctiveness(image, patch_px, search_px, exclusion_px, max_similarity).test(uv)
 
 
 _ORB = None

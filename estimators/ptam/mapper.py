@@ -18,11 +18,13 @@ import numpy as np
 from estimators.ptam import klt
 from estimators.ptam.ba import BaOptions, BaReport, Solver, adjust
 from estimators.ptam.camera import CameraModel
-from estimators.ptam.features import detect_corners, distinctive, occupancy_mask, orb_descriptors, thumbnail
+from estimators.ptam.features import Distinctiveness, detect_corners, occupancy_mask, orb_descriptors, thumbnail
 from estimators.ptam.frames import Pose
 from estimators.ptam.mapdata import Keyframe, Map, MapSnapshot
 from estimators.ptam.tracker import apply_homography, dominant_plane, plane_homography
 from estimators.ptam.triangulation import TriangulationChecks, triangulate
+
+NEIGHBOUR_KLT = klt.KltOptions(window_px=15, levels=2, iterations=20, max_error=20.0, backward_tol_px=0.75)
 
 
 @dataclass(frozen=True)
@@ -148,7 +150,12 @@ class MapperCore:
         return dominant_plane(kf.pose.apply(np.array([self.map.points[p].xyz for p in ids])))
 
     def _triangulate_new(self, kf_id: int) -> tuple[int, list[int]]:
-        """Corners of the new keyframe, matched in its neighbours and triangulated; (count, neighbours used)."""
+        """Corners of the new keyframe, matched in its neighbours and triangulated; (count, neighbours used).
+
+        Only distinctive corners become points. The repetition test depends on nothing but the corner and
+        the image (as do matching and triangulation), so it runs only on the corners about to become
+        points: the same points as testing every corner first, for about half the cost.
+        """
         p = self.params
         the_map = self.map
         kf = the_map.keyframes[kf_id]
@@ -159,43 +166,50 @@ class MapperCore:
         corners = detect_corners(kf.image, p.new_corners, p.corner_min_distance_px, p.corner_min_eigen, mask=mask)
         if len(corners) == 0:
             return 0, []
-        corners = corners[distinctive(kf.image, corners)]
-        depth = plane[1] / max(plane[0][2], 1e-3)
+        repetition = Distinctiveness(kf.image)
+        tested = np.zeros(len(corners), bool)
         added = 0
         touched: list[int] = []
         for nb_id in self._neighbours(kf_id):
             if len(corners) == 0:
                 break
-            nb = the_map.keyframes[nb_id]
-            kf_from_nb = kf.pose.compose(nb.pose.inverse())
-            nb_from_kf = kf_from_nb.inverse()
-            # Warp the neighbour into the new keyframe's view through the new keyframe's plane.
-            H_nb_from_kf = plane_homography(self.camera, nb_from_kf, plane[0], plane[1])
-            H_kf_from_nb = np.linalg.inv(H_nb_from_kf)
-            warped = cv2.warpPerspective(nb.image, H_kf_from_nb, (self.camera.width, self.camera.height),
-                                         flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-            uv_w, ok = klt.track(kf.image, warped, corners, corners,
-                                 klt.KltOptions(window_px=15, levels=2, iterations=20, max_error=20.0,
-                                                backward_tol_px=0.75))
-            uv_nb = apply_homography(H_nb_from_kf, uv_w)
-            ok &= self.camera.inside(uv_nb, 8.0)
-            if not ok.any():
-                continue
-            idx = np.flatnonzero(ok)
-            xyz, good = triangulate(self.camera, kf.pose, nb.pose, corners[idx], uv_nb[idx], p.triangulation,
-                                    reference_depth=depth)
-            idx, xyz = idx[good], xyz[good]
-            if len(idx) == 0:
-                continue
-            kf_slots = the_map.append_keypoints(kf_id, corners[idx])
-            nb_slots = the_map.append_keypoints(nb_id, uv_nb[idx])
-            for j in range(len(idx)):
-                the_map.add_point(xyz[j], {kf_id: int(kf_slots[j]), nb_id: int(nb_slots[j])})
-            added += len(idx)
-            touched.append(nb_id)
-            kf = the_map.keyframes[kf_id]
-            corners = np.delete(corners, idx, axis=0)
+            idx, uv_nb, xyz = self._match(kf, the_map.keyframes[nb_id], corners, plane)
+            fresh = idx[~tested[idx]]
+            repetitive = fresh[~repetition.test(corners[fresh])]
+            tested[fresh] = True
+            keep = ~np.isin(idx, repetitive)
+            idx, uv_nb, xyz = idx[keep], uv_nb[keep], xyz[keep]
+            if len(idx):
+                kf_slots = the_map.append_keypoints(kf_id, corners[idx])
+                nb_slots = the_map.append_keypoints(nb_id, uv_nb)
+                for j in range(len(idx)):
+                    the_map.add_point(xyz[j], {kf_id: int(kf_slots[j]), nb_id: int(nb_slots[j])})
+                added += len(idx)
+                touched.append(nb_id)
+                kf = the_map.keyframes[kf_id]
+            gone = np.concatenate((idx, repetitive))
+            corners, tested = np.delete(corners, gone, axis=0), np.delete(tested, gone)
         return added, touched
+
+    def _match(self, kf: Keyframe, nb: Keyframe, corners: np.ndarray, plane: tuple[np.ndarray, float]
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The corners of kf found in the neighbour and triangulated: (indices, pixels in nb, points)."""
+        empty = np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 3))
+        nb_from_kf = kf.pose.compose(nb.pose.inverse()).inverse()
+        # Warp the neighbour into the new keyframe's view through the new keyframe's plane.
+        H_nb_from_kf = plane_homography(self.camera, nb_from_kf, plane[0], plane[1])
+        H_kf_from_nb = np.linalg.inv(H_nb_from_kf)
+        warped = cv2.warpPerspective(nb.image, H_kf_from_nb, (self.camera.width, self.camera.height),
+                                     flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        uv_w, ok = klt.track(kf.image, warped, corners, corners, NEIGHBOUR_KLT)
+        uv_nb = apply_homography(H_nb_from_kf, uv_w)
+        ok &= self.camera.inside(uv_nb, 8.0)
+        if not ok.any():
+            return empty
+        idx = np.flatnonzero(ok)
+        xyz, good = triangulate(self.camera, kf.pose, nb.pose, corners[idx], uv_nb[idx], self.params.triangulation,
+                                reference_depth=plane[1] / max(plane[0][2], 1e-3))
+        return idx[good], uv_nb[idx[good]], xyz[good]
 
     def _local_ba(self, kf_id: int) -> BaReport | None:
         ids = sorted(self.map.keyframes)
