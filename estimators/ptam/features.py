@@ -108,13 +108,14 @@ _ORB = None
 _RADIUS = 15
 _YY, _XX = np.mgrid[-_RADIUS:_RADIUS + 1, -_RADIUS:_RADIUS + 1]
 _DISC = (_XX ** 2 + _YY ** 2) <= _RADIUS ** 2
-_X_DISC, _Y_DISC = (_XX * _DISC).astype(np.int64), (_YY * _DISC).astype(np.int64)
+_MOMENT_WEIGHTS = np.column_stack(((_YY * _DISC).ravel(), (_XX * _DISC).ravel())).astype(np.float64)
 
 
 def ic_angles_deg(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """ORB's intensity-centroid orientation of each point, degrees (0 where the disc leaves the image).
 
-    The moments are integer sums over all discs at once (exact, so independent of summation order).
+    The moments of all discs are one matrix product; its terms and sums are integers far below 2^53, so
+    exact in float64 whatever the summation order.
     """
     h, w = image.shape
     angles = np.zeros(len(uv))
@@ -122,10 +123,9 @@ def ic_angles_deg(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     inside = np.flatnonzero((u >= _RADIUS) & (u < w - _RADIUS) & (v >= _RADIUS) & (v < h - _RADIUS))
     if len(inside) == 0:
         return angles
-    patches = image[v[inside, None, None] + _YY, u[inside, None, None] + _XX].astype(np.int64)
-    m01 = np.einsum("nij,ij->n", patches, _Y_DISC).astype(float)
-    m10 = np.einsum("nij,ij->n", patches, _X_DISC).astype(float)
-    angles[inside] = np.degrees(np.arctan2(m01, m10)) % 360.0
+    patches = image[v[inside, None, None] + _YY, u[inside, None, None] + _XX].reshape(len(inside), -1)
+    moments = patches.astype(np.float64) @ _MOMENT_WEIGHTS
+    angles[inside] = np.degrees(np.arctan2(moments[:, 0], moments[:, 1])) % 360.0
     return angles
 
 

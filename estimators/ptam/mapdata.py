@@ -70,8 +70,7 @@ class MapSnapshot:
             return np.full(len(ids), -1, np.int64)
         order = self.id_order if self.id_order is not None else np.argsort(self.point_ids)
         sorted_ids = self.point_ids[order]
-        pos = np.searchsorted(sorted_ids, ids)
-        pos = np.clip(pos, 0, len(sorted_ids) - 1)
+        pos = np.minimum(np.searchsorted(sorted_ids, ids), len(sorted_ids) - 1)
         found = sorted_ids[pos] == ids
         return np.where(found, order[pos], -1)
 

@@ -18,6 +18,8 @@ import numpy as np
 E_Z = np.array([0.0, 0.0, 1.0])
 P, V, B, L = slice(0, 3), slice(3, 6), slice(6, 9), 9
 CHI2_3DOF_999 = 16.27
+_P_V = (np.arange(3), np.arange(3, 6))  # the position-from-velocity block's diagonal
+_DIAG = (np.arange(10), np.arange(10))
 
 
 @dataclass(frozen=True)
@@ -76,7 +78,7 @@ class ScaleEkf:
         return self.x[V].copy()
 
     def predict(self, t_s: float, accel_H: np.ndarray, R_IH: np.ndarray) -> None:
-        """Propagate to t_s with the specific force measured over the step."""
+        """Propagate to t_s with the specific force measured over the step (200 Hz: no temporaries beyond F)."""
         if not self.initialized or self.t_s is None:
             return
         dt = t_s - self.t_s
@@ -88,16 +90,13 @@ class ScaleEkf:
         self.x[P] += self.x[V] * dt + 0.5 * a * dt * dt
         self.x[V] += a * dt
         F = np.eye(10)
-        F[P, V] = np.eye(3) * dt
+        F[_P_V] = dt
         F[P, B] = -0.5 * R_IH * dt * dt
         F[V, B] = -R_IH * dt
-        Q = np.zeros((10, 10))
         qa = pr.accel_noise_m_s2_sqrt_hz ** 2 * dt
-        Q[V, V] = np.eye(3) * qa
-        Q[P, P] = np.eye(3) * qa * dt * dt / 3.0
-        Q[B, B] = np.eye(3) * pr.accel_bias_walk_m_s3_sqrt_hz ** 2 * dt
-        Q[L, L] = pr.scale_walk_per_sqrt_s ** 2 * dt
-        self.P = F @ self.P @ F.T + Q
+        self.P = F @ self.P @ F.T
+        self.P[_DIAG] += (qa * dt * dt / 3.0,) * 3 + (qa,) * 3 + (pr.accel_bias_walk_m_s3_sqrt_hz ** 2 * dt,) * 3 + (
+            pr.scale_walk_per_sqrt_s ** 2 * dt,)
 
     def update(self, z_map: np.ndarray, t_IM: np.ndarray, lever_I: np.ndarray, noise_m: float | None = None) -> bool:
         """Fuse a visual camera position (map units in I axes) with the camera's lever arm R_IH t_H_cam;

@@ -155,9 +155,8 @@ def refine_translation(camera: CameraModel, prior: Pose, uv: np.ndarray, xyz: np
         w = 1.0 / (1.0 + (ru * ru + rv * rv) / (loss_px * loss_px))
         # Jacobian rows: d(ru)/dt = f/z (1, 0, -a), d(rv)/dt = f/z (0, 1, -b).
         g = w * (f * inv_z) ** 2
-        A = np.array([[g.sum(), 0.0, -(g * a).sum()],
-                      [0.0, g.sum(), -(g * b).sum()],
-                      [-(g * a).sum(), -(g * b).sum(), (g * (a * a + b * b)).sum()]])
+        g_sum, ga, gb = g.sum(), -(g * a).sum(), -(g * b).sum()
+        A = np.array([[g_sum, 0.0, ga], [0.0, g_sum, gb], [ga, gb, (g * (a * a + b * b)).sum()]])
         h = w * f * inv_z
         rhs = np.array([(h * ru).sum(), (h * rv).sum(), -(h * (a * ru + b * rv)).sum()])
         try:
