@@ -350,6 +350,21 @@ def test_the_same_seed_flies_the_same_estimates():
            [(p.quality, None if p.r_I is None else tuple(p.r_I)) for p in b.poses]
 
 
+def test_mapping_in_a_process_adopted_at_fixed_frames_flies_the_inline_flight_bit_for_bit():
+    inline, process = Flight(seed=5), Flight(seed=5, params=PtamParams(mapping_mode="deterministic_process"))
+    for f in (inline, process):
+        f.takeoff()
+        f.legs([((0.0, 0.0, -0.9), 1.0), ((0.5, 0.0, -0.9), 2.0)])
+    assert process.estimator.map_snapshot.num_keyframes >= 3
+    the_map = process.estimator.runner.the_map()  # the mapper process's map is the inline mapper's
+    assert sorted(the_map.points) == sorted(inline.estimator.runner.the_map().points)
+    for f in (inline, process):
+        f.close()
+    assert not process.estimator.runner._process.is_alive()
+    assert [(p.quality, p.flags, None if p.r_I is None else tuple(p.r_I)) for p in inline.poses] == \
+           [(p.quality, p.flags, None if p.r_I is None else tuple(p.r_I)) for p in process.poses]
+
+
 def test_a_two_second_blackout_is_lost_then_relocalised():
     flight = Flight(seed=4, faults=(FaultSpec(kind="camera_blackout", start_s=7.0, duration_s=2.0),))
     flight.takeoff()

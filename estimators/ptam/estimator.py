@@ -27,7 +27,8 @@ from estimators.ptam.frames import MapAlignment, Mount, Pose, rotation_angle
 from estimators.ptam.imu import Strapdown
 from estimators.ptam.mapdata import EMPTY_SNAPSHOT, MapSnapshot
 from estimators.ptam.mapper import KeyframeRequest, MapperCore, MapperParams
-from estimators.ptam.mapping import AddKeyframe, DeterministicMapping, MappingRunner, ProcessMapping
+from estimators.ptam.mapping import (AddKeyframe, DeterministicMapping, FixedFrameProcessMapping, MappingRunner,
+                                     ProcessMapping)
 from estimators.ptam.params import PtamParams
 from estimators.ptam.quality import QualityMonitor, QualityParams
 from estimators.ptam.realign import gravity_correction
@@ -475,8 +476,11 @@ class PtamEstimator(Estimator):
         self.frames_since_keyframe = 0
 
     def _make_runner(self, mapper_params: MapperParams, live: bool) -> MappingRunner:
-        if self.params.mapping_mode == "process" or (self.params.mapping_mode == "auto" and live):
+        mode = self.params.mapping_mode
+        if mode == "process" or (mode == "auto" and live):
             return ProcessMapping(self.camera, mapper_params)
+        if mode == "deterministic_process":
+            return FixedFrameProcessMapping(self.camera, mapper_params, self.params.mapping_latency_frames)
         return DeterministicMapping(MapperCore(self.camera, mapper_params), self.params.mapping_latency_frames)
 
     # -- output ----------------------------------------------------------------------------------------

@@ -7,7 +7,9 @@ thread does; the tracker polls for the newest snapshot. A process rather than a 
 mapper's Python (packing bundle adjustments, triangulation, culling) would otherwise take turns
 with the tracker for the interpreter lock, and the tracker's worst frame times would follow the
 mapper's work. Neither mode ever blocks tracking on a job, except `flush` and the synchronous
-map operations (install, reset, fetching the map to save it).
+map operations (install, reset, fetching the map to save it). Deterministic-process mode runs the
+jobs in the mapper process but adopts each snapshot at the deterministic mode's frame, waiting for
+it if it is not back yet: the same flight bit for bit, with the mapping on another core.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import signal
 import threading
 import time
 from abc import ABC, abstractmethod
+from collections import deque
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -354,3 +357,53 @@ class ProcessMapping(MappingRunner):
         for q in (self._requests, self._replies):
             q.cancel_join_thread()  # the mapper is gone: nothing left to deliver
             q.close()
+
+
+class FixedFrameProcessMapping(ProcessMapping):
+    """Jobs in the mapper process, each snapshot adopted just before frame k + latency_frames (k: the frame
+    that submitted it), as DeterministicMapping adopts it: the mapper computes exactly what the inline
+    runner would, and nothing depends on when its answers arrive. Tracking waits only for a job still
+    running at its frame."""
+
+    def __init__(self, camera: CameraModel, params: MapperParams, latency_frames: int) -> None:
+        super().__init__(camera, params)
+        self.latency_frames = max(1, latency_frames)
+        self._due: deque[int] = deque()  # adoption frame of each submitted job not yet adopted
+
+    def submit(self, job: Job, frame_index: int) -> None:
+        if self._mapper_died():
+            return
+        self._due.append(frame_index + self.latency_frames)
+        super().submit(job, frame_index)
+
+    @property
+    def pending(self) -> int:
+        return len(self._due)
+
+    def poll(self, frame_index: int) -> MapSnapshot | None:
+        while self._due and self._due[0] <= frame_index and not self._mapper_died():
+            self._due.popleft()
+            self._await_job()
+        self._raise_errors()
+        snapshot, self._latest = self._latest, None
+        return snapshot
+
+    def flush(self) -> MapSnapshot | None:
+        snapshot = super().flush()
+        self._due.clear()
+        return snapshot
+
+    def _await_job(self, timeout_s: float = 120.0) -> None:
+        """Block until the oldest job's answer (snapshot or error) is handled; later replies stay queued."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            replies = self._take(block_s=min(0.5, max(0.0, deadline - time.monotonic())))
+            if not replies and self._mapper_died():
+                return
+            if not replies and time.monotonic() >= deadline:
+                raise RuntimeError(f"the mapper process did not answer within {timeout_s:.0f} s")
+            for i, (kind, payload) in enumerate(replies):
+                self._handle(kind, payload)
+                if kind == "snapshot" or (kind == "error" and payload[0] == "job"):
+                    self._requeue(replies[i + 1:])
+                    return

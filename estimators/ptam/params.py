@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-MAPPING_MODES = ("auto", "deterministic", "process")
+MAPPING_MODES = ("auto", "deterministic", "deterministic_process", "process")
 
 
 @dataclass(frozen=True)
@@ -23,9 +23,10 @@ class PtamParams:
     process_every_n_frames: int = 1  # 1: every camera frame (30 Hz in simulation)
     max_tracked_points: int = 200
     mapping_mode: str = "auto"
-    """"deterministic" (jobs inline at defined frames: a seed reproduces a flight), "process" (a mapper
-    process: never delays a frame, not reproducible), or "auto": process on a live (wall-clock) backend,
-    deterministic in simulation."""
+    """"deterministic" (jobs inline at defined frames: a seed reproduces a flight), "deterministic_process"
+    (the same jobs and frames, computed in a mapper process: the same flight, on a second core), "process"
+    (a mapper process: never delays a frame, not reproducible), or "auto": process on a live (wall-clock)
+    backend, deterministic in simulation."""
     mapping_latency_frames: int = 3
     keyframe_min_coverage: float = 0.75  # no keyframe while projected map points cover this share of the view
     keyframe_min_distance_ratio: float = 0.12  # distance to the nearest keyframe over the scene depth
