@@ -25,6 +25,7 @@ from collections import deque
 from dataclasses import dataclass, replace
 from typing import Any
 
+import cv2
 import numpy as np
 
 from estimators.ptam.camera import CameraModel
@@ -130,14 +131,16 @@ class DeterministicMapping(MappingRunner):
         return self.core.map
 
 
-def _mapper_process(requests, replies, camera: CameraModel, params: MapperParams) -> None:
+def _mapper_process(requests, replies, camera: CameraModel, params: MapperParams, cv_threads: int) -> None:
     """The mapper process: owns a MapperCore, runs requests in order, answers each one.
 
     Snapshots go back without the keyframe images the tracker already holds: each image crosses
     once, with the first snapshot that contains its keyframe. Ctrl-C is the parent's to handle (it
-    stops the mapper after saving the map); a mapper whose parent died exits on its own.
+    stops the mapper after saving the map); a mapper whose parent died exits on its own. OpenCV gets
+    the tracker's thread budget (one thread where the tracker has one: a core per process).
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    cv2.setNumThreads(cv_threads)
     core = MapperCore(camera, params)
     sent_images: set[int] = set()
 
@@ -187,8 +190,8 @@ class ProcessMapping(MappingRunner):
     def __init__(self, camera: CameraModel, params: MapperParams) -> None:
         context = multiprocessing.get_context("spawn")
         self._requests, self._replies = context.Queue(), context.Queue()
-        self._process = context.Process(target=_mapper_process, args=(self._requests, self._replies, camera, params),
-                                        name="ptam-mapping", daemon=True)
+        self._process = context.Process(target=_mapper_process, name="ptam-mapping", daemon=True,
+                                        args=(self._requests, self._replies, camera, params, cv2.getNumThreads()))
         self._process.start()
         self._requests.cancel_join_thread()  # at exit nothing queued for a mapper has to be delivered
         self._images: dict[int, np.ndarray] = {}  # keyframe images, kept on the tracker's side
