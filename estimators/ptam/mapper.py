@@ -84,14 +84,15 @@ class MapperCore:
         self.map = Map()
         self._since_global = 0
         self.reports: list[MapperReport] = []
-        self._described: dict[int, int] = {}  # keyframe id -> leading keypoints with descriptors computed here
+        self._described: dict[int, int] = {}  # keyframe id -> leading keypoints with valid descriptors
 
     def install(self, the_map: Map) -> MapSnapshot:
-        """Take over a map (bootstrap result or a stored map), completing its relocalisation data."""
+        """Take over a map (bootstrap result or a stored map), completing what the tracker reads of it."""
         self.map = the_map
-        self._described.clear()
+        self._described = {kf_id: len(kf.uv) for kf_id, kf in the_map.keyframes.items()
+                           if kf.descriptors is not None and len(kf.descriptors) == len(kf.uv)}
         for kf_id in list(the_map.keyframes):
-            self._describe(kf_id, keep_descriptors=True)
+            self._describe(kf_id)
         self._since_global = 0
         return self.map.snapshot()
 
@@ -99,6 +100,22 @@ class MapperCore:
         self.map = Map()
         self._described.clear()
         return self.map.snapshot()
+
+    def described_map(self) -> Map:
+        """The map with the ORB descriptors of every keypoint (what a stored map keeps for relocalisation).
+
+        Flights do not need them here: the relocaliser describes the few keyframes it tries itself.
+        Keypoints are only ever appended and a descriptor depends on its keypoint and the image alone,
+        so only the keypoints added since the last call are described.
+        """
+        for kf_id, kf in list(self.map.keyframes.items()):
+            done = self._described.get(kf_id, 0)
+            if done < len(kf.uv):
+                added, _ = orb_descriptors(kf.image, kf.uv[done:])
+                old = kf.descriptors[:done] if done else np.zeros((0, added.shape[1]), np.uint8)
+                self.map.set_keyframe(replace(kf, descriptors=np.vstack((old, added))))
+                self._described[kf_id] = len(kf.uv)
+        return self.map
 
     def add_keyframe(self, request: KeyframeRequest) -> MapSnapshot:
         """Insert a keyframe, triangulate new points with its neighbours, then local (and global) BA."""
@@ -218,23 +235,9 @@ class MapperCore:
         window = [kf_id] + [k for k in self._neighbours(kf_id) if k not in ids[:2]][:self.params.local_window - 1]
         return adjust(self.map, self.camera, window, ids[:2], self.params.local_ba, solver=self.solver)
 
-    def _describe(self, kf_id: int, keep_descriptors: bool = False) -> None:
-        """What the tracker reads of a keyframe besides its points: ORB descriptors at its keypoints and a
-        thumbnail (relocalisation), its median scene depth (keyframe selection).
-
-        Keypoints are only ever appended and a descriptor depends on its keypoint and the image alone, so
-        only the keypoints added since the last call are described (the same result as describing all)."""
+    def _describe(self, kf_id: int) -> None:
+        """What the tracker reads of a keyframe besides its points: its thumbnail (relocalisation ranking, once)
+        and its median scene depth (keyframe selection)."""
         kf = self.map.keyframes[kf_id]
-        descriptors, thumb = kf.descriptors, kf.thumbnail
-        complete = descriptors is not None and len(descriptors) == len(kf.uv)
-        done = self._described.get(kf_id)
-        if done is None and not (keep_descriptors and complete):
-            descriptors, _ = orb_descriptors(kf.image, kf.uv)
-        elif done is not None and done < len(kf.uv):
-            added, _ = orb_descriptors(kf.image, kf.uv[done:])
-            descriptors = np.vstack((descriptors[:done], added))
-        if done is None:
-            thumb = thumbnail(kf.image)
-        self._described[kf_id] = len(kf.uv)
-        self.map.set_keyframe(replace(kf, descriptors=descriptors, thumbnail=thumb,
-                                      median_depth=keyframe_median_depth(kf, self.map)))
+        thumb = thumbnail(kf.image) if kf.thumbnail is None else kf.thumbnail
+        self.map.set_keyframe(replace(kf, thumbnail=thumb, median_depth=keyframe_median_depth(kf, self.map)))

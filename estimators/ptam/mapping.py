@@ -78,7 +78,7 @@ class MappingRunner(ABC):
 
     @abstractmethod
     def the_map(self) -> Map:
-        """The whole current map, after the queued jobs (to save it)."""
+        """The whole current map with every keypoint's descriptor, after the queued jobs (to save it)."""
 
     @property
     def stopped(self) -> bool:
@@ -128,7 +128,7 @@ class DeterministicMapping(MappingRunner):
 
     def the_map(self) -> Map:
         self.flush()
-        return self.core.map
+        return self.core.described_map()
 
 
 def _mapper_process(requests, replies, camera: CameraModel, params: MapperParams, cv_threads: int) -> None:
@@ -172,7 +172,7 @@ def _mapper_process(requests, replies, camera: CameraModel, params: MapperParams
                 sent_images.clear()
                 replies.put(("installed", core.reset()))
             elif kind == "map":
-                replies.put(("map", core.map))
+                replies.put(("map", core.described_map()))
             elif kind == "flush":
                 replies.put(("flushed", payload))
         except Exception as exc:  # reported to the tracker, the process goes on

@@ -57,6 +57,7 @@ class Relocaliser:
         self.params = params
         self.seed = seed
         self.attempts = 0
+        self._descriptors: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # keyframe id -> (image, descriptors)
 
     def relocalise(self, image: np.ndarray, snapshot: MapSnapshot, dead_reckoned: Pose | None) -> Recovery | None:
         """A verified recovery, or None (the caller reports LOST)."""
@@ -86,13 +87,24 @@ class Relocaliser:
         scores = snapshot.thumbnails @ thumbnail(image).ravel()
         return [snapshot.keyframes[i] for i in np.argsort(-scores, kind="stable")[:self.params.candidates]]
 
+    def keyframe_descriptors(self, kf: Keyframe) -> np.ndarray:
+        """ORB descriptors of every keypoint of a keyframe, computed when first asked for (a flight that never
+        relocalises never pays for them) and extended as keypoints are appended; the keyframe's image
+        identifies it (a replaced map has other images)."""
+        image, known = self._descriptors.get(kf.id, (None, np.zeros((0, 32), np.uint8)))
+        if image is not kf.image:
+            known = np.zeros((0, 32), np.uint8)
+        if len(known) < len(kf.uv):
+            added, _ = orb_descriptors(kf.image, kf.uv[len(known):])
+            known = np.vstack((known, added))
+            self._descriptors[kf.id] = (kf.image, known)
+        return known[:len(kf.uv)]
+
     def _pose_from_matches(self, snapshot: MapSnapshot, kf: Keyframe, corners: np.ndarray,
                            descriptors: np.ndarray) -> Pose | None:
-        if kf.descriptors is None:
-            return None
         has = kf.point_ids >= 0
         rows = snapshot.rows(kf.point_ids[has])
-        kf_desc = kf.descriptors[has][rows >= 0]
+        kf_desc = self.keyframe_descriptors(kf)[has][rows >= 0]
         xyz = snapshot.points_xyz[rows[rows >= 0]]
         if len(kf_desc) < 10:
             return None
