@@ -29,15 +29,21 @@ class AttitudeGains:
 class AttitudeFilter:
     """R_IH propagated by the rates and corrected by visual attitudes."""
 
+    ORTHONORMALIZE_EVERY = 20  # gyro steps: each product of rotations leaves ~1e-16 of round-off, an SVD costs more
+
     def __init__(self, R_IH: np.ndarray, t_s: float, gains: AttitudeGains) -> None:
         self.R_IH = orthonormalize(np.asarray(R_IH, float))
         self.t_s = t_s
         self.gains = gains
+        self._steps = 0
 
     def propagate(self, t_s: float, gyro_H: np.ndarray) -> None:
         dt = t_s - self.t_s
         if dt > 0:
-            self.R_IH = orthonormalize(self.R_IH @ so3_exp(np.asarray(gyro_H, float) * dt))
+            self.R_IH = self.R_IH @ so3_exp(np.asarray(gyro_H, float) * dt)
+            self._steps += 1
+            if self._steps % self.ORTHONORMALIZE_EVERY == 0:
+                self.R_IH = orthonormalize(self.R_IH)
         self.t_s = max(self.t_s, t_s)
 
     def correct(self, R_IH_visual: np.ndarray, frames: int = 1) -> None:

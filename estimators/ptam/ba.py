@@ -177,10 +177,11 @@ def solve_problem(problem: BaProblem) -> BaSolution:
         return BaSolution(False, 0, empty, np.zeros((0, 3, 3)), np.zeros((0, 3)), empty, np.zeros((0, 3)), 0)
     iterations = _solve(rec, variable, constant, problem.options)
     poses = [from_rigid(rec.images[i].cam_from_world()) for i in variable]
-    ids = np.array(sorted(rec.points3D), np.int64)
+    points = rec.points3D
+    ids = np.array(sorted(points), np.int64)
     return BaSolution(iterations >= 0, max(iterations, 0), np.array(variable, np.int64),
                       np.array([p.R for p in poses]).reshape(-1, 3, 3), np.array([p.t for p in poses]).reshape(-1, 3),
-                      ids, np.array([rec.points3D[int(i)].xyz for i in ids]).reshape(-1, 3), observations)
+                      ids, np.array([points[i].xyz for i in ids.tolist()]).reshape(-1, 3), observations)
 
 
 def build_reconstruction(the_map: Map, camera: CameraModel, keyframe_ids: Iterable[int],

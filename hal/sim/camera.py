@@ -91,11 +91,11 @@ class CameraRenderer:
                                             flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                                             borderValue=0)
             if exposure.gain != 1.0:
-                image = cv2.convertScaleAbs(image, alpha=exposure.gain)
+                cv2.convertScaleAbs(image, dst=image, alpha=exposure.gain)
             if exposure.occluded_fraction > 0.0:
                 cols = int(round(exposure.occluded_fraction * p.width))
                 image[:, :cols] = 12
         window = (slice(exposure.noise_dy, exposure.noise_dy + p.height),
                   slice(exposure.noise_dx, exposure.noise_dx + p.width))
-        image = cv2.add(image, self._noise_pos[window])
-        return cv2.subtract(image, self._noise_neg[window])
+        cv2.add(image, self._noise_pos[window], dst=image)  # in place: one fresh frame buffer, no temporaries
+        return cv2.subtract(image, self._noise_neg[window], dst=image)
