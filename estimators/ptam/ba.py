@@ -230,7 +230,8 @@ def adjust(the_map: Map, camera: CameraModel, variable_kfs: Iterable[int], fixed
     variable = sorted(set(variable_kfs))
     fixed = sorted(set(fixed_kfs) - set(variable))
     owners = variable if points_of is None else sorted(set(points_of))
-    point_ids = {int(p) for kf_id in owners for p in the_map.keyframes[kf_id].point_ids if p >= 0}
+    owned = np.concatenate([the_map.keyframes[kf_id].point_ids for kf_id in owners] or [np.zeros(0, np.int64)])
+    point_ids = set(owned[owned >= 0].tolist())
     observers = {kf_id for pid in point_ids for kf_id in the_map.points[pid].observations}
     others = sorted(observers - set(variable) - set(fixed))
     problem = pack_problem(the_map, camera, variable + fixed + others, point_ids, variable, options)
