@@ -4,8 +4,8 @@ New corners of a keyframe (where it has no observation yet, distinctive only) ar
 its neighbour keyframes: the neighbour image is warped into the new view by the plane homography
 of the new keyframe's points, KLT finds each corner there, and the pair is triangulated with the
 parallax, reprojection and depth checks. Then a local BA over the new keyframe and its covisible
-neighbours, and every few keyframes a global BA. The gauge (and the metric scale) is held by the
-two oldest keyframes.
+neighbours, or, every few keyframes, a global BA instead. The gauge (and the metric scale) is held
+by the two oldest keyframes.
 """
 
 from __future__ import annotations
@@ -118,7 +118,9 @@ class MapperCore:
         return self.map
 
     def add_keyframe(self, request: KeyframeRequest) -> MapSnapshot:
-        """Insert a keyframe, triangulate new points with its neighbours, then local (and global) BA."""
+        """Insert a keyframe, triangulate new points with its neighbours, then a local BA, or a global BA
+        when one is due (it adjusts the local window too, with every observation: a local BA first would
+        be spent work; the same accuracy over the paper missions, a quarter of the local BAs saved)."""
         the_map = self.map
         known = np.array([int(p) in the_map.points for p in request.point_ids], bool)
         kf_id = the_map.new_keyframe_id()
@@ -128,12 +130,11 @@ class MapperCore:
         new_points, touched = self._triangulate_new(kf_id)
         for touched_id in [kf_id] + touched:
             self._describe(touched_id)
-        local = self._local_ba(kf_id)
-        self._since_global += 1
-        glob = None
         p = self.params
-        if self._since_global >= p.global_every and len(the_map.keyframes) <= p.max_global_keyframes:
-            glob = self.global_ba()
+        self._since_global += 1
+        global_due = self._since_global >= p.global_every and len(the_map.keyframes) <= p.max_global_keyframes
+        local = None if global_due else self._local_ba(kf_id)
+        glob = self.global_ba() if global_due else None
         self.reports.append(MapperReport(kf_id, new_points, local, glob))
         return the_map.snapshot()
 
