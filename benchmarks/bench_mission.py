@@ -29,12 +29,6 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import cv2
-
-from estimators.ptam.params import PtamParams
-from executive.flight import run_mission
-from executive.mission.model import load_mission
-
 MISSIONS = Path(__file__).resolve().parents[1] / "missions"
 PTAM_MODES = ("deterministic", "deterministic_process")
 
@@ -58,7 +52,15 @@ def children_cpu_s() -> float:
 
 
 def ptam_flight(mode: str) -> dict:
-    """One EMAV flight with the ptam estimator in the given mapping mode, with its CPU accounting."""
+    """One EMAV flight with the ptam estimator in the given mapping mode, with its CPU accounting.
+
+    The project is imported here, not at the top: the mapper process re-imports this script's top level
+    when it starts, and should cost what it costs under `executive run`.
+    """
+    from estimators.ptam.params import PtamParams
+    from executive.flight import run_mission
+    from executive.mission.model import load_mission
+
     mission = load_mission(MISSIONS / "emav_window.yaml")
     mission = replace(mission, estimator=replace(mission.estimator, name="ptam",
                                                  params=PtamParams(mapping_mode=mode)))
@@ -96,6 +98,11 @@ def main() -> None:
                         help="mission files (motion capture)")
     parser.add_argument("--runs", type=int, default=3, help="ptam EMAV flights per mapping mode (0: none)")
     args = parser.parse_args()
+    import cv2
+
+    from executive.flight import run_mission
+    from executive.mission.model import load_mission
+
     cv2.setNumThreads(1)
     results = {}
     for name in args.missions:
