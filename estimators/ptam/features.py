@@ -15,22 +15,22 @@ THUMBNAIL_SIZE = (48, 30)  # width, height: PTAM's small blurry image for reloca
 
 def detect_corners(image: np.ndarray, max_corners: int, min_distance_px: float, min_eigen: float,
                    mask: np.ndarray | None = None, border_px: int = 12) -> np.ndarray:
-    """Up to max_corners corners (N, 2) float64, at least min_distance_px apart, eigenvalue >= min_eigen."""
+    """Up to max_corners corners (N, 2) float64, at least min_distance_px apart, eigenvalue above min_eigen.
+
+    OpenCV's quality level is relative to the strongest corner; the absolute floor is applied to the
+    eigenvalues it returns instead (it selects greedily from the strongest down, so the corners above the
+    floor are the ones it would pick with the floor as its threshold), which spares a second eigenvalue image.
+    """
     h, w = image.shape
     region = np.zeros((h, w), np.uint8)
     region[border_px:h - border_px, border_px:w - border_px] = 255
     if mask is not None:
         region = cv2.bitwise_and(region, mask)
-    eig = cv2.cornerMinEigenVal(image, 3, ksize=3)
-    peak = float(eig.max()) if eig.size else 0.0
-    if peak < min_eigen:
+    corners, eigen = cv2.goodFeaturesToTrackWithQuality(image, max_corners, 1e-4, min_distance_px, region,
+                                                        blockSize=3, gradientSize=3, useHarrisDetector=False)
+    if corners is None or len(corners) == 0:
         return np.zeros((0, 2))
-    quality = max(min_eigen / peak, 1e-4)
-    corners = cv2.goodFeaturesToTrack(image, max_corners, quality, min_distance_px, mask=region,
-                                      blockSize=3, useHarrisDetector=False)
-    if corners is None:
-        return np.zeros((0, 2))
-    return corners.reshape(-1, 2).astype(np.float64)
+    return corners.reshape(-1, 2)[eigen.reshape(-1) > min_eigen].astype(np.float64)
 
 
 def occupancy_mask(shape: tuple[int, int], uv: np.ndarray, radius_px: int) -> np.ndarray:
