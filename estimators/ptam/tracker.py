@@ -28,9 +28,10 @@ class TrackerParams:
     """How many points to track, how to search for them and when a correspondence is an inlier."""
 
     max_points: int = 200  # paper Section 4.3: reduced from 1000 to 200
-    # The inertial prediction lands within a pixel or two (EMAV flight: median 0.2 px, 99.9 % within 2.5 px), well
-    # inside the window's capture range: no pyramid (a coarse level would double the cost for nothing).
-    klt: klt.KltOptions = field(default_factory=lambda: klt.KltOptions(window_px=13, levels=0, iterations=10))
+    # The inertial prediction lands within a few pixels: one pyramid level is capture range enough. (Without it
+    # KLT would do, at half the cost, but it keeps points on texture-less ground for a few frames: the coarse
+    # level is what makes them fail at once.)
+    klt: klt.KltOptions = field(default_factory=lambda: klt.KltOptions(window_px=13, levels=1, iterations=10))
     acquire_klt: klt.KltOptions = field(default_factory=lambda: klt.KltOptions(window_px=15, levels=0,
                                                                                iterations=20, max_error=25.0))
     inlier_px: float = 2.5
