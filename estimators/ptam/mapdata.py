@@ -117,6 +117,23 @@ class Map:
             self._set_point_id(kf_id, idx, pid)
         return pid
 
+    def add_points(self, xyz: np.ndarray, slots: dict[int, np.ndarray]) -> np.ndarray:
+        """New map points, the j-th observed at keypoint slots[kf][j] of each keyframe kf (keypoints without a
+        point yet); their ids. As add_point for each, with one copy of each keyframe's point ids."""
+        first = self._next_point
+        ids = np.arange(first, first + len(xyz), dtype=np.int64)
+        self._next_point = first + len(xyz)
+        created = min(slots) if slots else 0
+        for j, pid in enumerate(ids.tolist()):
+            self.points[pid] = MapPoint(pid, np.asarray(xyz[j], float),
+                                        {kf_id: int(kf_slots[j]) for kf_id, kf_slots in slots.items()}, created)
+        for kf_id, kf_slots in slots.items():
+            kf = self.keyframes[kf_id]
+            point_ids = kf.point_ids.copy()
+            point_ids[np.asarray(kf_slots, np.int64)] = ids
+            self.keyframes[kf_id] = replace(kf, point_ids=point_ids)
+        return ids
+
     def add_observation(self, pid: int, kf_id: int, idx: int) -> None:
         self.points[pid].observations[kf_id] = idx
         self._set_point_id(kf_id, idx, pid)

@@ -199,9 +199,7 @@ class MapperCore:
             idx, uv_nb, xyz = idx[keep], uv_nb[keep], xyz[keep]
             if len(idx):
                 kf_slots = the_map.append_keypoints(kf_id, corners[idx])
-                nb_slots = the_map.append_keypoints(nb_id, uv_nb)
-                for j in range(len(idx)):
-                    the_map.add_point(xyz[j], {kf_id: int(kf_slots[j]), nb_id: int(nb_slots[j])})
+                the_map.add_points(xyz, {kf_id: kf_slots, nb_id: the_map.append_keypoints(nb_id, uv_nb)})
                 added += len(idx)
                 touched.append(nb_id)
                 kf = the_map.keyframes[kf_id]
