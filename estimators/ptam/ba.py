@@ -177,10 +177,11 @@ def solve_problem(problem: BaProblem) -> BaSolution:
         return BaSolution(False, 0, empty, np.zeros((0, 3, 3)), np.zeros((0, 3)), empty, np.zeros((0, 3)), 0)
     iterations = _solve(rec, variable, constant, problem.options)
     poses = [from_rigid(rec.images[i].cam_from_world()) for i in variable]
-    ids = np.array(sorted(rec.points3D), np.int64)
+    points = rec.points3D
+    ids = np.array(sorted(points), np.int64)
     return BaSolution(iterations >= 0, max(iterations, 0), np.array(variable, np.int64),
                       np.array([p.R for p in poses]).reshape(-1, 3, 3), np.array([p.t for p in poses]).reshape(-1, 3),
-                      ids, np.array([rec.points3D[int(i)].xyz for i in ids]).reshape(-1, 3), observations)
+                      ids, np.array([points[i].xyz for i in ids.tolist()]).reshape(-1, 3), observations)
 
 
 def build_reconstruction(the_map: Map, camera: CameraModel, keyframe_ids: Iterable[int],
@@ -229,7 +230,8 @@ def adjust(the_map: Map, camera: CameraModel, variable_kfs: Iterable[int], fixed
     variable = sorted(set(variable_kfs))
     fixed = sorted(set(fixed_kfs) - set(variable))
     owners = variable if points_of is None else sorted(set(points_of))
-    point_ids = {int(p) for kf_id in owners for p in the_map.keyframes[kf_id].point_ids if p >= 0}
+    owned = np.concatenate([the_map.keyframes[kf_id].point_ids for kf_id in owners] or [np.zeros(0, np.int64)])
+    point_ids = set(owned[owned >= 0].tolist())
     observers = {kf_id for pid in point_ids for kf_id in the_map.points[pid].observations}
     others = sorted(observers - set(variable) - set(fixed))
     problem = pack_problem(the_map, camera, variable + fixed + others, point_ids, variable, options)

@@ -7,7 +7,9 @@ thread does; the tracker polls for the newest snapshot. A process rather than a 
 mapper's Python (packing bundle adjustments, triangulation, culling) would otherwise take turns
 with the tracker for the interpreter lock, and the tracker's worst frame times would follow the
 mapper's work. Neither mode ever blocks tracking on a job, except `flush` and the synchronous
-map operations (install, reset, fetching the map to save it).
+map operations (install, reset, fetching the map to save it). Deterministic-process mode runs the
+jobs in the mapper process but adopts each snapshot at the deterministic mode's frame, waiting for
+it if it is not back yet: the same flight bit for bit, with the mapping on another core.
 """
 
 from __future__ import annotations
@@ -19,9 +21,11 @@ import signal
 import threading
 import time
 from abc import ABC, abstractmethod
+from collections import deque
 from dataclasses import dataclass, replace
 from typing import Any
 
+import cv2
 import numpy as np
 
 from estimators.ptam.camera import CameraModel
@@ -74,7 +78,7 @@ class MappingRunner(ABC):
 
     @abstractmethod
     def the_map(self) -> Map:
-        """The whole current map, after the queued jobs (to save it)."""
+        """The whole current map with every keypoint's descriptor, after the queued jobs (to save it)."""
 
     @property
     def stopped(self) -> bool:
@@ -148,17 +152,19 @@ class DeterministicMapping(MappingRunner):
     def the_map(self) -> Map:
         self._check_alive()
         self.flush()
-        return self.core.map
+        return self.core.described_map()
 
 
-def _mapper_process(requests, replies, camera: CameraModel, params: MapperParams) -> None:
+def _mapper_process(requests, replies, camera: CameraModel, params: MapperParams, cv_threads: int) -> None:
     """The mapper process: owns a MapperCore, runs requests in order, answers each one.
 
     Snapshots go back without the keyframe images the tracker already holds: each image crosses
     once, with the first snapshot that contains its keyframe. Ctrl-C is the parent's to handle (it
-    stops the mapper after saving the map); a mapper whose parent died exits on its own.
+    stops the mapper after saving the map); a mapper whose parent died exits on its own. OpenCV gets
+    the tracker's thread budget (one thread where the tracker has one: a core per process).
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    cv2.setNumThreads(cv_threads)
     core = MapperCore(camera, params)
     sent_images: set[int] = set()
 
@@ -190,7 +196,7 @@ def _mapper_process(requests, replies, camera: CameraModel, params: MapperParams
                 sent_images.clear()
                 replies.put(("installed", core.reset()))
             elif kind == "map":
-                replies.put(("map", core.map))
+                replies.put(("map", core.described_map()))
             elif kind == "flush":
                 replies.put(("flushed", payload))
         except Exception as exc:  # reported to the tracker, the process goes on
@@ -208,8 +214,8 @@ class ProcessMapping(MappingRunner):
     def __init__(self, camera: CameraModel, params: MapperParams) -> None:
         context = multiprocessing.get_context("spawn")
         self._requests, self._replies = context.Queue(), context.Queue()
-        self._process = context.Process(target=_mapper_process, args=(self._requests, self._replies, camera, params),
-                                        name="ptam-mapping", daemon=True)
+        self._process = context.Process(target=_mapper_process, name="ptam-mapping", daemon=True,
+                                        args=(self._requests, self._replies, camera, params, cv2.getNumThreads()))
         self._process.start()
         self._requests.cancel_join_thread()  # at exit nothing queued for a mapper has to be delivered
         self._images: dict[int, np.ndarray] = {}  # keyframe images, kept on the tracker's side
@@ -384,3 +390,53 @@ class ProcessMapping(MappingRunner):
         for q in (self._requests, self._replies):
             q.cancel_join_thread()  # the mapper is gone: nothing left to deliver
             q.close()
+
+
+class FixedFrameProcessMapping(ProcessMapping):
+    """Jobs in the mapper process, each snapshot adopted just before frame k + latency_frames (k: the frame
+    that submitted it), as DeterministicMapping adopts it: the mapper computes exactly what the inline
+    runner would, and nothing depends on when its answers arrive. Tracking waits only for a job still
+    running at its frame."""
+
+    def __init__(self, camera: CameraModel, params: MapperParams, latency_frames: int) -> None:
+        super().__init__(camera, params)
+        self.latency_frames = max(1, latency_frames)
+        self._due: deque[int] = deque()  # adoption frame of each submitted job not yet adopted
+
+    def submit(self, job: Job, frame_index: int) -> None:
+        if self._mapper_died():
+            return
+        self._due.append(frame_index + self.latency_frames)
+        super().submit(job, frame_index)
+
+    @property
+    def pending(self) -> int:
+        return len(self._due)
+
+    def poll(self, frame_index: int) -> MapSnapshot | None:
+        while self._due and self._due[0] <= frame_index and not self._mapper_died():
+            self._due.popleft()
+            self._await_job()
+        self._raise_errors()
+        snapshot, self._latest = self._latest, None
+        return snapshot
+
+    def flush(self) -> MapSnapshot | None:
+        snapshot = super().flush()
+        self._due.clear()
+        return snapshot
+
+    def _await_job(self, timeout_s: float = 120.0) -> None:
+        """Block until the oldest job's answer (snapshot or error) is handled; later replies stay queued."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            replies = self._take(block_s=min(0.5, max(0.0, deadline - time.monotonic())))
+            if not replies and self._mapper_died():
+                return
+            if not replies and time.monotonic() >= deadline:
+                raise RuntimeError(f"the mapper process did not answer within {timeout_s:.0f} s")
+            for i, (kind, payload) in enumerate(replies):
+                self._handle(kind, payload)
+                if kind == "snapshot" or (kind == "error" and payload[0] == "job"):
+                    self._requeue(replies[i + 1:])
+                    return

@@ -16,7 +16,7 @@ import numpy as np
 
 from hal.frames import R_IH
 from hal.sim.faults import FaultSchedule
-from hal.sim.ground import GroundTexture
+from hal.sim.ground import GroundTexture, ground_texture
 from hal.simparams import R_HC_DOWN, REGION_KINDS, CameraParams, FaultSpec
 from hal.types import CameraCalibration, CameraFrame
 from hal.world import GroundRegion, GroundSpec
@@ -71,14 +71,14 @@ class CameraRenderer:
                                             flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                                             borderValue=0)
             if exposure.gain != 1.0:
-                image = cv2.convertScaleAbs(image, alpha=exposure.gain)
+                cv2.convertScaleAbs(image, dst=image, alpha=exposure.gain)
             if exposure.occluded_fraction > 0.0:
                 cols = int(round(exposure.occluded_fraction * p.width))
                 image[:, :cols] = 12
         window = (slice(exposure.noise_dy, exposure.noise_dy + p.height),
                   slice(exposure.noise_dx, exposure.noise_dx + p.width))
-        image = cv2.add(image, self._noise_pos[window])
-        return cv2.subtract(image, self._noise_neg[window])
+        cv2.add(image, self._noise_pos[window], dst=image)  # in place: one fresh frame buffer, no temporaries
+        return cv2.subtract(image, self._noise_neg[window], dst=image)
 
 
 class SimCamera:
@@ -100,7 +100,7 @@ class SimCamera:
     def ground(self) -> GroundTexture:
         """The ground raster (built on first use: only rendering needs it)."""
         if self._ground is None:
-            self._ground = GroundTexture(self._ground_spec)
+            self._ground = ground_texture(self._ground_spec)
         return self._ground
 
     def pose(self, euler: np.ndarray, r_I: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -131,7 +131,7 @@ class SimCamera:
             ground = self.ground()
             if painted:
                 extra = [self._timed_regions[i] for i in painted]
-                ground = GroundTexture(_with_fault_regions(self._ground_spec, extra))
+                ground = ground_texture(_with_fault_regions(self._ground_spec, extra))
             renderer = self._renderers[painted] = CameraRenderer(self.params, ground, self.seed)
         R_IC, p_C = self.pose(np.array(pose[0:3]), np.array(pose[3:6]))
         return renderer.render(R_IC.T.copy(), p_C, exposure)
