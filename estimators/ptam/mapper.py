@@ -4,8 +4,8 @@ New corners of a keyframe (where it has no observation yet, distinctive only) ar
 its neighbour keyframes: the neighbour image is warped into the new view by the plane homography
 of the new keyframe's points, KLT finds each corner there, and the pair is triangulated with the
 parallax, reprojection and depth checks. Then a local BA over the new keyframe and its covisible
-neighbours, and every few keyframes a global BA. The gauge (and the metric scale) is held by the
-two oldest keyframes.
+neighbours, or, every few keyframes, a global BA instead. The gauge (and the metric scale) is held
+by the two oldest keyframes.
 """
 
 from __future__ import annotations
@@ -18,11 +18,13 @@ import numpy as np
 from estimators.ptam import klt
 from estimators.ptam.ba import BaOptions, BaReport, Solver, adjust
 from estimators.ptam.camera import CameraModel
-from estimators.ptam.features import detect_corners, distinctive, occupancy_mask, orb_descriptors, thumbnail
+from estimators.ptam.features import Distinctiveness, detect_corners, occupancy_mask, orb_descriptors, thumbnail
 from estimators.ptam.frames import Pose
 from estimators.ptam.mapdata import Keyframe, Map, MapSnapshot
 from estimators.ptam.tracker import apply_homography, dominant_plane, plane_homography
 from estimators.ptam.triangulation import TriangulationChecks, triangulate
+
+NEIGHBOUR_KLT = klt.KltOptions(window_px=15, levels=2, iterations=20, max_error=20.0, backward_tol_px=0.75)
 
 
 @dataclass(frozen=True)
@@ -82,21 +84,43 @@ class MapperCore:
         self.map = Map()
         self._since_global = 0
         self.reports: list[MapperReport] = []
+        self._described: dict[int, int] = {}  # keyframe id -> leading keypoints with valid descriptors
 
     def install(self, the_map: Map) -> MapSnapshot:
-        """Take over a map (bootstrap result or a stored map), completing its relocalisation data."""
+        """Take over a map (bootstrap result or a stored map), completing what the tracker reads of it."""
         self.map = the_map
+        self._described = {kf_id: len(kf.uv) for kf_id, kf in the_map.keyframes.items()
+                           if kf.descriptors is not None and len(kf.descriptors) == len(kf.uv)}
         for kf_id in list(the_map.keyframes):
-            self._describe(kf_id, keep_descriptors=True)
+            self._describe(kf_id)
         self._since_global = 0
         return self.map.snapshot()
 
     def reset(self) -> MapSnapshot:
         self.map = Map()
+        self._described.clear()
         return self.map.snapshot()
 
+    def described_map(self) -> Map:
+        """The map with the ORB descriptors of every keypoint (what a stored map keeps for relocalisation).
+
+        Flights do not need them here: the relocaliser describes the few keyframes it tries itself.
+        Keypoints are only ever appended and a descriptor depends on its keypoint and the image alone,
+        so only the keypoints added since the last call are described.
+        """
+        for kf_id, kf in list(self.map.keyframes.items()):
+            done = self._described.get(kf_id, 0)
+            if done < len(kf.uv):
+                added, _ = orb_descriptors(kf.image, kf.uv[done:])
+                old = kf.descriptors[:done] if done else np.zeros((0, added.shape[1]), np.uint8)
+                self.map.set_keyframe(replace(kf, descriptors=np.vstack((old, added))))
+                self._described[kf_id] = len(kf.uv)
+        return self.map
+
     def add_keyframe(self, request: KeyframeRequest) -> MapSnapshot:
-        """Insert a keyframe, triangulate new points with its neighbours, then local (and global) BA."""
+        """Insert a keyframe, triangulate new points with its neighbours, then a local BA, or a global BA
+        when one is due (it adjusts the local window too, with every observation: a local BA first would
+        be spent work; the same accuracy over the paper missions, a quarter of the local BAs saved)."""
         the_map = self.map
         known = np.array([int(p) in the_map.points for p in request.point_ids], bool)
         kf_id = the_map.new_keyframe_id()
@@ -106,12 +130,11 @@ class MapperCore:
         new_points, touched = self._triangulate_new(kf_id)
         for touched_id in [kf_id] + touched:
             self._describe(touched_id)
-        local = self._local_ba(kf_id)
-        self._since_global += 1
-        glob = None
         p = self.params
-        if self._since_global >= p.global_every and len(the_map.keyframes) <= p.max_global_keyframes:
-            glob = self.global_ba()
+        self._since_global += 1
+        global_due = self._since_global >= p.global_every and len(the_map.keyframes) <= p.max_global_keyframes
+        local = None if global_due else self._local_ba(kf_id)
+        glob = self.global_ba() if global_due else None
         self.reports.append(MapperReport(kf_id, new_points, local, glob))
         return the_map.snapshot()
 
@@ -145,7 +168,12 @@ class MapperCore:
         return dominant_plane(kf.pose.apply(np.array([self.map.points[p].xyz for p in ids])))
 
     def _triangulate_new(self, kf_id: int) -> tuple[int, list[int]]:
-        """Corners of the new keyframe, matched in its neighbours and triangulated; (count, neighbours used)."""
+        """Corners of the new keyframe, matched in its neighbours and triangulated; (count, neighbours used).
+
+        Only distinctive corners become points. The repetition test depends on nothing but the corner and
+        the image (as do matching and triangulation), so it runs only on the corners about to become
+        points: the same points as testing every corner first, for about half the cost.
+        """
         p = self.params
         the_map = self.map
         kf = the_map.keyframes[kf_id]
@@ -156,43 +184,48 @@ class MapperCore:
         corners = detect_corners(kf.image, p.new_corners, p.corner_min_distance_px, p.corner_min_eigen, mask=mask)
         if len(corners) == 0:
             return 0, []
-        corners = corners[distinctive(kf.image, corners)]
-        depth = plane[1] / max(plane[0][2], 1e-3)
+        repetition = Distinctiveness(kf.image)
+        tested = np.zeros(len(corners), bool)
         added = 0
         touched: list[int] = []
         for nb_id in self._neighbours(kf_id):
             if len(corners) == 0:
                 break
-            nb = the_map.keyframes[nb_id]
-            kf_from_nb = kf.pose.compose(nb.pose.inverse())
-            nb_from_kf = kf_from_nb.inverse()
-            # Warp the neighbour into the new keyframe's view through the new keyframe's plane.
-            H_nb_from_kf = plane_homography(self.camera, nb_from_kf, plane[0], plane[1])
-            H_kf_from_nb = np.linalg.inv(H_nb_from_kf)
-            warped = cv2.warpPerspective(nb.image, H_kf_from_nb, (self.camera.width, self.camera.height),
-                                         flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-            uv_w, ok = klt.track(kf.image, warped, corners, corners,
-                                 klt.KltOptions(window_px=15, levels=2, iterations=20, max_error=20.0,
-                                                backward_tol_px=0.75))
-            uv_nb = apply_homography(H_nb_from_kf, uv_w)
-            ok &= self.camera.inside(uv_nb, 8.0)
-            if not ok.any():
-                continue
-            idx = np.flatnonzero(ok)
-            xyz, good = triangulate(self.camera, kf.pose, nb.pose, corners[idx], uv_nb[idx], p.triangulation,
-                                    reference_depth=depth)
-            idx, xyz = idx[good], xyz[good]
-            if len(idx) == 0:
-                continue
-            kf_slots = the_map.append_keypoints(kf_id, corners[idx])
-            nb_slots = the_map.append_keypoints(nb_id, uv_nb[idx])
-            for j in range(len(idx)):
-                the_map.add_point(xyz[j], {kf_id: int(kf_slots[j]), nb_id: int(nb_slots[j])})
-            added += len(idx)
-            touched.append(nb_id)
-            kf = the_map.keyframes[kf_id]
-            corners = np.delete(corners, idx, axis=0)
+            idx, uv_nb, xyz = self._match(kf, the_map.keyframes[nb_id], corners, plane)
+            fresh = idx[~tested[idx]]
+            repetitive = fresh[~repetition.test(corners[fresh])]
+            tested[fresh] = True
+            keep = ~np.isin(idx, repetitive)
+            idx, uv_nb, xyz = idx[keep], uv_nb[keep], xyz[keep]
+            if len(idx):
+                kf_slots = the_map.append_keypoints(kf_id, corners[idx])
+                the_map.add_points(xyz, {kf_id: kf_slots, nb_id: the_map.append_keypoints(nb_id, uv_nb)})
+                added += len(idx)
+                touched.append(nb_id)
+                kf = the_map.keyframes[kf_id]
+            gone = np.concatenate((idx, repetitive))
+            corners, tested = np.delete(corners, gone, axis=0), np.delete(tested, gone)
         return added, touched
+
+    def _match(self, kf: Keyframe, nb: Keyframe, corners: np.ndarray, plane: tuple[np.ndarray, float]
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The corners of kf found in the neighbour and triangulated: (indices, pixels in nb, points)."""
+        empty = np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 3))
+        nb_from_kf = kf.pose.compose(nb.pose.inverse()).inverse()
+        # Warp the neighbour into the new keyframe's view through the new keyframe's plane.
+        H_nb_from_kf = plane_homography(self.camera, nb_from_kf, plane[0], plane[1])
+        H_kf_from_nb = np.linalg.inv(H_nb_from_kf)
+        warped = cv2.warpPerspective(nb.image, H_kf_from_nb, (self.camera.width, self.camera.height),
+                                     flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        uv_w, ok = klt.track(kf.image, warped, corners, corners, NEIGHBOUR_KLT)
+        uv_nb = apply_homography(H_nb_from_kf, uv_w)
+        ok &= self.camera.inside(uv_nb, 8.0)
+        if not ok.any():
+            return empty
+        idx = np.flatnonzero(ok)
+        xyz, good = triangulate(self.camera, kf.pose, nb.pose, corners[idx], uv_nb[idx], self.params.triangulation,
+                                reference_depth=plane[1] / max(plane[0][2], 1e-3))
+        return idx[good], uv_nb[idx[good]], xyz[good]
 
     def _local_ba(self, kf_id: int) -> BaReport | None:
         ids = sorted(self.map.keyframes)
@@ -201,12 +234,9 @@ class MapperCore:
         window = [kf_id] + [k for k in self._neighbours(kf_id) if k not in ids[:2]][:self.params.local_window - 1]
         return adjust(self.map, self.camera, window, ids[:2], self.params.local_ba, solver=self.solver)
 
-    def _describe(self, kf_id: int, keep_descriptors: bool = False) -> None:
-        """What the tracker reads of a keyframe besides its points: ORB descriptors at its keypoints and a
-        thumbnail (relocalisation), its median scene depth (keyframe selection)."""
+    def _describe(self, kf_id: int) -> None:
+        """What the tracker reads of a keyframe besides its points: its thumbnail (relocalisation ranking, once)
+        and its median scene depth (keyframe selection)."""
         kf = self.map.keyframes[kf_id]
-        descriptors = kf.descriptors
-        if descriptors is None or len(descriptors) != len(kf.uv) or not keep_descriptors:
-            descriptors, _ = orb_descriptors(kf.image, kf.uv)
-        self.map.set_keyframe(replace(kf, descriptors=descriptors, thumbnail=thumbnail(kf.image),
-                                      median_depth=keyframe_median_depth(kf, self.map)))
+        thumb = thumbnail(kf.image) if kf.thumbnail is None else kf.thumbnail
+        self.map.set_keyframe(replace(kf, thumbnail=thumb, median_depth=keyframe_median_depth(kf, self.map)))

@@ -29,7 +29,9 @@ class TrackerParams:
     """How many points to track, how to search for them and when a correspondence is an inlier."""
 
     max_points: int = 200  # paper Section 4.3: reduced from 1000 to 200
-    # The inertial prediction lands within a few pixels: one pyramid level is capture range enough.
+    # The inertial prediction lands within a few pixels: one pyramid level is capture range enough. (Without it
+    # KLT would do, at half the cost, but it keeps points on texture-less ground for a few frames: the coarse
+    # level is what makes them fail at once.)
     klt: klt.KltOptions = field(default_factory=lambda: klt.KltOptions(window_px=13, levels=1, iterations=10))
     acquire_klt: klt.KltOptions = field(default_factory=lambda: klt.KltOptions(window_px=15, levels=0,
                                                                                iterations=20, max_error=25.0))
@@ -155,9 +157,8 @@ def refine_translation(camera: CameraModel, prior: Pose, uv: np.ndarray, xyz: np
         w = 1.0 / (1.0 + (ru * ru + rv * rv) / (loss_px * loss_px))
         # Jacobian rows: d(ru)/dt = f/z (1, 0, -a), d(rv)/dt = f/z (0, 1, -b).
         g = w * (f * inv_z) ** 2
-        A = np.array([[g.sum(), 0.0, -(g * a).sum()],
-                      [0.0, g.sum(), -(g * b).sum()],
-                      [-(g * a).sum(), -(g * b).sum(), (g * (a * a + b * b)).sum()]])
+        g_sum, ga, gb = g.sum(), -(g * a).sum(), -(g * b).sum()
+        A = np.array([[g_sum, 0.0, ga], [0.0, g_sum, gb], [ga, gb, (g * (a * a + b * b)).sum()]])
         h = w * f * inv_z
         rhs = np.array([(h * ru).sum(), (h * rv).sum(), -(h * (a * ru + b * rv)).sum()])
         try:
