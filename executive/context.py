@@ -38,6 +38,7 @@ class Progress:
     waypoint_index: int = 0
     realign_count: int = 0
     acquire_attempts: int = 0
+    realign_attempts: int = 0  # realigns timed out since the last one that was done
     degraded: bool = False  # a failsafe or a timeout changed the plan
     paused: bool = False  # the operator asked to hold position
     refusal: str = ""  # why the vehicle may not take off, if it may not

@@ -69,6 +69,8 @@ TRANSITIONS: tuple[Row, ...] = (
     Row(T.TIMEOUT, S.WAYPOINT, S.LAND, effects=(r.note_degraded,)),
     Row(T.REALIGNED, S.REALIGN, S.WAYPOINT, guard=r.waypoints_left, effects=(r.fly_to_waypoint,)),
     Row(T.REALIGNED, S.REALIGN, S.HOVER),
+    Row(T.TIMEOUT, S.REALIGN, S.HOVER, guard=r.realign_retry_left, effects=(r.realign_failed,)),
+    Row(T.TIMEOUT, S.REALIGN, S.LAND, effects=(r.note_degraded,)),
     # failsafe actions (the policy fires these; the most severe wins)
     Row(T.FS_HOLD, S.WAYPOINT, S.HOVER, effects=(r.hold_here,)),
     Row(T.FS_SAFETHRUST, G.TRACKED, S.SAFETHRUST),

@@ -54,10 +54,12 @@ class RealignParams:
 
     enabled: bool = True
     distance_m: float = 0.4
-    timeout_s: float = 6.0  # give up waiting for convergence and go on without realigning
+    timeout_s: float = 6.0  # not level this long: hover and try again...
+    retries: int = 2  # ...this many times, then land: the mission does not go on with a map off gravity
 
     def validate(self) -> None:
-        check_ranges(self, {"distance_m": above(0.0, 1000.0), "timeout_s": above(0.0, 600.0)})
+        check_ranges(self, {"distance_m": above(0.0, 1000.0), "timeout_s": above(0.0, 600.0),
+                            "retries": closed(0, 100)})
 
 
 @dataclass(frozen=True)

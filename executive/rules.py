@@ -48,6 +48,10 @@ def realign_due(ctx: MissionContext) -> bool:
     return realign.enabled and ctx.poses.distance_since_realign_m >= realign.distance_m
 
 
+def realign_retry_left(ctx: MissionContext) -> bool:
+    return ctx.progress.realign_attempts < ctx.params.realign.retries
+
+
 def waypoints_left(ctx: MissionContext) -> bool:
     return ctx.progress.waypoint_index < len(ctx.waypoints)
 
@@ -98,6 +102,10 @@ def retry_acquire(ctx: MissionContext) -> None:
 def fly_to_waypoint(ctx: MissionContext) -> None:
     """Start a leg: the setpoint travels from where it is to the waypoint at the cruise speed."""
     ctx.setpoint.target_r_I = ctx.waypoints[ctx.progress.waypoint_index].r_I.copy()
+
+
+def realign_failed(ctx: MissionContext) -> None:
+    ctx.progress.realign_attempts += 1
 
 
 def waypoint_done(ctx: MissionContext) -> None:

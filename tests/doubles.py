@@ -175,6 +175,7 @@ class RecordingController(PositionController):
     shifts: list = field(default_factory=list)
     refs: list = field(default_factory=list)
     holds: list = field(default_factory=list)
+    measurements: list = field(default_factory=list)
     resyncs: list = field(default_factory=list)
     last_forces_I: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
@@ -187,6 +188,8 @@ class RecordingController(PositionController):
 
     def step(self, r_I_meas, yaw_meas, r_I_ref, yaw_ref) -> AttitudeCommand:
         self.refs.append(np.array(r_I_ref))
+        if r_I_meas is not None:
+            self.measurements.append(np.array(r_I_meas))
         return AttitudeCommand(0.0, 0.0, 0.0, self.thrust_n)
 
     def shift(self, delta_r_I) -> None:

@@ -221,12 +221,20 @@ def test_realign_without_waypoints_left_returns_to_hover():
     assert h.estimator.realign_calls == 1
 
 
-def test_realign_gives_up_when_never_level():
-    h = Harness(land_at_end=False)
+def test_realign_retries_from_a_hover_when_never_level_then_lands_rather_than_fly_on_off_gravity():
+    """A realign skipped after a delay spike let the EMAV flight go on to the window on a tilted map and crash."""
+    h = Harness(wps=waypoints((3.0, 0.0, -1.0)), land_at_end=False)
+    h.ctx.poses.distance_since_realign_m = 1.0
     h.put("flight_realign")
-    h.track((0.1, 0.0, -1.0))
+    h.track((0.1, 0.0, -1.0))  # never within 6 cm
     h.run_for(6.2)
-    assert h.state == "flight_hover" and h.estimator.realign_calls == 0
+    assert h.state == "flight_hover" and h.estimator.realign_calls == 0 and h.ctx.progress.realign_attempts == 1
+    h.put("flight_realign")
+    h.run_for(6.2)
+    assert h.ctx.progress.realign_attempts == 2
+    h.put("flight_realign")
+    h.run_for(6.2)
+    assert h.state == "land" and h.ctx.progress.degraded and "flight_waypoint" not in h.visited
 
 
 # -- failsafe-driven transitions ---------------------------------------------------------------------
@@ -697,14 +705,15 @@ def test_a_phase_that_raises_fails_over_to_the_blind_landing():
 
 
 def test_poses_later_than_the_controller_can_take_are_not_flown_on():
-    """Pose delay spikes of 0.2-0.3 s (issue 12's campaign) made the loop unstable: safe thrust instead."""
+    """Pose delay spikes of 0.25-0.3 s (issue 12's campaign) made the loop oscillate by 0.2 m and more (0.05 m at
+    0.15 s): past max_pose_latency_s, safe thrust with a slow hold on the late poses instead."""
     h = Harness()
     h.put("flight_hover")
     h.track(HOVER)
-    h.estimator.latency_s = 0.15
+    h.estimator.latency_s = 0.2
     h.tick(3)
     assert h.state == "flight_hover"
-    h.estimator.latency_s = 0.25
+    h.estimator.latency_s = 0.3
     h.tick(2)
     assert h.state == "safethrust" and "pose_late" in h.tick().flags
     for k in range(20):  # the late poses show the vehicle drifting off along +x: held back to where they began

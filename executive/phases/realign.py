@@ -20,7 +20,8 @@ class Realign(TrackedPhase):
         if ctx.errors.full and ctx.errors.rms() < ctx.params.hover.converged_rms_m:
             self._realign(ctx)
         elif elapsed_s > ctx.params.realign.timeout_s:
-            ctx.fire(Trigger.REALIGNED, f"realign skipped: not level within {ctx.params.realign.timeout_s:.0f} s")
+            ctx.fire(Trigger.TIMEOUT, f"not level within {ctx.params.realign.timeout_s:.0f} s for the realign "
+                                      f"(attempt {ctx.progress.realign_attempts + 1})")
 
     @staticmethod
     def _realign(ctx: MissionContext) -> None:
@@ -37,5 +38,6 @@ class Realign(TrackedPhase):
             ctx.vertical.shift(float(delta[2]))
             ctx.progress.realign_count += 1
         ctx.poses.distance_since_realign_m = 0.0
+        ctx.progress.realign_attempts = 0
         ctx.fire(Trigger.REALIGNED, f"map realigned to gravity: {math.degrees(result.rotation_rad):.2f} deg removed"
                  if result.applied else f"realign not applied: {result.reason}")
