@@ -88,7 +88,8 @@ class VehicleBackend(ABC):
 
     @abstractmethod
     def disarm(self) -> None:
-        """Stop the motors. Safe to call at any time, also when already disarmed."""
+        """Stop the motors once the vehicle is down. Safe to call at any time, also when already disarmed;
+        an autopilot with a landed check may refuse while it believes the vehicle flies (logged)."""
 
     @abstractmethod
     def limits(self) -> CommandLimits:
@@ -99,6 +100,11 @@ class VehicleBackend(ABC):
         """Release the link. Idempotent."""
 
     # Optional capabilities: safe defaults.
+    def emergency_disarm(self) -> None:
+        """Cut the motors now, in flight too, past any landed check: the emergency path only (a tumbling
+        vehicle). Default: `disarm()`, for vehicles whose disarm has no landed check."""
+        self.disarm()
+
     def camera_calibration(self) -> CameraCalibration | None:
         """Intrinsics and mount of the downward camera, or None when there is no camera."""
         return None

@@ -7,18 +7,66 @@ device class provides its wire (`_receive`, `_close_wire`), what it does with th
 (`_on_host_bytes`), its firmware step before the physics (`_before_physics`) and what it sends
 after (`_reply`), and the state the fault calls use: `params` (corrupt_probability,
 drop_probability) and `_rng` (a seeded numpy Generator).
+
+The board's barometer is the simulator's once it has one (`SensorBatch.baro`); until then the
+device models it itself (`BaroModel`: the true height plus a station offset, a random-walk drift and
+white noise, seeded), so the protocols' height fields carry a pressure altitude, never the truth.
 """
 
 from __future__ import annotations
 
+import math
 import signal
 import threading
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field, replace
 
+import numpy as np
+
 from hal.simparams import FaultSpec, SimParams
-from hal.types import AttitudeEstimate, CameraFrame, ImuSample
+from hal.types import AttitudeEstimate, BaroSample, CameraFrame, ImuSample, SensorBatch
+
+
+@dataclass(frozen=True)
+class EmulatedBaroParams:
+    """The emulated board's barometer while the simulator has none: pressure altitude (m up) = the true
+    height + `station_altitude_m` + a random walk (the weather) + white noise, at `rate_hz`."""
+
+    rate_hz: float = 50.0  # [assumption] a board barometer's output rate
+    noise_m: float = 0.06  # [assumption] white noise per sample (MS5611-class sensor at this rate)
+    drift_m_per_sqrt_s: float = 0.01  # [assumption] random walk of the pressure reference: ~0.1 m in 100 s
+    station_altitude_m: float = 420.0  # the pressure altitude of the ground: an arbitrary zero
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first bad field."""
+        if not self.rate_hz > 0:
+            raise ValueError(f"baro.rate_hz: must be > 0, got {self.rate_hz}")
+        for name in ("noise_m", "drift_m_per_sqrt_s"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"baro.{name}: must be >= 0, got {getattr(self, name)}")
+
+
+class BaroModel:
+    """A seeded barometer for an emulated board: `sample(t, height)` gives the readings due up to t."""
+
+    def __init__(self, params: EmulatedBaroParams, rng: np.random.Generator) -> None:
+        self.params = params
+        self._rng = rng
+        self._period_s = 1.0 / params.rate_hz
+        self._next_t = 0.0
+        self._drift_m = 0.0
+
+    def sample(self, t_s: float, height_m: float) -> list[BaroSample]:
+        """The readings due in (previous call, t], each stamped at its nominal time, of the height at t."""
+        p, out = self.params, []
+        while self._next_t <= t_s + 1e-9:
+            walk, noise = self._rng.standard_normal(2)
+            self._drift_m += p.drift_m_per_sqrt_s * math.sqrt(self._period_s) * float(walk)
+            out.append(BaroSample(self._next_t, p.station_altitude_m + height_m + self._drift_m
+                                  + p.noise_m * float(noise)))
+            self._next_t += self._period_s
+        return out
 
 
 @dataclass
@@ -28,6 +76,15 @@ class BoardSensors:
     imu: list[ImuSample] = field(default_factory=list)
     attitude: AttitudeEstimate | None = None
     battery_v: float = 0.0
+    baro: list[BaroSample] = field(default_factory=list)
+    last_baro: BaroSample | None = None
+
+    def take_baro(self) -> BaroSample | None:
+        """The newest barometer reading since the previous call (None: no new one); it stays `last_baro`."""
+        if not self.baro:
+            return None
+        self.last_baro, self.baro = self.baro[-1], []
+        return self.last_baro
 
 
 def mean_sample(samples: list[ImuSample], t_s: float) -> ImuSample:
@@ -41,11 +98,14 @@ def mean_sample(samples: list[ImuSample], t_s: float) -> ImuSample:
 class EmulatedDevice(ABC):
     """Base of the emulated link ends: stepping, sensors, injectable faults, wall-clock serving."""
 
-    def _init_device(self, sim_params: SimParams, sensors: BoardSensors) -> SimParams:
+    def _init_device(self, sim_params: SimParams, sensors: BoardSensors, baro: EmulatedBaroParams,
+                     seed: int) -> SimParams:
         """The state every device has; returns the world to simulate: the timed link drops are the
         device's own (its side of the wire goes silent), not the simulator's."""
         self._link_drops = [f for f in sim_params.faults if f.kind == "link_drop"]
         self.sensors = sensors
+        self._baro_model = BaroModel(baro, np.random.default_rng([seed, 0xBA40]))
+        self._sim_has_baro = False
         self.camera_frames: list[CameraFrame] = []  # the camera side channel (not part of the link)
         self.frames_sent = self.frames_dropped = self.frames_corrupted = 0
         self.killed = False
@@ -101,8 +161,16 @@ class EmulatedDevice(ABC):
                 s.attitude = batch.attitude
             if batch.battery_v is not None:
                 s.battery_v = batch.battery_v
+            s.baro.extend(self._baro_readings(batch))
             self.camera_frames.extend(batch.frames)
             self._reply(self.time_s)
+
+    def _baro_readings(self, batch: SensorBatch) -> tuple[BaroSample, ...] | list[BaroSample]:
+        """The board's barometer: the simulator's from its first reading on, until then this device's model."""
+        if batch.baro or self._sim_has_baro:
+            self._sim_has_baro = True
+            return batch.baro
+        return self._baro_model.sample(self.time_s, -float(self.sim.body.state[2]))
 
     def _through_faults(self, frame: bytes) -> bytes | None:
         """A frame on its way to the host after the injected and random faults: None when dropped."""

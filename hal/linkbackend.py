@@ -22,7 +22,8 @@ from typing import Any, Callable, ClassVar
 from hal.backend import Clock, HalError, NotSupported, VehicleBackend, WallClock
 from hal.lockstep import LockstepClock
 from hal.simparams import TIMED_KINDS, SimParams
-from hal.types import AttitudeCommand, AttitudeEstimate, CameraCalibration, ImuSample, LinkHealth, SensorBatch
+from hal.types import (AttitudeCommand, AttitudeEstimate, BaroSample, CameraCalibration, ImuSample, LinkHealth,
+                       SensorBatch)
 from hal.vehicle import VehicleParams
 from hal.wire.transport import Transport
 from hal.world import World
@@ -217,6 +218,14 @@ class LinkBackend(EmulatorChannels, VehicleBackend):
     def _accept_command(self, cmd: AttitudeCommand, t_s: float) -> None:
         """A new (clamped) command arrived at t, before it becomes `_command`. Default: nothing."""
 
+    def _take_baro(self) -> tuple[BaroSample, ...]:
+        """The pressure altitudes since the previous read. Default: none (a protocol without a barometer)."""
+        return ()
+
+    def _emergency_cut(self) -> None:
+        """Cut the motors past any landed check. Default: `disarm()`."""
+        self.disarm()
+
     def _heard_from(self, t_s: float) -> bool:
         """A protocol's own liveness condition besides fresh frames (a heartbeat). Default: True."""
         return True
@@ -240,7 +249,8 @@ class LinkBackend(EmulatorChannels, VehicleBackend):
             self._note_link(t)  # the log line is never later than what the caller sees
             battery_v, armed = self._battery_and_armed()
             return SensorBatch(t_s=t, imu=imu, frames=frames, attitude=attitude,
-                               battery_v=battery_v if link.connected else None, link=link, armed=armed)
+                               battery_v=battery_v if link.connected else None, link=link, armed=armed,
+                               baro=self._take_baro())
 
     def write(self, cmd: AttitudeCommand) -> None:
         with self._lock:
@@ -250,6 +260,15 @@ class LinkBackend(EmulatorChannels, VehicleBackend):
             self._accept_command(cmd, t)
             self._command, self._last_write_s, self._stale_logged = cmd, t, False
             self._send_command(t)
+
+    def emergency_disarm(self) -> None:
+        """The emergency motor cut, logged as such: past any landed check, in flight too."""
+        with self._lock:
+            if self._closed:
+                return
+            self.log.error("t=%.2f %s EMERGENCY motor cut requested (forced, no landed check)", self._clock.now(),
+                           self.display_name)
+        self._emergency_cut()
 
     def close(self) -> None:
         with self._lock:
