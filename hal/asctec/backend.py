@@ -33,7 +33,7 @@ from hal.asctec.params import AscTecParams
 from hal.asctec.session import AscTecLinkStats, HlSession, LlSession, Session
 from hal.backend import HalError
 from hal.linkbackend import LinkBackend
-from hal.types import AttitudeCommand, AttitudeEstimate, CommandLimits, ImuSample
+from hal.types import AttitudeCommand, AttitudeEstimate, BaroSample, CommandLimits, ImuSample
 from hal.vehicle import VehicleParams
 from hal.wire.transport import SerialTransport, Transport
 from hal.world import World
@@ -99,6 +99,11 @@ class AscTecBackend(LinkBackend):
         attitude, s.attitude = s.attitude, None
         return imu, attitude
 
+    def _take_baro(self) -> tuple[BaroSample, ...]:
+        s = self.session
+        baro, s.baro = tuple(s.baro), []
+        return baro
+
     def _battery_and_armed(self) -> tuple[float | None, bool]:
         return self.session.battery_v, bool(self.session.motors_on)
 
@@ -146,6 +151,7 @@ class AscTecBackend(LinkBackend):
                 raise HalError("cannot arm: the serial-interface switch on the R/C transmitter is off")
             if self.session.motors_on:
                 return
+            self._check_signs_at_rest()
             self._command = AttitudeCommand.idle()
         if not self._switch_motors(True):
             raise HalError(f"motors did not start within {self.params.gesture_timeout_s:.1f} s")
@@ -167,6 +173,30 @@ class AscTecBackend(LinkBackend):
         else:
             log.error("t=%.2f AscTec motors still reported on %.1f s after the stop request",
                       self._clock.now(), self.params.gesture_timeout_s)
+
+    def _emergency_cut(self) -> None:
+        """LL: the emergency stop string (``>*>me``, CCNY's sendEstop) and then the stop gesture; HL: the
+        HL firmware has no emergency packet, so the motor-stop request (the stick sequence on the LL)."""
+        with self._lock:
+            if isinstance(self.session, LlSession) and self.transport is not None and self.transport.alive:
+                self.transport.write(ll.encode_estop())
+        self.disarm()
+
+    def _check_signs_at_rest(self) -> None:
+        """Refuse to arm when the vehicle stands tilted and its roll sign disagrees with gravity: the
+        telemetry would arrive mirrored (the wrong LL firmware generation, or an HL firmware that does
+        not match the LL's). On level ground there is no verdict and the configured generation stands."""
+        verdict, roll = self.session.rest.verdict()
+        if verdict == "mirrored":
+            if isinstance(self.session, LlSession):
+                other = next(name for name in scaling.LL_FIRMWARES if name != self.params.ll_firmware)
+                fix = f"the LL speaks the {other!r} generation: set ll_firmware: {other}"
+            else:
+                fix = "the HL firmware's LL conversion does not match the LL firmware (ETH commit 986cabe)"
+            raise HalError(f"cannot arm: at rest the reported roll ({math.degrees(roll):.1f} deg) has the wrong sign "
+                           f"for the accelerometer: {fix}")
+        log.info("t=%.2f AscTec telemetry signs at rest: %s (roll %.1f deg; ll_firmware %s)", self._clock.now(),
+                 verdict or "no verdict on level ground", math.degrees(roll), self.params.ll_firmware)
 
     def limits(self) -> CommandLimits:
         v = self.vehicle

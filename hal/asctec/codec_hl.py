@@ -78,7 +78,11 @@ class _Packed:
 
 @dataclass(frozen=True)
 class HliImu(_Packed):
-    """HLI_IMU, 32 bytes, ENU: acc in mg, rates 0.015 deg/s, angles deg*100 (yaw 0..36000), height mm."""
+    """HLI_IMU, 32 bytes, ENU: acc in mg, rates 0.015 deg/s, angles deg*100 (yaw 0..36000), pressure height mm.
+
+    The layout of the HL firmware from March 2012 to 2013: HL_interface.h@0f7e30a1 ends the struct at
+    ``int16_t differential_height``.
+    """
 
     FORMAT: ClassVar[str] = "<q3h3h2hHih"
     ID: ClassVar[int] = PACKET_IMU
@@ -94,6 +98,31 @@ class HliImu(_Packed):
     ang_yaw: int = 0
     height: int = 0
     differential_height: int = 0
+
+
+@dataclass(frozen=True)
+class HliImuMotors(HliImu):
+    """HLI_IMU, 38 bytes: the 32-byte fields, then the six motor speeds (0..200 each).
+
+    The framework's current layout: HL_interface.h@c132196 appends ``/// motor speeds uint8_t
+    motors[6];``, which sdk.c fills with ``RO_ALL_Data.motor_rpm[i]`` ("RPM measurements (0..200)",
+    original_hl_sdk_2.0/sdk.h; quadrotor: front, rear, left, right, then two unused).
+    """
+
+    FORMAT: ClassVar[str] = "<q3h3h2hHih6B"
+    motors: tuple[int, ...] = (0,) * 6
+
+    def pack(self) -> bytes:
+        values = [getattr(self, f.name) for f in fields(self) if f.name != "motors"]
+        return struct.pack(self.FORMAT, *values, *self.motors)
+
+    @classmethod
+    def unpack(cls, payload: bytes) -> "HliImuMotors":
+        values = struct.unpack(cls.FORMAT, payload)
+        return cls(*values[:12], motors=tuple(values[12:]))
+
+
+HLI_IMU_LAYOUTS: dict[int, type[HliImu]] = {HliImu.size(): HliImu, HliImuMotors.size(): HliImuMotors}
 
 
 @dataclass(frozen=True)
@@ -205,6 +234,8 @@ class HliAck(_Packed):
 
 STRUCTS: dict[int, type] = {cls.ID: cls for cls in (HliImu, HliStatus, HliRcData, HliCmdLl, HliMotors, HliConfig,
                                                       HliSubscription, HliBaudrate, HliAck)}
+LAYOUTS: dict[int, dict[int, type]] = {packet_id: {cls.size(): cls} for packet_id, cls in STRUCTS.items()}
+LAYOUTS[PACKET_IMU] = dict(HLI_IMU_LAYOUTS)  # identified by its length: 32 or 38 bytes
 
 
 # -- encoding -----------------------------------------------------------------------------------------
@@ -235,11 +266,9 @@ class Packet:
     flag: int = 0  # host frames only
 
     def decode(self):
-        """The struct for a known id with the right size, else None."""
-        cls = STRUCTS.get(self.packet_id)
-        if cls is None or len(self.payload) != cls.size():
-            return None
-        return cls.unpack(self.payload)
+        """The struct for a known id in the layout its size names, else None."""
+        cls = LAYOUTS.get(self.packet_id, {}).get(len(self.payload))
+        return None if cls is None else cls.unpack(self.payload)
 
 
 PacketEvent = Union[Packet, RxError]

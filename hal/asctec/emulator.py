@@ -14,9 +14,14 @@ integrate the physics to t, then queue the replies (polled frames, acks, HL stre
 The lockstep clock of the backend calls it with the host's byte count so that every byte the host
 wrote is read first (pty delivery is asynchronous); `serve()` calls it on the wall clock instead.
 
+Firmware variants (EmulatorParams): `ll_firmware` is the LL's telemetry sign convention (pre-2012 or
+2012, hal.asctec.scaling.LL_FIRMWARES), `hl_imu_bytes` the HL firmware's HLI_IMU layout (32 bytes,
+2012-2013, or 38 with the motor speeds, current). The height fields carry the board's barometer
+(hal.emulated: the simulator's once it has one), never the true height.
+
 Modelling choices marked [assumption] are not in the protocol notes: the LL command timeout, the
 gesture hold time, the emulated R/C transmitter (a safety pilot who holds the attitude sticks
-neutral and lands the vehicle slowly whenever the serial link is not in control).
+neutral and lands the vehicle slowly whenever the serial link is not in control), the motor speeds.
 """
 
 from __future__ import annotations
@@ -41,7 +46,7 @@ from hal.backend import HalError
 from hal.emulated import EmulatedDevice, serve_until_terminated
 from hal.frames import R_IH
 from hal.sim.backend import SimBackend
-from hal.types import AttitudeEstimate, ImuSample
+from hal.types import AttitudeEstimate, BaroSample, ImuSample
 from hal.vehicle import VehicleParams
 from hal.world import World
 
@@ -59,7 +64,7 @@ class Emulator(EmulatedDevice):
             raise ValueError(f"transport: must be 'll' or 'hl', got {transport!r}")
         self.transport = transport
         self.params = params
-        self.sim = SimBackend(self._init_device(params.sim, Sensors()), vehicle, world, seed)
+        self.sim = SimBackend(self._init_device(params.sim, Sensors(), params.baro, seed), vehicle, world, seed)
         self.core = LowLevelCore(self.sim, params, params.thrust_curve or thrust_curve)
         self.device = LlDevice(self.core) if transport == "ll" else HlDevice(self.core, params)
         self._rng = np.random.default_rng([seed, 0xA5C7])
@@ -144,25 +149,26 @@ class Emulator(EmulatedDevice):
         self.core.serial_switch_on = on
 
     # -- telemetry structs --------------------------------------------------------------------------------
-    def imu_calcdata(self, imu: ImuSample, att: AttitudeEstimate | None) -> ll.ImuCalcData:
-        """IMU_CALCDATA from the board's sensors (the sim has no barometer: heights are the true ones)."""
+    def imu_calcdata(self, imu: ImuSample, att: AttitudeEstimate | None, baro: BaroSample | None) -> ll.ImuCalcData:
+        """IMU_CALCDATA from the board's sensors in the emulated LL generation's axes; heights from its barometer."""
+        axes = scaling.LL_FIRMWARES[self.params.ll_firmware]
         roll, pitch, yaw = (att.roll_rad, att.pitch_rad, att.yaw_rad) if att is not None else (0.0, 0.0, 0.0)
-        nick_c, roll_c, yaw_c = scaling.ll_angles_counts(roll, pitch, yaw)
-        rates = scaling.ll_rates_counts(*imu.gyro_H)
-        acc = scaling.ll_acc_counts(*imu.accel_H)
+        nick_c, roll_c, yaw_c = scaling.ll_angles_counts(roll, pitch, yaw, axes)
+        rates = scaling.ll_rates_counts(*imu.gyro_H, axes)
+        acc = scaling.ll_acc_counts(*imu.accel_H, axes)
         fx, fy, fz = imu.accel_H
         g = self.sim.vehicle.g_m_s2
-        level = _level_acceleration(imu.accel_H, roll, pitch, g)
-        acc_level = scaling.ll_acc_counts(*level)
-        acc_nick, acc_roll, _ = scaling.ll_angles_counts(math.atan2(-fy, -fz), math.atan2(fx, math.hypot(fy, fz)), 0.0)
+        acc_level = scaling.ll_acc_counts(*_level_acceleration(imu.accel_H, roll, pitch, g), axes)
+        acc_nick, acc_roll, _ = scaling.ll_angles_counts(math.atan2(-fy, -fz), math.atan2(fx, math.hypot(fy, fz)),
+                                                         0.0, axes)
         norm = math.sqrt(fx * fx + fy * fy + fz * fz)
         truth = self.sim.truth_state()
         e = truth.euler_rad
         m_H = R_IH(float(e[0]), float(e[1]), float(e[2])).T @ np.array(
             (math.cos(MAG_INCLINATION_RAD), 0.0, math.sin(MAG_INCLINATION_RAD)))
-        mag = scaling.ll_vector_counts(tuple(m_H), 1000.0, *scaling.INT32)  # direction only
-        height_mm = scaling.to_count(truth.height_m * 1000.0, *scaling.INT32)
-        climb_mm_s = scaling.to_count(-float(truth.v_I[2]) * 1000.0, *scaling.INT32)
+        mag = scaling.ll_vector_counts(tuple(m_H), 1000.0, *scaling.INT32, axes)  # direction only
+        height_mm = _baro_mm(baro)
+        climb_mm_s = scaling.to_count(-float(truth.v_I[2]) * 1000.0, *scaling.INT32)  # [assumption] the fused climb
         return ll.ImuCalcData(
             angle_nick=nick_c, angle_roll=roll_c, angle_yaw=yaw_c,
             angvel_nick=rates[0], angvel_roll=rates[1], angvel_yaw=rates[2],
@@ -174,14 +180,30 @@ class Emulator(EmulatedDevice):
             speed_x=0, speed_y=0, speed_z=0,  # "pseudo speeds, units unknown": not modelled
             height=height_mm, dheight=climb_mm_s, dheight_reference=climb_mm_s, height_reference=height_mm)
 
-    def hli_imu(self, stamp_us: int, imu: ImuSample, att: AttitudeEstimate | None) -> hl.HliImu:
+    def hli_imu(self, stamp_us: int, imu: ImuSample, att: AttitudeEstimate | None, baro: BaroSample | None
+                ) -> hl.HliImu:
+        """HLI_IMU in the emulated HL firmware's layout (32 bytes, or 38 with the motor speeds)."""
         roll, pitch, yaw = (att.roll_rad, att.pitch_rad, att.yaw_rad) if att is not None else (0.0, 0.0, 0.0)
         c = scaling.hl_imu_counts(imu.accel_H, imu.gyro_H, roll, pitch, yaw)
         truth = self.sim.truth_state()
-        return hl.HliImu(timestamp=stamp_us, acc_x=c[0], acc_y=c[1], acc_z=c[2], ang_vel_roll=c[3],
-                         ang_vel_pitch=c[4], ang_vel_yaw=c[5], ang_roll=c[6], ang_pitch=c[7], ang_yaw=c[8],
-                         height=scaling.to_count(truth.height_m * 1000.0, *scaling.INT32),
-                         differential_height=scaling.to_count(-float(truth.v_I[2]) * 1000.0, *scaling.INT16))
+        packet = hl.HliImu(timestamp=stamp_us, acc_x=c[0], acc_y=c[1], acc_z=c[2], ang_vel_roll=c[3],
+                           ang_vel_pitch=c[4], ang_vel_yaw=c[5], ang_roll=c[6], ang_pitch=c[7], ang_yaw=c[8],
+                           height=_baro_mm(baro),
+                           differential_height=scaling.to_count(-float(truth.v_I[2]) * 1000.0, *scaling.INT16))
+        if self.params.hl_imu_bytes == hl.HliImu.size():
+            return packet
+        return hl.HliImuMotors(**vars(packet), motors=self.motor_speeds(truth.thrust_n))
+
+    def motor_speeds(self, thrust_n: float) -> tuple[int, ...]:
+        """[assumption] RO_ALL_Data.motor_rpm (0..200): rotor speed grows with the square root of thrust,
+        200 at the vehicle's maximum; a quadrotor fills the first four of six."""
+        speed = scaling.to_count(200.0 * math.sqrt(max(0.0, thrust_n) / self.sim.vehicle.max_thrust_n), 0, 200)
+        return (speed,) * 4 + (0, 0)
+
+
+def _baro_mm(baro: BaroSample | None) -> int:
+    """A pressure altitude as the firmware's int32 mm field (0 before the barometer's first reading)."""
+    return 0 if baro is None else scaling.to_count(baro.altitude_m * 1000.0, *scaling.INT32)
 
 
 def _level_acceleration(f_H: tuple[float, float, float], roll: float, pitch: float, g: float

@@ -22,7 +22,7 @@ from hal.asctec.params import EmulatorParams
 from hal.asctec.scaling import ThrustCurve
 from hal.backend import HalError
 from hal.emulated import BoardSensors, mean_sample
-from hal.types import AttitudeCommand, ImuSample
+from hal.types import AttitudeCommand, BaroSample, ImuSample
 
 if TYPE_CHECKING:
     from hal.asctec.emulator import Emulator
@@ -46,6 +46,10 @@ class Sensors(BoardSensors):
             self.last_mean = mean_sample(self.imu, t_s)
             self.imu = []
         return self.last_mean
+
+    def newest_baro(self) -> BaroSample | None:
+        """The barometer's newest reading (the LL samples its pressure sensor slower than it reports)."""
+        return self.take_baro() or self.last_baro
 
 
 class LowLevelCore:
@@ -218,7 +222,7 @@ class LlDevice:
                                up_time=min(32767, int(core.motor_time_s)))
         if descriptor == ll.PD_IMUCALCDATA:
             imu = sensors.take_imu(t_s)
-            return None if imu is None else emulator.imu_calcdata(imu, sensors.attitude)
+            return None if imu is None else emulator.imu_calcdata(imu, sensors.attitude, sensors.newest_baro())
         channels = core.rc_channels()
         return ll.RcData(channels + channels, 1)  # the emulated receiver's raw values are the scaled ones
 
@@ -325,7 +329,7 @@ class HlDevice:
                 imu = sensors.take_imu(t_s)
                 if imu is None:
                     continue  # no sample yet: the stream starts with the first one
-                packet = emulator.hli_imu(stamp, imu, sensors.attitude)
+                packet = emulator.hli_imu(stamp, imu, sensors.attitude, sensors.newest_baro())
             elif name == "rcdata":
                 packet = hl.HliRcData(stamp, self.core.rc_channels())
             else:

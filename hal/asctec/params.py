@@ -8,13 +8,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from hal.asctec import codec_hl as hl
 from hal.asctec import codec_ll as ll
-from hal.asctec.scaling import ThrustCurve
+from hal.asctec.scaling import LL_FIRMWARES, ThrustCurve
+from hal.emulated import EmulatedBaroParams
 from hal.simparams import SimParams
 
 LL_REPLY_BYTES = {ll.PD_LLSTATUS: 16 + 11, ll.PD_IMUCALCDATA: 92 + 11, ll.PD_RCDATA: 33 + 11}
 LL_CTRL_BYTES, LL_POLL_BYTES, LL_ACK_BYTES = 17, 6, 5
-HL_IMU_BYTES, HL_RC_BYTES, HL_STATUS_BYTES, HL_CMD_BYTES = 32 + 6, 24 + 6, 46 + 6, 8 + 8
+HL_FRAME_BYTES = 6  # 0xFF 0x09, size, id, CRC16
+HL_RC_BYTES, HL_STATUS_BYTES, HL_CMD_BYTES = 24 + HL_FRAME_BYTES, 46 + HL_FRAME_BYTES, 8 + 8
+HL_IMU_SIZES = tuple(sorted(hl.HLI_IMU_LAYOUTS))  # 32 (HL firmware 2012-2013), 38 (current, with motors[6])
 SUPPORTED_BAUD = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600)
 MAX_LINE_LOAD = 0.8  # of the line's byte rate (8N1: baud / 10)
 
@@ -30,6 +34,9 @@ class EmulatorParams:
     ll_command_timeout_s: float = 0.5  # [assumption] LL falls back to the R/C sticks without CTRL_INPUT
     hl_status_period_s: float = 0.5  # HLI_STATUS every 500 SDK loops
     hl_motor_sequence_s: float = 1.5  # the HLP plays the stick gesture for at most this long
+    ll_firmware: str = "2012"  # the LL's telemetry sign convention (hal.asctec.scaling.LL_FIRMWARES)
+    hl_imu_bytes: int = 38  # the HL firmware's HLI_IMU: 38 (current, with motors[6]) or 32 (2012-2013)
+    baro: EmulatedBaroParams = field(default_factory=EmulatedBaroParams)  # until the simulator has a barometer
     thrust_curve: ThrustCurve | None = None  # the vehicle's true curve; None: the backend's
     corrupt_probability: float = 0.0  # per reply frame: flip one bit
     drop_probability: float = 0.0  # per reply frame: never sent
@@ -45,8 +52,18 @@ class EmulatorParams:
         for name in ("corrupt_probability", "drop_probability"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name}: must be in [0, 1], got {getattr(self, name)}")
+        _check_firmware(self.ll_firmware, self.hl_imu_bytes, allow_any_imu=False)
+        self.baro.validate()
         if self.thrust_curve is not None:
             self.thrust_curve.validate()
+
+
+def _check_firmware(ll_firmware: str, hl_imu_bytes: int | None, allow_any_imu: bool) -> None:
+    if ll_firmware not in LL_FIRMWARES:
+        raise ValueError(f"ll_firmware: must be one of {', '.join(LL_FIRMWARES)}, got {ll_firmware!r}")
+    if hl_imu_bytes not in HL_IMU_SIZES and not (allow_any_imu and hl_imu_bytes is None):
+        raise ValueError(f"hl_imu_bytes: must be one of {', '.join(map(str, HL_IMU_SIZES))}"
+                         f"{' or empty (by length)' if allow_any_imu else ''}, got {hl_imu_bytes!r}")
 
 
 @dataclass(frozen=True)
@@ -67,6 +84,10 @@ class AscTecParams:
     gesture_repeat_s: float = 0.2  # LL: the start/stop gesture is resent this often...
     gesture_timeout_s: float = 3.0  # ...until LL_STATUS shows the new motor state, at most this long
     battery_warning_v: float = 10.2  # HL: HLI_CONFIG.battery_warning_voltage
+    # LL: the telemetry sign convention of the LL firmware generation, "2012" (current: body FRD) or
+    # "pre2012" (CCNY's mapping); checked at rest before arming where the vehicle stands tilted enough
+    ll_firmware: str = "2012"
+    hl_imu_bytes: int | None = None  # HL: the HLI_IMU layout, 38 or 32 bytes; None: either, by its length
     thrust_curve: ThrustCurve = field(default_factory=ThrustCurve)
     realtime: bool = False  # emulator only: pace the lockstep to the wall clock
     emulator: EmulatorParams = field(default_factory=EmulatorParams)
@@ -97,6 +118,7 @@ class AscTecParams:
                              f"got {self.link_timeout_s}")
         if self.gesture_repeat_s >= self.gesture_timeout_s:
             raise ValueError("gesture_repeat_s: must be shorter than gesture_timeout_s")
+        _check_firmware(self.ll_firmware, self.hl_imu_bytes, allow_any_imu=True)
         load = max(self.line_bytes_per_s()) / (self.baud / 10.0)
         if load > MAX_LINE_LOAD:
             raise ValueError(f"baud: {self.baud} carries {self.baud // 10} bytes/s but the rates need "
@@ -111,5 +133,6 @@ class AscTecParams:
                     * LL_REPLY_BYTES[ll.PD_LLSTATUS] + self.rc_rate_hz * LL_REPLY_BYTES[ll.PD_RCDATA]
                     + self.command_rate_hz * LL_ACK_BYTES)
             return self.poll_rate_hz * LL_POLL_BYTES + self.command_rate_hz * LL_CTRL_BYTES, down
-        down = self.poll_rate_hz * HL_IMU_BYTES + self.rc_rate_hz * HL_RC_BYTES + 2.0 * HL_STATUS_BYTES
+        imu_bytes = (self.hl_imu_bytes or max(HL_IMU_SIZES)) + HL_FRAME_BYTES
+        down = self.poll_rate_hz * imu_bytes + self.rc_rate_hz * HL_RC_BYTES + 2.0 * HL_STATUS_BYTES
         return self.command_rate_hz * HL_CMD_BYTES, down

@@ -1,15 +1,21 @@
 """SI <-> AscTec counts, and the axis conventions of the LL and HL links: the only place units change.
 
-Inside the project everything is SI in the body frame H (x forward, y right, z down). The sign
-tables below are [inference] from the two host drivers in the protocol notes and are used by both
-the backend and the emulator, so a wrong sign would be wrong on both sides: check them once
-against a real vehicle before flying.
+Inside the project everything is SI in the body frame H (x forward, y right, z down).
 
-* LL (``IMU_CALCDATA``, ``CTRL_INPUT``): CCNY's ``asctec_proc.cpp`` converts the LL's angles and
-  rates to ENU as (-roll, +nick, -yaw) and its accelerations as -acc; with ETH's HL firmware writing
-  host ENU commands to the LL as (x, -y, -yaw) this gives LL roll = -roll_H, LL nick (pitch) =
-  -pitch_H, LL yaw = +yaw_H for angles, rates and stick commands alike, and the LL accelerometer
-  reads (-f_x, +f_y, +f_z) of the specific force in H (-1 g on z at rest).
+* LL telemetry (``IMU_CALCDATA``) depends on the LL firmware generation (`LL_FIRMWARES`). ETH's HL
+  firmware, which reads the same LL data over SPI, shows both: before commit 986cabe ("new coordinate
+  system conversion of LL firmware 2012") its ``sendImuData`` turns the LL's values into ENU as
+  ``acc_x = -LL.acc_x``, ``ang_roll = -LL.angle_roll``, ``ang_pitch = +LL.angle_pitch`` (rates alike),
+  which is CCNY's ``asctec_proc.cpp`` mapping too (ENU = (-roll, +nick, -yaw), acc negated); from that
+  commit on it reads "LL firmware 2012 is NED now": ``acc_x = +LL.acc_x``, ``ang_roll = +LL.angle_roll``,
+  ``ang_pitch = -LL.angle_pitch`` (``asctec_hl_firmware/sdk.c@c132196``, ``sendImuData``). So the
+  pre-2012 LL reports roll = -roll_H, nick = -pitch_H and acc_x = -f_x, the 2012 LL reports body FRD
+  (roll_H, pitch_H, f_x); yaw, acc_y and acc_z are +H in both, the accelerometer reads specific force
+  (-1 g on z at rest). [inference] IMU_CALCDATA on the serial link follows the same convention as the
+  SPI data (both are the LL's attitude data).
+* LL commands (``CTRL_INPUT``) did not change with the generation: ETH's HL firmware writes host ENU
+  commands to the LL as ``writeCommand(x, -y, -yaw, z)`` before and after 986cabe, so stick pitch =
+  -pitch_H, roll = -roll_H, yaw = +yaw-rate_H.
 * HL (``HLI_IMU``, ``HLI_CMD_LL``): ENU body axes (x front, y left, z up), i.e. H with y and z
   negated; the accelerometer reads specific force (+1 g on z at rest).
 """
@@ -44,6 +50,23 @@ HL_ANGLE_DEG_PER_COUNT = 0.01
 
 INT16 = (-32768, 32767)
 INT32 = (-2**31, 2**31 - 1)
+
+
+@dataclass(frozen=True)
+class LlAxes:
+    """Signs of the LL's roll, pitch (angles and rates) and x acceleration against H; the rest is +H."""
+
+    roll: int
+    pitch: int
+    acc_x: int
+
+
+LL_FIRMWARES: dict[str, LlAxes] = {
+    # CCNY asctec_proc.cpp@14be558f; ETH sdk.c before 986cabe: ang_roll = -LL.angle_roll, ang_pitch = LL.angle_pitch
+    "pre2012": LlAxes(roll=-1, pitch=-1, acc_x=-1),
+    # ETH sdk.c@c132196 sendImuData, "LL firmware 2012 is NED now": acc_x = LL.acc_x, ang_roll = LL.angle_roll
+    "2012": LlAxes(roll=1, pitch=1, acc_x=1),
+}
 
 
 def clamp(value: float, lo: float, hi: float) -> float:
@@ -150,48 +173,54 @@ def hl_to_ll_command(x: int, y: int, yaw: int, z: int) -> tuple[int, int, int, i
 
 
 # -- LL telemetry (IMU_CALCDATA) --------------------------------------------------------------------
-def ll_angles_counts(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[int, int, int]:
+def ll_angles_counts(roll_rad: float, pitch_rad: float, yaw_rad: float, axes: LlAxes) -> tuple[int, int, int]:
     """(angle_nick, angle_roll, angle_yaw) in 1/1000 deg; nick/roll within +-90 deg, yaw 0..360 deg."""
-    nick = to_count(-math.degrees(pitch_rad) * LL_ANGLE_COUNTS_PER_DEG, -90000, 90000)
-    roll = to_count(-math.degrees(roll_rad) * LL_ANGLE_COUNTS_PER_DEG, -90000, 90000)
+    nick = to_count(axes.pitch * math.degrees(pitch_rad) * LL_ANGLE_COUNTS_PER_DEG, -90000, 90000)
+    roll = to_count(axes.roll * math.degrees(roll_rad) * LL_ANGLE_COUNTS_PER_DEG, -90000, 90000)
     yaw = to_count(math.degrees(yaw_rad % (2.0 * math.pi)) * LL_ANGLE_COUNTS_PER_DEG, 0, 360000) % 360000
     return nick, roll, yaw
 
 
-def ll_angles_si(nick: int, roll: int, yaw: int) -> tuple[float, float, float]:
+def ll_angles_si(nick: int, roll: int, yaw: int, axes: LlAxes) -> tuple[float, float, float]:
     """(roll_rad, pitch_rad, yaw_rad) in H, yaw wrapped to [-pi, pi)."""
     k = math.radians(1.0 / LL_ANGLE_COUNTS_PER_DEG)
-    return -roll * k, -nick * k, wrap_angle(yaw * k)
+    return axes.roll * roll * k, axes.pitch * nick * k, wrap_angle(yaw * k)
 
 
-def ll_rates_counts(p: float, q: float, r: float) -> tuple[int, int, int]:
+def ll_rates_counts(p: float, q: float, r: float, axes: LlAxes) -> tuple[int, int, int]:
     """(angvel_nick, angvel_roll, angvel_yaw) in 1/64.8 deg/s, as 16-bit readings."""
     k = math.degrees(1.0) * LL_ANGVEL_COUNTS_PER_DEG_S
-    return to_count(-q * k, *INT16), to_count(-p * k, *INT16), to_count(r * k, *INT16)
+    return to_count(axes.pitch * q * k, *INT16), to_count(axes.roll * p * k, *INT16), to_count(r * k, *INT16)
 
 
-def ll_rates_si(angvel_nick: int, angvel_roll: int, angvel_yaw: int) -> tuple[float, float, float]:
+def ll_rates_si(angvel_nick: int, angvel_roll: int, angvel_yaw: int, axes: LlAxes) -> tuple[float, float, float]:
     """Body rates (p, q, r) in rad/s."""
     k = math.radians(1.0 / LL_ANGVEL_COUNTS_PER_DEG_S)
-    return -angvel_roll * k, -angvel_nick * k, angvel_yaw * k
+    return axes.roll * angvel_roll * k, axes.pitch * angvel_nick * k, angvel_yaw * k
 
 
-def ll_vector_counts(v_H: tuple[float, float, float], counts_per_unit: float, lo: int, hi: int
+def ll_vector_counts(v_H: tuple[float, float, float], counts_per_unit: float, lo: int, hi: int, axes: LlAxes
                      ) -> tuple[int, int, int]:
-    """A vector in H in the LL's accelerometer axes (-x, +y, +z), scaled and saturated."""
+    """A vector in H in the LL's sensor axes (x signed by the generation, +y, +z), scaled and saturated."""
     k = counts_per_unit
-    return to_count(-v_H[0] * k, lo, hi), to_count(v_H[1] * k, lo, hi), to_count(v_H[2] * k, lo, hi)
+    return (to_count(axes.acc_x * v_H[0] * k, lo, hi), to_count(v_H[1] * k, lo, hi),
+            to_count(v_H[2] * k, lo, hi))
 
 
-def ll_acc_counts(fx: float, fy: float, fz: float) -> tuple[int, int, int]:
+def ll_acc_counts(fx: float, fy: float, fz: float, axes: LlAxes) -> tuple[int, int, int]:
     """(acc_x_calib, acc_y_calib, acc_z_calib) in 1/10000 g, saturated to int16."""
-    return ll_vector_counts((fx, fy, fz), LL_ACC_COUNTS_PER_G / G_M_S2, *INT16)
+    return ll_vector_counts((fx, fy, fz), LL_ACC_COUNTS_PER_G / G_M_S2, *INT16, axes)
 
 
-def ll_acc_si(acc_x: int, acc_y: int, acc_z: int) -> tuple[float, float, float]:
+def ll_acc_si(acc_x: int, acc_y: int, acc_z: int, axes: LlAxes) -> tuple[float, float, float]:
     """Specific force in H, m/s^2."""
     k = G_M_S2 / LL_ACC_COUNTS_PER_G
-    return -acc_x * k, acc_y * k, acc_z * k
+    return axes.acc_x * acc_x * k, acc_y * k, acc_z * k
+
+
+def mm_to_m(counts: int) -> float:
+    """A height field in mm (IMU_CALCDATA.height_reference, HLI_IMU.height) in metres."""
+    return counts / 1000.0
 
 
 # -- HL telemetry (HLI_IMU) -------------------------------------------------------------------------

@@ -8,8 +8,10 @@ configuration and motors with ACK). SI units stop here (hal.asctec.scaling); the
 
 from __future__ import annotations
 
+import logging
 import math
 from abc import ABC, abstractmethod
+from collections import deque
 from dataclasses import dataclass
 
 from hal.asctec import codec_hl as hl
@@ -17,8 +19,10 @@ from hal.asctec import codec_ll as ll
 from hal.asctec import scaling
 from hal.asctec.params import AscTecParams
 from hal.linkbackend import LinkStats
-from hal.types import AttitudeCommand, AttitudeEstimate, ImuSample
+from hal.types import AttitudeCommand, AttitudeEstimate, BaroSample, ImuSample
 from hal.wire.transport import Transport
+
+log = logging.getLogger("hal.asctec")
 
 
 @dataclass
@@ -37,6 +41,44 @@ class AscTecLinkStats(LinkStats):
             self.framing_errors += 1
 
 
+class RestSignCheck:
+    """Whether the telemetry's roll sign agrees with gravity, from samples taken while the motors are off.
+
+    At rest the accelerometer reads f_y = -g sin(roll) cos(pitch) in H. Decoded with the wrong LL
+    generation (or from an HL firmware older than the LL's), roll arrives mirrored and f_y has the
+    other sign; pitch and acc_x flip together and cannot tell. Only a vehicle standing tilted by more
+    than `MIN_TILT_RAD` decides; on level ground the check has no verdict and the configured
+    generation stands.
+    """
+
+    MIN_TILT_RAD = math.radians(2.0)
+    WINDOW = 100  # the newest samples at rest (1 s at the default rate)
+    TOLERANCE = 0.4  # of the expected f_y: how far the mean may be from it and still agree
+
+    def __init__(self) -> None:
+        self._samples: deque[tuple[float, float, float, float]] = deque(maxlen=self.WINDOW)
+
+    def add(self, roll_rad: float, pitch_rad: float, accel_H: tuple[float, float, float]) -> None:
+        self._samples.append((roll_rad, pitch_rad, accel_H[1], accel_H[2]))
+
+    def clear(self) -> None:
+        self._samples.clear()
+
+    def verdict(self) -> tuple[str | None, float]:
+        """("agrees" / "mirrored" / None: no verdict, the mean roll in rad) over the window."""
+        n = len(self._samples)
+        if n < self.WINDOW // 2:
+            return None, 0.0
+        roll, pitch, f_y, f_z = (sum(s[i] for s in self._samples) / n for i in range(4))
+        expected = f_z * math.sin(roll) * math.cos(pitch) / max(math.cos(roll) * math.cos(pitch), 1e-6)
+        if abs(roll) < self.MIN_TILT_RAD:
+            return None, roll
+        for name, value in (("agrees", expected), ("mirrored", -expected)):
+            if abs(f_y - value) <= self.TOLERANCE * abs(expected):
+                return name, roll
+        return None, roll
+
+
 class Session(ABC):
     """The host side of one protocol: what to send when, and what the received bytes mean."""
 
@@ -45,11 +87,13 @@ class Session(ABC):
         self.transport = transport
         self.stats = stats
         self.imu: list[ImuSample] = []
+        self.baro: list[BaroSample] = []
         self.attitude: AttitudeEstimate | None = None
         self.battery_v: float | None = None
         self.motors_on: bool | None = None
         self.serial_switch_on: bool | None = None
         self.last_rx_s: float | None = None
+        self.rest = RestSignCheck()
         self._last_imu_t = -math.inf
 
     def stamp_imu(self, t_s: float) -> float:
@@ -57,6 +101,18 @@ class Session(ABC):
         t_s = max(t_s, self._last_imu_t + 1e-6)
         self._last_imu_t = t_s
         return t_s
+
+    def add_sample(self, t_s: float, accel: tuple[float, float, float], gyro: tuple[float, float, float],
+                   angles: tuple[float, float, float], height_m: float) -> None:
+        """One decoded IMU packet: the IMU sample, the attitude, the pressure altitude, the rest check."""
+        t = self.stamp_imu(t_s)
+        self.imu.append(ImuSample(t, accel, gyro))
+        self.attitude = AttitudeEstimate(t, *angles)
+        self.baro.append(BaroSample(t, height_m))
+        if self.motors_on is False:
+            self.rest.add(angles[0], angles[1], accel)
+        elif self.motors_on:
+            self.rest.clear()
 
     def open(self) -> None:
         """The first bytes on a fresh link, before any poll or command."""
@@ -148,12 +204,12 @@ class LlSession(Session):
         self._outstanding[frame.descriptor] = max(0, self._outstanding[frame.descriptor] - 1)
         value = cls.unpack(frame.payload)
         if isinstance(value, ll.ImuCalcData):
-            roll, pitch, yaw = scaling.ll_angles_si(value.angle_nick, value.angle_roll, value.angle_yaw)
-            gyro = scaling.ll_rates_si(value.angvel_nick, value.angvel_roll, value.angvel_yaw)
-            accel = scaling.ll_acc_si(value.acc_x_calib, value.acc_y_calib, value.acc_z_calib)
-            t = self.stamp_imu(t_s)
-            self.imu.append(ImuSample(t, accel, gyro))
-            self.attitude = AttitudeEstimate(t, roll, pitch, yaw)
+            axes = scaling.LL_FIRMWARES[self.params.ll_firmware]
+            angles = scaling.ll_angles_si(value.angle_nick, value.angle_roll, value.angle_yaw, axes)
+            gyro = scaling.ll_rates_si(value.angvel_nick, value.angvel_roll, value.angvel_yaw, axes)
+            accel = scaling.ll_acc_si(value.acc_x_calib, value.acc_y_calib, value.acc_z_calib, axes)
+            # height_reference: "pressure sensor [mm]" (telemetry.h); height is the fused one
+            self.add_sample(t_s, accel, gyro, angles, scaling.mm_to_m(value.height_reference))
         elif isinstance(value, ll.LlStatus):
             self.battery_v = value.battery_voltage_1 / 1000.0
             self.motors_on = bool(value.motors_on or value.flying)
@@ -181,6 +237,8 @@ class HlSession(Session):
         self._clock_offset = math.inf
         self._imu_period_us = round(1e6 / params.poll_rate_hz / 1000.0) * 1000
         self._last_imu_stamp: int | None = None
+        self.imu_layout: int | None = None  # the HLI_IMU size the firmware sends (32 or 38), once seen
+        self.motor_speeds: tuple[int, ...] | None = None  # HLI_IMU.motors (0..200), 38-byte firmware only
 
     def open(self) -> None:
         """The autobaud character ('a': LSB 1, next bit 0) the HLP measures the baud rate on."""
@@ -242,6 +300,8 @@ class HlSession(Session):
 
     def _imu(self, packet: hl.HliImu, t_s: float) -> None:
         """Device timestamps mapped to host time with the smallest latency seen (a one-way time sync)."""
+        if not self._layout_accepted(packet.size()):
+            return
         stamp = packet.timestamp
         if self._last_imu_stamp is not None and stamp <= self._last_imu_stamp:
             if self._last_imu_stamp - stamp < 1_000_000:
@@ -253,9 +313,24 @@ class HlSession(Session):
             self.stats.missed_replies += max(0, gap - 1)
         self._last_imu_stamp = stamp
         self._clock_offset = min(self._clock_offset, t_s - stamp * 1e-6)
-        accel, gyro, (roll, pitch, yaw) = scaling.hl_imu_si(
+        accel, gyro, angles = scaling.hl_imu_si(
             (packet.acc_x, packet.acc_y, packet.acc_z), (packet.ang_vel_roll, packet.ang_vel_pitch, packet.ang_vel_yaw),
             packet.ang_roll, packet.ang_pitch, packet.ang_yaw)
-        t = self.stamp_imu(min(t_s, stamp * 1e-6 + self._clock_offset))
-        self.imu.append(ImuSample(t, accel, gyro))
-        self.attitude = AttitudeEstimate(t, roll, pitch, yaw)
+        if isinstance(packet, hl.HliImuMotors):
+            self.motor_speeds = packet.motors
+        # height: "height from pressure sensor [mm]" (HL_interface.h), LL_1khz_attitude_data.height in sdk.c
+        self.add_sample(min(t_s, stamp * 1e-6 + self._clock_offset), accel, gyro, angles,
+                        scaling.mm_to_m(packet.height))
+
+    def _layout_accepted(self, size: int) -> bool:
+        """The IMU layout the firmware sends, logged once; a layout other than `hl_imu_bytes` is malformed."""
+        expected = self.params.hl_imu_bytes
+        if self.imu_layout != size:
+            self.imu_layout = size
+            level = logging.INFO if expected in (None, size) else logging.ERROR
+            log.log(level, "AscTec HL: the firmware sends %d-byte HLI_IMU packets%s", size,
+                    "" if expected in (None, size) else f", but hl_imu_bytes is {expected}: dropped")
+        if expected not in (None, size):
+            self.stats.malformed += 1
+            return False
+        return True
