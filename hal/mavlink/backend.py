@@ -2,11 +2,17 @@
 
 SI units stop here: an AttitudeCommand becomes SET_ATTITUDE_TARGET (quaternion from roll*, pitch*
 and the integrated yaw, yaw rate as a feed-forward where the autopilot allows it, thrust normalised
-0..1 through `hover_thrust_ratio`); ATTITUDE, HIGHRES_IMU / SCALED_IMU, SYS_STATUS / BATTERY_STATUS
-and HEARTBEAT become AttitudeEstimate, ImuSample, volts and the armed flag. The per-autopilot rules
-(modes, masks, arming order) are in hal.mavlink.autopilot; frames in hal.mavlink.convert; decoding
-in hal.mavlink.telemetry; the command exchanges in hal.mavlink.commands; the link's lockstep and
-wall-clock plumbing in hal.linkbackend.
+0..1 through the hover thrust, without our tilt compensation towards an ArduPilot whose
+ATC_ANGLE_BOOST does it again); ATTITUDE, HIGHRES_IMU / SCALED_IMU, HIGHRES_IMU.pressure_alt /
+SCALED_PRESSURE, SYS_STATUS / BATTERY_STATUS and HEARTBEAT become AttitudeEstimate, ImuSample,
+BaroSample, volts and the armed flag. The per-autopilot rules (modes, masks, arming order, the
+sources of each) are in hal.mavlink.autopilot; frames in hal.mavlink.convert; decoding in
+hal.mavlink.telemetry; the command and parameter exchanges in hal.mavlink.commands; the hover thrust
+(the vehicle's MPC_THR_HOVER / MOT_THST_HOVER, corrected online within a bound) in hal.mavlink.hover;
+the link's lockstep and wall-clock plumbing in hal.linkbackend.
+
+Disarm: `disarm()` goes through the autopilot's landed check (param2 0, retried while the land
+detector lags); only `emergency_disarm()`, the emergency path, forces it (21196), logged as such.
 
 Two ways to run:
 
@@ -41,11 +47,12 @@ from hal.frames import wrap_angle
 from hal.linkbackend import LinkBackend
 from hal.mavlink import autopilot as ap
 from hal.mavlink.autopilot import AutopilotRules, rules_for
-from hal.mavlink.commands import RESULT_NAMES, AutopilotCommands
-from hal.mavlink.convert import euler_from_matrix
+from hal.mavlink.commands import RESULT_NAMES, AutopilotCommands, AutopilotParameters
+from hal.mavlink.convert import euler_from_matrix, thrust_to_normalised
+from hal.mavlink.hover import HoverThrustEstimate
 from hal.mavlink.params import MavlinkParams
 from hal.mavlink.telemetry import MavlinkLinkStats, Telemetry
-from hal.types import AttitudeCommand, AttitudeEstimate, CommandLimits, ImuSample
+from hal.types import AttitudeCommand, AttitudeEstimate, BaroSample, CommandLimits, ImuSample
 from hal.vehicle import VehicleParams
 from hal.wire.mavlink_transport import LOOPBACK, UdpTransport, open_transport
 from hal.wire.transport import Transport
@@ -71,7 +78,7 @@ class _Writer:
         self._transport.write(frame)
 
 
-class MavlinkBackend(AutopilotCommands, LinkBackend):
+class MavlinkBackend(AutopilotParameters, AutopilotCommands, LinkBackend):
     """PX4 (OFFBOARD) or ArduPilot (GUIDED_NOGPS) attitude control over MAVLink 2, real link or emulator."""
 
     description = "PX4 / ArduPilot over MAVLink 2: SET_ATTITUDE_TARGET offboard control (real link or emulator)"
@@ -88,9 +95,11 @@ class MavlinkBackend(AutopilotCommands, LinkBackend):
         self._init_link(params, vehicle, params.service_rate_hz)
         vehicle = self.vehicle
         self.rules: AutopilotRules = rules_for(params.autopilot)
-        self.hover_ratio = params.hover_thrust_ratio or vehicle.hover_thrust_n / vehicle.max_thrust_n
+        self.hover = self._hover_estimate(params.hover_thrust_ratio or vehicle.hover_thrust_n / vehicle.max_thrust_n)
+        self.autopilot_boosts: bool | None = None  # ATC_ANGLE_BOOST as read before arming (PX4: False)
         self.stats = MavlinkLinkStats()
         self.telemetry = Telemetry(params, self.rules, self.stats)  # what the autopilot told us
+        self.telemetry.on_imu = self._update_hover
         self._yaw_sp: float | None = None
         self._last_setpoint_tx_s = -math.inf
         self._next_heartbeat_s = -math.inf
@@ -107,6 +116,11 @@ class MavlinkBackend(AutopilotCommands, LinkBackend):
     def custom_mode(self) -> int | None:
         """The autopilot's mode as its newest HEARTBEAT reports it."""
         return self.telemetry.custom_mode
+
+    @property
+    def hover_ratio(self) -> float:
+        """The normalised thrust at hover that newtons are mapped through now."""
+        return self.hover.ratio
 
     # -- the link, for LinkBackend ------------------------------------------------------------------------
     @property
@@ -132,6 +146,9 @@ class MavlinkBackend(AutopilotCommands, LinkBackend):
     def _take_samples(self, t_s: float) -> tuple[tuple[ImuSample, ...], AttitudeEstimate | None]:
         return self.telemetry.take(t_s)
 
+    def _take_baro(self) -> tuple[BaroSample, ...]:
+        return self.telemetry.take_baro()
+
     def _battery_and_armed(self) -> tuple[float | None, bool]:
         return self.telemetry.battery_v, bool(self.telemetry.armed)
 
@@ -156,7 +173,7 @@ class MavlinkBackend(AutopilotCommands, LinkBackend):
             self._integrate_yaw(0.0, 0.0)
         c = self._command
         sp = self.rules.setpoint(c.roll_rad, c.pitch_rad, self._yaw_sp, c.yaw_rate_rad_s, c.thrust_n,
-                                 self.vehicle.hover_thrust_n, self.hover_ratio)
+                                 self.vehicle.hover_thrust_n, self.hover_ratio, bool(self.autopilot_boosts))
         self.mav.set_attitude_target_send(int(t_s * 1000.0) & 0xFFFFFFFF, self.params.target_system,
                                           self.params.target_component, sp.type_mask, sp.q, 0.0, 0.0,
                                           sp.body_yaw_rate, sp.thrust)
@@ -199,6 +216,7 @@ class MavlinkBackend(AutopilotCommands, LinkBackend):
         try:
             if self.rules.thrust_option is not None:
                 self._ensure_thrust_option()
+            self._ensure_angle_boost()
             if self.rules.stream_before_mode and not self.rules.in_control(tm.custom_mode):
                 self._wait_until(lambda: False, self.params.offboard_warmup_s)  # the stream runs meanwhile
             if not self.rules.in_control(tm.custom_mode):
@@ -210,10 +228,12 @@ class MavlinkBackend(AutopilotCommands, LinkBackend):
         finally:
             with self._lock:
                 self._end_sequence()
+        self.hover.reset_flight()
         log.info("t=%.2f MAVLink %s armed in %s", self._clock.now(), self.rules.name,
                  self.rules.mode_name(tm.custom_mode))
 
     def disarm(self) -> None:
+        """Through the autopilot's landed check: refused (and logged) while it believes the vehicle flies."""
         with self._lock:
             if self._closed:
                 return
@@ -221,14 +241,26 @@ class MavlinkBackend(AutopilotCommands, LinkBackend):
             if self.telemetry.armed is False:
                 return
             if not self.link_health(self._clock.now()).connected:
-                log.warning("t=%.2f MAVLink disarm with the link down: sent blind", self._clock.now())
-                self._send_command_long(ap.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, float(ap.FORCE_ARM_DISARM)), 0)
+                log.warning("t=%.2f MAVLink disarm with the link down: sent blind (the landed check applies)",
+                            self._clock.now())
+                self._send_command_long(ap.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 0.0), 0)
                 return
             self._begin_sequence()
         try:
-            self._change(ap.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, float(ap.FORCE_ARM_DISARM), 0.0),
-                         lambda: self.telemetry.armed is False, "disarm")
-            log.info("t=%.2f MAVLink %s disarmed", self._clock.now(), self.rules.name)
+            if self._disarm_through_landed_check():
+                log.info("t=%.2f MAVLink %s disarmed", self._clock.now(), self.rules.name)
+        finally:
+            with self._lock:
+                self._end_sequence()
+
+    def _emergency_cut(self) -> None:
+        """The forced disarm (21196): the autopilot cuts the motors without its landed check."""
+        with self._lock:
+            if self._closed or self.telemetry.armed is False:
+                return
+            self._begin_sequence()
+        try:
+            self._forced_disarm()
         except HalError as exc:
             log.error("t=%.2f MAVLink %s", self._clock.now(), exc)
         finally:
@@ -261,7 +293,19 @@ class MavlinkBackend(AutopilotCommands, LinkBackend):
                                                    float(r_I[2]), roll, pitch, yaw, covariance, self._vision_resets)
             return True
 
-    # -- the setpoint stream and the connection -------------------------------------------------------------
+    # -- the hover thrust, the setpoint stream and the connection ---------------------------------------------
+    def _hover_estimate(self, prior: float) -> HoverThrustEstimate:
+        p, v = self.params, self.vehicle
+        return HoverThrustEstimate(prior, p.hover_estimate_bound, p.hover_estimate_tau_s, v.mass_kg, v.g_m_s2)
+
+    def _update_hover(self, sample: ImuSample) -> None:
+        """Each IMU sample while the executive flies the vehicle refines the hover thrust (hal.mavlink.hover)."""
+        if not self.telemetry.armed or self._sequencing or not self.rules.in_control(self.telemetry.custom_mode):
+            return
+        thrust = self._command.thrust_n
+        normalised = thrust_to_normalised(thrust, self.vehicle.hover_thrust_n, self.hover.ratio)
+        self.hover.update(sample.t_s, thrust, normalised, sample.accel_H[2])
+
     def _integrate_yaw(self, yaw_rate_rad_s: float, dt_s: float) -> None:
         """yaw* = the autopilot's yaw + the integrated yaw-rate command, kept within max_yaw_lead_rad of it."""
         reported = self.telemetry.yaw_reported
@@ -293,11 +337,16 @@ class MavlinkBackend(AutopilotCommands, LinkBackend):
         if not self._wait_until(lambda: self.telemetry.last_heartbeat_s is not None, self.params.connect_timeout_s):
             raise HalError(f"no HEARTBEAT from autopilot {self.params.target_system}:{self.params.target_component} "
                            f"on {self._link_name()} within {self.params.connect_timeout_s:.1f} s")
-        for msg_id, rate in ((ap.MSG_ATTITUDE, self.params.attitude_rate_hz),
-                             (self.rules.imu_message, self.params.imu_rate_hz),
-                             (ap.MSG_SYS_STATUS, self.params.status_rate_hz)):
+        streams = {ap.MSG_ATTITUDE: self.params.attitude_rate_hz, self.rules.imu_message: self.params.imu_rate_hz,
+                   ap.MSG_SYS_STATUS: self.params.status_rate_hz}
+        streams.setdefault(self.rules.baro_message, self.params.baro_rate_hz)
+        for msg_id, rate in streams.items():
             result = self.command(ap.MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg_id), 1e6 / rate))
             if result != mavlink.MAV_RESULT_ACCEPTED:
                 log.warning("MAVLink SET_MESSAGE_INTERVAL(%d, %.0f Hz): %s", msg_id, rate,
                             "no answer" if result is None else RESULT_NAMES.get(result, result))
+        prior, source = self._hover_prior()
+        self.hover = self._hover_estimate(prior)
+        log.info("MAVLink %s hover thrust %.3f from %s (online estimate within +-%.0f %%)", self.rules.name, prior,
+                 source, 100.0 * self.params.hover_estimate_bound)
         self._wait_until(lambda: self.telemetry.attitude is not None, 4.0 / self.params.attitude_rate_hz)

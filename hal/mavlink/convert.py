@@ -16,6 +16,8 @@ from typing import Sequence
 
 STANDARD_GRAVITY_M_S2 = 9.80665  # the "G" of MAVLink's milli-G fields (ArduPilot's GRAVITY_MSS)
 UINT16_UNKNOWN = 65535  # "UINT16_MAX: not sent" (SYS_STATUS.voltage_battery, BATTERY_STATUS.voltages)
+ISA_T0_K, ISA_LAPSE_K_M = 288.15, 0.0065  # the standard atmosphere's sea-level temperature and lapse rate
+ISA_EXPONENT = 0.190263  # R L / (g M) of the standard atmosphere's pressure-altitude law
 
 
 def quaternion_from_euler(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, float, float, float]:
@@ -77,6 +79,16 @@ def rad_s_to_mrad_s(value: float) -> int:
 
 def _int16(value: int) -> int:
     return max(-32768, min(32767, int(value)))
+
+
+def pressure_altitude_m(pressure_pa: float, reference_pa: float) -> float:
+    """Metres up from the reference pressure's level, by the standard atmosphere (the barometric formula)."""
+    return ISA_T0_K / ISA_LAPSE_K_M * (1.0 - (pressure_pa / reference_pa) ** ISA_EXPONENT)
+
+
+def pressure_at_altitude_pa(altitude_m: float, sea_level_pa: float = 101325.0) -> float:
+    """The inverse of `pressure_altitude_m` (the emulated barometer's pressure)."""
+    return sea_level_pa * (1.0 - ISA_LAPSE_K_M * altitude_m / ISA_T0_K) ** (1.0 / ISA_EXPONENT)
 
 
 def battery_status_volts(voltages: Sequence[int], voltages_ext: Sequence[int] = ()) -> float | None:

@@ -3,9 +3,12 @@
 Each autopilot's rules from shared/reference/protocols.md section 3 (see hal.mavlink.vehicle_sim for
 the summary): COMMAND_LONG (DO_SET_MODE, COMPONENT_ARM_DISARM, SET_MESSAGE_INTERVAL) answered with
 COMMAND_ACK, SET_ATTITUDE_TARGET under PX4's or ArduPilot's acceptance rules, PARAM_REQUEST_READ /
-PARAM_SET on GUID_OPTIONS, VISION_POSITION_ESTIMATE recorded; then, each step, the attitude and
-thrust references to the simulated vehicle, the setpoint-loss and GCS failsafes, the auto-disarm.
-Modelling choices marked [assumption] are not in the protocol notes.
+PARAM_SET on the vehicle's parameters (GUID_OPTIONS, ATC_ANGLE_BOOST, MOT_THST_HOVER; PX4's
+MPC_THR_HOVER), VISION_POSITION_ESTIMATE recorded; then, each step, the attitude and thrust
+references to the simulated vehicle (ArduPilot's angle boost included), the setpoint-loss and GCS
+failsafes, the land detector and the auto-disarm. A plain disarm is refused until the land detector
+says landed (PX4: TEMPORARILY_REJECTED, ArduPilot: FAILED), a forced one (21196) never. The sources
+are cited in hal.mavlink.autopilot. Modelling choices marked [assumption] are not in the protocol notes.
 """
 
 from __future__ import annotations
@@ -21,7 +24,6 @@ from hal.mavlink.convert import euler_from_quaternion, normalised_to_thrust, qua
 from hal.mavlink.params import VehicleSimParams
 from hal.types import AttitudeCommand
 
-MAV_PARAM_TYPE_INT32 = 6
 SETPOINT_STREAM_GAP_S = 0.5  # "> 2 Hz": a longer gap breaks PX4's proof-of-life stream
 
 
@@ -55,10 +57,20 @@ class EmulatedAutopilot:
         self.hold = False  # ArduPilot: a setpoint asked it to hold (throttle ignored, mixed rates)
         self.companion_heartbeat_s: float | None = None
         self.landed_since_s: float | None = None
-        self.params_store = {ap.GUID_OPTIONS: float(params.guid_options)} if self.rules.name == "ardupilot" else {}
+        self.ground_since_s: float | None = 0.0 if self.sim.on_ground else None  # the land detector's input
+        hover_param = params.hover_param or self.hover_ratio
+        if self.rules.name == "ardupilot":
+            self.param_types = {ap.GUID_OPTIONS: ap.MAV_PARAM_TYPE_INT32, ap.ATC_ANGLE_BOOST: ap.MAV_PARAM_TYPE_INT8,
+                                ap.MOT_THST_HOVER: ap.MAV_PARAM_TYPE_REAL32}
+            self.params_store = {ap.GUID_OPTIONS: float(params.guid_options),
+                                 ap.ATC_ANGLE_BOOST: float(params.angle_boost), ap.MOT_THST_HOVER: hover_param}
+        else:
+            self.param_types = {ap.MPC_THR_HOVER: ap.MAV_PARAM_TYPE_REAL32}
+            self.params_store = {ap.MPC_THR_HOVER: hover_param}
         self.intervals_s = {ap.MSG_ATTITUDE: 1.0 / params.attitude_rate_hz,
                             self.rules.imu_message: 1.0 / params.imu_rate_hz,
                             ap.MSG_SYS_STATUS: 1.0 / params.status_rate_hz}
+        self.intervals_s.setdefault(self.rules.baro_message, 1.0 / params.pressure_rate_hz)
         self._next_send = {msg_id: 0.0 for msg_id in self.intervals_s}
         self.events: list[tuple[float, str]] = []
         self.vision_poses: list[tuple[float, tuple[float, ...]]] = []
@@ -88,8 +100,10 @@ class EmulatedAutopilot:
         elif kind == "PARAM_SET":
             name = _param_name(msg.param_id)
             if self._for_me(msg.target_system, msg.target_component) and name in self.params_store:
-                self.params_store[name] = float(msg.param_value)
-                self.events.append((t_s, f"param {name} = {msg.param_value:g}"))
+                value = float(msg.param_value)
+                self.params_store[name] = value if self.param_types[name] == ap.MAV_PARAM_TYPE_REAL32 else float(
+                    round(value))
+                self.events.append((t_s, f"param {name} = {self.params_store[name]:g}"))
                 self._param_value(name)
         elif kind == "VISION_POSITION_ESTIMATE":
             self.vision_poses.append((t_s, (msg.x, msg.y, msg.z, msg.roll, msg.pitch, msg.yaw)))
@@ -100,7 +114,7 @@ class EmulatedAutopilot:
     def _param_value(self, name: str) -> None:
         if name in self.params_store:
             names = sorted(self.params_store)
-            self.mav.param_value_send(name.encode(), self.params_store[name], MAV_PARAM_TYPE_INT32, len(names),
+            self.mav.param_value_send(name.encode(), self.params_store[name], self.param_types[name], len(names),
                                       names.index(name))
 
     def _setpoint(self, msg: mavlink.MAVLink_message, t_s: float) -> None:
@@ -182,10 +196,16 @@ class EmulatedAutopilot:
             return mavlink.MAV_RESULT_ACCEPTED
         if not self.armed:
             return mavlink.MAV_RESULT_ACCEPTED
-        if not self.sim.on_ground and not force:
-            return mavlink.MAV_RESULT_DENIED  # "0: arm-disarm unless prevented by safety checks (i.e. when landed)"
-        self._disarm(t_s, "forced in flight" if not self.sim.on_ground else "commanded")
+        if not force and not self._landed(t_s):
+            self._status(t_s, mavlink.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")
+            return (mavlink.MAV_RESULT_TEMPORARILY_REJECTED if self.rules.name == "px4"
+                    else mavlink.MAV_RESULT_FAILED)
+        self._disarm(t_s, "forced" if force else "commanded, landed")
         return mavlink.MAV_RESULT_ACCEPTED
+
+    def _landed(self, t_s: float) -> bool:
+        """The land detector: on the ground for `land_detect_s`."""
+        return self.ground_since_s is not None and t_s - self.ground_since_s >= self.params.land_detect_s - 1e-9
 
     def _disarm(self, t_s: float, why: str) -> None:
         self.sim.disarm()
@@ -202,6 +222,10 @@ class EmulatedAutopilot:
 
     # -- the autopilot's control step -------------------------------------------------------------------------
     def _control(self, t_s: float) -> None:
+        if not self.sim.on_ground:
+            self.ground_since_s = None
+        elif self.ground_since_s is None:
+            self.ground_since_s = t_s
         if self.armed and self.sim.crashed:
             self._disarm(t_s, "crashed")
         if not self.armed:
@@ -225,8 +249,7 @@ class EmulatedAutopilot:
             self.sim.write(self._climb_command(0.0))  # level, zero climb rate
             return
         if int(self.params_store[ap.GUID_OPTIONS]) & ap.GUID_OPTION_THRUST_AS_THRUST:
-            thrust = normalised_to_thrust(min(1.0, sp.thrust), self.vehicle.hover_thrust_n,
-                                          self.hover_ratio)
+            thrust = normalised_to_thrust(min(1.0, self._boosted(sp)), self.vehicle.hover_thrust_n, self.hover_ratio)
             self.sim.write(self._attitude_command(sp, thrust))
             return
         stick = min(1.0, max(0.0, sp.thrust))  # default: thrust is a climb-rate stick around 0.5
@@ -234,6 +257,18 @@ class EmulatedAutopilot:
                  else -(0.5 - stick) * 2.0 * self.params.wpnav_speed_dn_m_s)
         level = self._climb_command(climb)
         self.sim.write(self._attitude_command(sp, level.thrust_n))
+
+    def _boosted(self, sp: ReceivedSetpoint) -> float:
+        """``set_throttle_out(thrust, true, ...)``: with ATC_ANGLE_BOOST, ``get_throttle_boosted`` divides by
+        the cosine of the target's thrust angle and fades out past ~84 deg of actual tilt."""
+        thrust = min(1.0, max(-1.0, sp.thrust))
+        if not int(self.params_store[ap.ATC_ANGLE_BOOST]):
+            return thrust
+        att = self.sensors.attitude
+        cos_tilt = math.cos(att.roll_rad) * math.cos(att.pitch_rad) if att is not None else 1.0
+        inverted_factor = min(1.0, max(0.0, 10.0 * cos_tilt))
+        cos_tilt_target = math.cos(sp.roll_rad) * math.cos(sp.pitch_rad)  # cos(_thrust_angle) of the target
+        return thrust * inverted_factor / min(1.0, max(0.1, cos_tilt_target))
 
     def _failsafes(self, t_s: float) -> None:
         if self._landing():

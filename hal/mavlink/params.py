@@ -8,9 +8,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from hal.emulated import EmulatedBaroParams
 from hal.mavlink import autopilot as ap
 from hal.mavlink.autopilot import rules_for
 from hal.simparams import SimParams
+
+ANGLE_BOOST_CHOICES = ("compensate", "disable")
 
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
 
@@ -20,14 +23,18 @@ class VehicleSimParams:
     """The emulated vehicle: its world (SimParams), autopilot timings and gains, link faults."""
 
     sim: SimParams = field(default_factory=SimParams)
-    hover_thrust_ratio: float | None = None  # the true normalised thrust at hover (MPC_THR_HOVER / MOT_THST_HOVER);
-    # None: m g / max_thrust_n (full thrust is the vehicle's maximum)
+    hover_thrust_ratio: float | None = None  # the true normalised thrust at hover; None: m g / max_thrust_n
+    hover_param: float | None = None  # MPC_THR_HOVER / MOT_THST_HOVER as set on the vehicle; None: the true ratio
+    angle_boost: int = 1  # ArduPilot ATC_ANGLE_BOOST as set on the vehicle (its default: 1, boost on)
+    land_detect_s: float = 1.0  # [assumption] on the ground this long before the land detector says landed
+    baro: EmulatedBaroParams = field(default_factory=EmulatedBaroParams)  # until the simulator has a barometer
     system_id: int = 1
     component_id: int = 1
     heartbeat_rate_hz: float = 1.0
     attitude_rate_hz: float = 20.0  # [assumption] streams before SET_MESSAGE_INTERVAL asks otherwise
     imu_rate_hz: float = 50.0
     status_rate_hz: float = 2.0
+    pressure_rate_hz: float = 2.0  # [assumption] ArduPilot's SCALED_PRESSURE before SET_MESSAGE_INTERVAL
     px4_offboard_signal_s: float = 1.0  # "only after receiving the signal for more than a second"
     px4_offboard_loss_s: float = 1.0  # COM_OF_LOSS_T [assumption: its default]
     ardupilot_attitude_timeout_s: float = 1.0  # GUIDED_ATTITUDE_TIMEOUT_MS 1000
@@ -45,14 +52,19 @@ class VehicleSimParams:
     def validate(self) -> None:
         """Raise ValueError naming the first bad field."""
         self.sim.validate()
-        for name in ("heartbeat_rate_hz", "attitude_rate_hz", "imu_rate_hz", "status_rate_hz",
+        for name in ("heartbeat_rate_hz", "attitude_rate_hz", "imu_rate_hz", "status_rate_hz", "pressure_rate_hz",
                      "px4_offboard_signal_s", "px4_offboard_loss_s", "ardupilot_attitude_timeout_s",
                      "ardupilot_gcs_timeout_s", "wpnav_speed_up_m_s", "wpnav_speed_dn_m_s", "land_speed_m_s",
-                     "climb_gain_s_m", "yaw_gain_per_s", "auto_disarm_s"):
+                     "climb_gain_s_m", "yaw_gain_per_s", "auto_disarm_s", "land_detect_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
-        if self.hover_thrust_ratio is not None and not 0.0 < self.hover_thrust_ratio < 1.0:
-            raise ValueError(f"hover_thrust_ratio: must be in (0, 1), got {self.hover_thrust_ratio}")
+        for name in ("hover_thrust_ratio", "hover_param"):
+            value = getattr(self, name)
+            if value is not None and not 0.0 < value < 1.0:
+                raise ValueError(f"{name}: must be in (0, 1), got {value}")
+        if self.angle_boost not in (0, 1):
+            raise ValueError(f"angle_boost: ATC_ANGLE_BOOST is 0 or 1, got {self.angle_boost}")
+        self.baro.validate()
         for name in ("corrupt_probability", "drop_probability"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name}: must be in [0, 1], got {getattr(self, name)}")
@@ -67,8 +79,13 @@ class MavlinkParams:
 
     url: str = "sim"  # "sim": the in-process emulated vehicle on 127.0.0.1 (lockstep); else a link URL
     autopilot: str = "px4"  # "px4" (OFFBOARD) or "ardupilot" (Copter GUIDED_NOGPS)
-    hover_thrust_ratio: float | None = None  # normalised thrust at hover (the calibration, MPC_THR_HOVER-like);
-    # None: the vehicle's m g / max_thrust_n, i.e. thrust 1.0 is the vehicle's maximum thrust
+    hover_thrust_ratio: float | None = None  # normalised thrust at hover; None: the vehicle's own parameter
+    # (MPC_THR_HOVER / MOT_THST_HOVER, read at connect), else m g / max_thrust_n (thrust 1.0 = max_thrust_n)
+    hover_estimate_bound: float = 0.15  # the online hover estimate stays within this fraction of it; 0: off
+    hover_estimate_tau_s: float = 5.0  # time constant of the online hover estimate
+    # ArduPilot's ATC_ANGLE_BOOST: "compensate" reads it and, while it is 1, sends the thrust without our
+    # tilt compensation; "disable" sets it to 0 and verifies. Unknown or not set: arming is refused.
+    angle_boost: str = "compensate"
     send_vision_pose: bool = False  # forward the estimator's pose as VISION_POSITION_ESTIMATE (send_vision_pose)
     system_id: int = 1  # ours: a companion computer shares the vehicle's system id...
     component_id: int = MAV_COMP_ID_ONBOARD_COMPUTER  # ...with its own component id
@@ -79,6 +96,7 @@ class MavlinkParams:
     imu_rate_hz: float = 200.0  # requested with MAV_CMD_SET_MESSAGE_INTERVAL (the sim's IMU rate)
     attitude_rate_hz: float = 50.0
     status_rate_hz: float = 5.0
+    baro_rate_hz: float = 20.0  # ArduPilot: SCALED_PRESSURE (PX4's pressure altitude rides in HIGHRES_IMU)
     service_rate_hz: float = 100.0  # the I/O loop; the lockstep step
     link_timeout_s: float = 0.3  # no valid message for this long: link lost
     heartbeat_timeout_s: float = 3.0  # no HEARTBEAT for this long: link lost
@@ -86,6 +104,7 @@ class MavlinkParams:
     ack_timeout_s: float = 0.5
     command_retries: int = 3
     state_timeout_s: float = 2.0  # the HEARTBEAT must confirm a mode or arming change within this
+    disarm_timeout_s: float = 4.0  # a plain disarm is retried this long while the landed check refuses it
     offboard_warmup_s: float = 1.2  # PX4: stream setpoints this long before asking for OFFBOARD (> 1 s)
     command_hold_s: float = 1.0  # armed, a command not renewed for this long is no longer repeated
     max_yaw_lead_rad: float = 0.5  # the integrated yaw setpoint stays this close to the reported yaw
@@ -101,9 +120,14 @@ class MavlinkParams:
                              "device) or 'sim'")
         if self.hover_thrust_ratio is not None and not 0.0 < self.hover_thrust_ratio < 1.0:
             raise ValueError(f"hover_thrust_ratio: must be in (0, 1), got {self.hover_thrust_ratio}")
+        if not 0.0 <= self.hover_estimate_bound < 1.0:
+            raise ValueError(f"hover_estimate_bound: must be in [0, 1), got {self.hover_estimate_bound}")
+        if self.angle_boost not in ANGLE_BOOST_CHOICES:
+            raise ValueError(f"angle_boost: must be one of {', '.join(ANGLE_BOOST_CHOICES)}, got {self.angle_boost!r}")
         for name in ("setpoint_rate_hz", "heartbeat_rate_hz", "imu_rate_hz", "attitude_rate_hz", "status_rate_hz",
-                     "service_rate_hz", "link_timeout_s", "heartbeat_timeout_s", "connect_timeout_s",
-                     "ack_timeout_s", "state_timeout_s", "offboard_warmup_s", "command_hold_s", "max_yaw_lead_rad"):
+                     "baro_rate_hz", "service_rate_hz", "link_timeout_s", "heartbeat_timeout_s", "connect_timeout_s",
+                     "ack_timeout_s", "state_timeout_s", "disarm_timeout_s", "offboard_warmup_s", "command_hold_s",
+                     "max_yaw_lead_rad", "hover_estimate_tau_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
         if self.command_retries < 0:

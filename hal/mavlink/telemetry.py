@@ -1,9 +1,11 @@
 """What the autopilot tells the MAVLink backend: its messages decoded into SI state and counted.
 
 HEARTBEAT gives the armed flag and the mode, ATTITUDE the attitude estimate, HIGHRES_IMU (PX4) or
-SCALED_IMU (ArduPilot) the IMU samples, SYS_STATUS / BATTERY_STATUS the battery, COMMAND_ACK and
-PARAM_VALUE the answers the backend waits for, STATUSTEXT a log line. Vehicle timestamps become host
-times (one-way time sync); samples are strictly increasing and never older than the previous read.
+SCALED_IMU (ArduPilot) the IMU samples, HIGHRES_IMU.pressure_alt (PX4, when its baro bits are set)
+or SCALED_PRESSURE (ArduPilot) the pressure altitude, SYS_STATUS / BATTERY_STATUS the battery,
+COMMAND_ACK and PARAM_VALUE the answers the backend waits for, STATUSTEXT a log line. Vehicle
+timestamps become host times (one-way time sync); samples are strictly increasing and never older
+than the previous read.
 """
 
 from __future__ import annotations
@@ -11,16 +13,17 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from hal.linkbackend import LinkStats
 from hal.mavlink import autopilot as ap
 from hal.mavlink.autopilot import AutopilotRules
-from hal.mavlink.convert import UINT16_UNKNOWN, VehicleTime, battery_status_volts, milli_g_to_m_s2, mrad_s_to_rad_s
+from hal.mavlink.convert import (UINT16_UNKNOWN, VehicleTime, battery_status_volts, milli_g_to_m_s2,
+                                 mrad_s_to_rad_s, pressure_altitude_m)
 from hal.mavlink.params import MavlinkParams
-from hal.types import AttitudeEstimate, ImuSample
+from hal.types import AttitudeEstimate, BaroSample, ImuSample
 
 log = logging.getLogger("hal.mavlink")
 
@@ -69,11 +72,14 @@ class Telemetry:
         self.last_rx_s: float | None = None
         self.last_heartbeat_s: float | None = None
         self.imu: list[ImuSample] = []
+        self.baro: list[BaroSample] = []
         self.attitude: AttitudeEstimate | None = None
         self.yaw_reported: float | None = None
         self.last_read_t = -math.inf
-        self._imu_time, self._att_time = VehicleTime(), VehicleTime()
-        self._last_imu_t = -math.inf
+        self.on_imu: Callable[[ImuSample], None] | None = None  # every IMU sample as it arrives (hover estimate)
+        self._imu_time, self._att_time, self._baro_time = VehicleTime(), VehicleTime(), VehicleTime()
+        self._last_imu_t = self._last_baro_t = -math.inf
+        self._pressure_ref_pa: float | None = None  # SCALED_PRESSURE: the first reading is the altitude's zero
         self._last_seq: int | None = None
 
     def take(self, t_s: float) -> tuple[tuple[ImuSample, ...], AttitudeEstimate | None]:
@@ -82,6 +88,11 @@ class Telemetry:
         attitude, self.attitude = self.attitude, None
         self.last_read_t = t_s
         return imu, attitude
+
+    def take_baro(self) -> tuple[BaroSample, ...]:
+        """The pressure altitudes since the previous read."""
+        baro, self.baro = tuple(self.baro), []
+        return baro
 
     def handle(self, msg: mavlink.MAVLink_message, t_s: float) -> None:
         """One received message (or BAD_DATA / UNKNOWN_n from the robust parser) at host time t."""
@@ -110,6 +121,13 @@ class Telemetry:
                 return
             self._imu_sample(msg.time_usec * 1e-6, t_s, (msg.xacc, msg.yacc, msg.zacc),
                              (msg.xgyro, msg.ygyro, msg.zgyro))
+            if msg.fields_updated & ap.HIGHRES_IMU_BARO_FIELDS == ap.HIGHRES_IMU_BARO_FIELDS:
+                self._baro_sample(msg.time_usec * 1e-6, t_s, float(msg.pressure_alt))
+        elif kind == "SCALED_PRESSURE":
+            if msg.press_abs > 0.0:
+                pressure_pa = float(msg.press_abs) * 100.0  # hPa on the wire
+                self._pressure_ref_pa = self._pressure_ref_pa or pressure_pa
+                self._baro_sample(msg.time_boot_ms * 1e-3, t_s, pressure_altitude_m(pressure_pa, self._pressure_ref_pa))
         elif kind == "SCALED_IMU":
             self._imu_sample(msg.time_boot_ms * 1e-3, t_s,
                              tuple(milli_g_to_m_s2(v) for v in (msg.xacc, msg.yacc, msg.zacc)),
@@ -148,7 +166,16 @@ class Telemetry:
         t = self._imu_time.host_time(stamp_s, t_rx_s)
         t = max(t, self._last_imu_t + 1e-6, self.last_read_t + 1e-6)
         self._last_imu_t = t
-        self.imu.append(ImuSample(t, tuple(float(v) for v in accel), tuple(float(v) for v in gyro)))
+        sample = ImuSample(t, tuple(float(v) for v in accel), tuple(float(v) for v in gyro))
+        self.imu.append(sample)
+        if self.on_imu is not None:
+            self.on_imu(sample)
+
+    def _baro_sample(self, stamp_s: float, t_rx_s: float, altitude_m: float) -> None:
+        """A pressure altitude (m up) on the host clock, strictly increasing and after the previous read()."""
+        t = max(self._baro_time.host_time(stamp_s, t_rx_s), self._last_baro_t + 1e-6, self.last_read_t + 1e-6)
+        self._last_baro_t = t
+        self.baro.append(BaroSample(t, altitude_m))
 
     def _count_sequence(self, seq: int) -> None:
         if self._last_seq is not None:

@@ -3,17 +3,20 @@
 It speaks only what offboard attitude control needs, with each autopilot's rules from
 shared/reference/protocols.md section 3: HEARTBEAT (1 Hz), COMMAND_LONG / COMMAND_ACK for
 DO_SET_MODE, COMPONENT_ARM_DISARM and SET_MESSAGE_INTERVAL, SET_ATTITUDE_TARGET, PARAM_REQUEST_READ /
-PARAM_SET / PARAM_VALUE (ArduPilot's GUID_OPTIONS), VISION_POSITION_ESTIMATE (recorded), and
-streams ATTITUDE, HIGHRES_IMU (PX4) or SCALED_IMU (ArduPilot) and SYS_STATUS from the simulator's
-sensor models. The vehicle under it is a `hal.sim.backend.SimBackend`.
+PARAM_SET / PARAM_VALUE (GUID_OPTIONS, ATC_ANGLE_BOOST, MOT_THST_HOVER; PX4's MPC_THR_HOVER),
+VISION_POSITION_ESTIMATE (recorded), and streams ATTITUDE, HIGHRES_IMU (PX4, with the pressure
+altitude and its fields_updated bits when the barometer has a new reading) or SCALED_IMU and
+SCALED_PRESSURE (ArduPilot), and SYS_STATUS from the simulator's sensor models and the board's
+barometer (hal.emulated). The vehicle under it is a `hal.sim.backend.SimBackend`.
 
 PX4: OFFBOARD is refused until setpoints have streamed for more than `px4_offboard_signal_s` at > 2 Hz;
 arming is accepted in OFFBOARD only; without a setpoint for `px4_offboard_loss_s` it leaves OFFBOARD
 for AUTO.LAND. ArduPilot: setpoints act only in GUIDED / GUIDED_NOGPS, THROTTLE_IGNORE or mixed body
 rates make it hold, a non-unit quaternion is ignored, `thrust` is a climb rate unless GUID_OPTIONS
-bit 3 is set; after `ardupilot_attitude_timeout_s` without a setpoint it levels and holds its height,
-after `ardupilot_gcs_timeout_s` without the companion's HEARTBEAT it lands. Both disarm in flight
-only when forced (21196) and disarm by themselves after landing.
+bit 3 is set and is divided by cos(tilt) while ATC_ANGLE_BOOST is 1; after
+`ardupilot_attitude_timeout_s` without a setpoint it levels and holds its height, after
+`ardupilot_gcs_timeout_s` without the companion's HEARTBEAT it lands. Both disarm only once their
+land detector says landed unless forced (21196), and disarm by themselves after landing.
 
 Time: `step_to(t)` is one autopilot step: read the host's datagrams, handle them at the current
 time, set the attitude/thrust references, integrate the physics to t, then send the telemetry
@@ -38,7 +41,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from hal.backend import HalError
 from hal.emulated import BoardSensors, EmulatedDevice, mean_sample, serve_until_terminated
 from hal.mavlink import autopilot as ap
-from hal.mavlink.convert import m_s2_to_milli_g, rad_s_to_mrad_s
+from hal.mavlink.convert import m_s2_to_milli_g, pressure_at_altitude_pa, rad_s_to_mrad_s
 from hal.mavlink.firmware import EmulatedAutopilot
 from hal.mavlink.params import VehicleSimParams
 from hal.sim.backend import SimBackend
@@ -50,6 +53,7 @@ from hal.world import World
 MAV_TYPE_QUADROTOR = 2
 MAV_STATE_STANDBY, MAV_STATE_ACTIVE = 3, 4
 UNKNOWN_MESSAGE_ID = 0xABCDE  # a message id no dialect defines (for the unknown-message fault)
+BOARD_CENTI_C = 2500  # [assumption] the barometer's temperature, 25 degC
 
 
 class _Writer:
@@ -69,7 +73,7 @@ class VehiclePeer(EmulatedAutopilot, EmulatedDevice):
                  world: World | None = None, seed: int = 0, port: int = 0) -> None:
         params = params or VehicleSimParams()
         params.validate()
-        self.sim = SimBackend(self._init_device(params.sim, BoardSensors()), vehicle, world, seed)
+        self.sim = SimBackend(self._init_device(params.sim, BoardSensors(), params.baro, seed), vehicle, world, seed)
         self._init_autopilot(autopilot, params)
         self.transport = UdpTransport(f"udpin:{LOOPBACK}:{port}", LOOPBACK, port, listen=True)
         self.port = self.transport.local_address[1]
@@ -133,15 +137,29 @@ class VehiclePeer(EmulatedAutopilot, EmulatedDevice):
             if att is not None and latest is not None:  # body rates from the newest gyro sample
                 self.mav.attitude_send(int(round(att.t_s * 1000.0)), att.roll_rad, att.pitch_rad, att.yaw_rad,
                                        *latest.gyro_H)
+        elif msg_id == ap.MSG_SCALED_PRESSURE:
+            baro = self.sensors.take_baro() or self.sensors.last_baro
+            if baro is not None:  # hPa and cdegC, as GCS_Common.cpp send_scaled_pressure_instance
+                self.mav.scaled_pressure_send(int(round(baro.t_s * 1000.0)) & 0xFFFFFFFF,
+                                              pressure_at_altitude_pa(baro.altitude_m) / 100.0, 0.0, BOARD_CENTI_C)
         else:
             for imu in self._take_imu(self.intervals_s[msg_id]):
                 if msg_id == ap.MSG_HIGHRES_IMU:
-                    self.mav.highres_imu_send(int(round(imu.t_s * 1e6)), *imu.accel_H, *imu.gyro_H, 0.0, 0.0, 0.0,
-                                              0.0, 0.0, 0.0, 0.0, 0b111111)
+                    self._send_highres_imu(imu)
                 else:
                     acc = [m_s2_to_milli_g(v) for v in imu.accel_H]
                     gyro = [rad_s_to_mrad_s(v) for v in imu.gyro_H]
                     self.mav.scaled_imu_send(int(round(imu.t_s * 1000.0)), *acc, *gyro, 0, 0, 0)
+
+    def _send_highres_imu(self, imu: ImuSample) -> None:
+        """PX4's HIGHRES_IMU: accelerometer and gyro, and the air data with its bits when there is a new reading."""
+        baro = self.sensors.take_baro()
+        fields, altitude, pressure = 0b111111, 0.0, 0.0
+        if baro is not None:
+            fields |= ap.HIGHRES_IMU_BARO_FIELDS
+            altitude, pressure = baro.altitude_m, pressure_at_altitude_pa(baro.altitude_m) / 100.0
+        self.mav.highres_imu_send(int(round(imu.t_s * 1e6)), *imu.accel_H, *imu.gyro_H, 0.0, 0.0, 0.0,
+                                  pressure, 0.0, altitude, BOARD_CENTI_C / 100.0, fields)
 
     def _take_imu(self, interval_s: float) -> list[ImuSample]:
         """The samples since the previous IMU message: each one when the requested rate reaches the sensor's,
