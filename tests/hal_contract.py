@@ -2,6 +2,9 @@
 
 A backend's test module subclasses `HalContract` and implements `make_backend()`; the
 vehicle must start disarmed and resting on the ground (or on a bench, for hardware emulators).
+A protocol backend's module subclasses `LinkContract` and gives its firmware variants as the
+`variant` fixture's params: the whole contract then runs once per (backend setting, emulated firmware)
+pair, and the truth checks below catch a backend that reads a variant the wrong way round.
 """
 
 from __future__ import annotations
@@ -26,6 +29,64 @@ def fly(backend: VehicleBackend, thrust_n: float, seconds: float, dt_s: float = 
     for _ in range(round(seconds / dt_s)):
         backend.write(AttitudeCommand(0.0, 0.0, 0.0, thrust_n))
         advance(backend, dt_s)
+
+
+def tilted_flight_against_truth(backend, roll_rad: float = 0.12, pitch_rad: float = -0.08,
+                                yaw_rate_rad_s: float = 0.4) -> dict[str, float]:
+    """Arm, climb, then hold a tilt and a yaw rate with the thrust tilt-compensated as the executive does;
+    the differences between what the backend reports and the emulated truth (rad, rad/s integrated)."""
+    truth, hover = backend.evaluation_channel(), backend.vehicle.hover_thrust_n
+    backend.arm()
+    fly(backend, 1.15 * hover, 1.0)
+    backend.read()
+    t0 = backend.clock().now()
+    thrust = hover / (math.cos(roll_rad) * math.cos(pitch_rad))
+    imu, attitudes = [], []
+    for _ in range(20):
+        backend.write(AttitudeCommand(roll_rad, pitch_rad, yaw_rate_rad_s, thrust))
+        advance(backend, 0.05)
+        batch = backend.read()
+        imu.extend(batch.imu)
+        attitudes.extend([batch.attitude] if batch.attitude is not None else [])
+    late = [a for a in attitudes if a.t_s > t0 + 0.5]
+    angle_error = max(max(abs(a.roll_rad - truth.at(a.t_s).euler_rad[0]), abs(a.pitch_rad - truth.at(a.t_s).euler_rad[1]))
+                      for a in late)
+    start, end = truth.at(imu[0].t_s).euler_rad, truth.at(imu[-1].t_s).euler_rad
+    integrated = np.sum([_euler_rates(s.gyro_H, truth.at(s.t_s).euler_rad) * (s.t_s - r.t_s)
+                         for r, s in zip(imu, imu[1:])], axis=0)
+    change = np.array([end[0] - start[0], end[1] - start[1], math.remainder(end[2] - start[2], 2 * math.pi)])
+    yaw_reported = math.remainder(attitudes[-1].yaw_rad - attitudes[0].yaw_rad, 2 * math.pi)
+    yaw_truth = math.remainder(truth.at(attitudes[-1].t_s).euler_rad[2] - truth.at(attitudes[0].t_s).euler_rad[2],
+                               2 * math.pi)
+    rate_error = np.abs(integrated - change)
+    return {"angle": angle_error, "roll_rate": rate_error[0], "pitch_rate": rate_error[1],
+            "yaw_rate": rate_error[2], "yaw": abs(yaw_reported - yaw_truth)}
+
+
+def _euler_rates(gyro_H, euler) -> np.ndarray:
+    """ZYX Euler angle rates of body rates (p, q, r) at the attitude (roll, pitch, yaw)."""
+    p, q, r = gyro_H
+    c, s, t = math.cos(euler[0]), math.sin(euler[0]), math.tan(euler[1])
+    return np.array([p + (q * s + r * c) * t, q * c - r * s, (q * s + r * c) / math.cos(euler[1])])
+
+
+def vertical_acceleration_change_in_a_tilt(backend, tilt_rad: float = math.radians(30.0)) -> float:
+    """Truth vertical acceleration (m/s^2, up) while rolled by `tilt_rad` at thrust m g / cos(tilt), minus
+    the same at level hover thrust m g: about zero when the thrust is tilt-compensated exactly once."""
+    truth, hover = backend.evaluation_channel(), backend.vehicle.hover_thrust_n
+    backend.arm()
+    fly(backend, 1.15 * hover, 1.0)
+    rates = []
+    for roll, thrust in ((0.0, hover), (tilt_rad, hover / math.cos(tilt_rad))):
+        for _ in range(6):  # the attitude loop settles
+            backend.write(AttitudeCommand(roll, 0.0, 0.0, thrust))
+            advance(backend, 0.05)
+        v0, t0 = truth.latest().v_I[2], backend.clock().now()
+        for _ in range(6):
+            backend.write(AttitudeCommand(roll, 0.0, 0.0, thrust))
+            advance(backend, 0.05)
+        rates.append(-(truth.latest().v_I[2] - v0) / (backend.clock().now() - t0))
+    return rates[1] - rates[0]
 
 
 class HalContract:
@@ -141,7 +202,50 @@ class HalContract:
 
 
 class LinkContract(HalContract):
-    """What every protocol backend on its emulator guarantees besides the HAL contract (hal/linkbackend.py)."""
+    """What every protocol backend on its emulator guarantees besides the HAL contract (hal/linkbackend.py),
+    for each firmware variant the subclass's `variant` fixture names (make_backend(variant))."""
+
+    @pytest.fixture
+    def variant(self):
+        return None
+
+    @pytest.fixture
+    def backend(self, variant):
+        b = self.make_backend(variant)
+        yield b
+        b.close()
+
+    def make_backend(self, variant=None) -> VehicleBackend:
+        raise NotImplementedError
+
+    def test_reported_attitude_and_rates_agree_with_the_emulated_truth(self, backend):
+        """A variant read the wrong way round (mirrored roll, pitch or yaw) must fail here, not fly mirrored."""
+        errors = tilted_flight_against_truth(backend)
+        assert errors["angle"] < 0.04, errors
+        assert max(errors["roll_rate"], errors["pitch_rate"], errors["yaw_rate"]) < 0.04, errors
+        assert errors["yaw"] < 0.06, errors
+
+    def test_the_thrust_is_tilt_compensated_exactly_once(self, backend):
+        """At 30 deg of roll and m g / cos(30 deg) the vehicle neither climbs nor sinks (ArduPilot's boost)."""
+        assert abs(vertical_acceleration_change_in_a_tilt(backend)) < 0.35
+
+    def test_the_barometer_reports_pressure_altitude_in_metres_up(self, backend):
+        """SensorBatch.baro: the climb shows in metres, up, whatever the altitude's zero."""
+        self.advance(backend, 0.3)
+        ground = [s.altitude_m for s in backend.read().baro]
+        truth = backend.evaluation_channel()
+        h0 = truth.latest().height_m
+        backend.arm()
+        fly(backend, 1.2 * backend.vehicle.hover_thrust_n, 1.5)
+        for _ in range(4):
+            backend.write(AttitudeCommand(0.0, 0.0, 0.0, backend.vehicle.hover_thrust_n))
+            self.advance(backend, 0.05)
+        batch = backend.read()
+        assert len(ground) >= 3 and batch.baro, "the barometer streams"
+        stamps = [s.t_s for s in batch.baro]
+        assert all(b > a for a, b in zip(stamps, stamps[1:])) and stamps[-1] <= batch.t_s + 1e-9
+        climbed = np.mean([s.altitude_m - (truth.at(s.t_s).height_m - h0) for s in batch.baro[-5:]])
+        assert truth.latest().height_m - h0 > 1.0 and climbed == pytest.approx(np.mean(ground), abs=0.15)
 
     @pytest.mark.parametrize("fault", ["kill", "link_drop"])
     def test_a_dead_link_is_detected_within_half_a_second(self, backend, fault):

@@ -10,6 +10,7 @@ import dataclasses
 import logging
 import math
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -27,16 +28,18 @@ from hal.asctec import scaling
 from hal.asctec.backend import AscTecBackend
 from hal.asctec.crc import CHECK_VALUE, crc16
 from hal.asctec.emulator import Emulator
-from hal.asctec.params import AscTecParams, EmulatorParams
+from hal.asctec.params import HL_IMU_SIZES, AscTecParams, EmulatorParams
 from hal.asctec.scaling import ThrustCurve
+from hal.asctec.session import AscTecLinkStats, LlSession
 from hal.backend import HalError, NotSupported, WallClock
+from hal.emulated import BaroModel, EmulatedBaroParams
 from hal.sim.backend import SimBackend
 from hal.simparams import FaultSpec, SimParams
 from hal.types import AttitudeCommand
 from hal.vehicle import VehicleParams
 from hal.wire.transport import SerialTransport
 from hal.world import World
-from tests.hal_contract import LinkContract, advance, fly
+from tests.hal_contract import LinkContract, advance, fly, tilted_flight_against_truth
 from tests.link_flights import assert_the_failsafe_lands_within_half_a_second, fly_and_kill_the_link_in_hover
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -49,15 +52,27 @@ def backend(transport: str = "ll", seed: int = 3, **params) -> AscTecBackend:
     return AscTecBackend(AscTecParams(transport=transport, emulator=emulator, **params), seed=seed)
 
 
-# -- the HAL contract, on both transports ---------------------------------------------------------------
+# -- the HAL contract, on both transports and every firmware variant ------------------------------------
 class TestAscTecLlContract(LinkContract):
-    def make_backend(self):
-        return backend("ll")
+    """The LL backend set to the LL generation the emulated vehicle runs."""
+
+    @pytest.fixture(params=tuple(scaling.LL_FIRMWARES))
+    def variant(self, request):
+        return request.param
+
+    def make_backend(self, variant=None):
+        return backend("ll", ll_firmware=variant, emulator=EmulatorParams(ll_firmware=variant))
 
 
 class TestAscTecHlContract(LinkContract):
-    def make_backend(self):
-        return backend("hl")
+    """The HL backend with its default (HLI_IMU by length) against each HL firmware's layout."""
+
+    @pytest.fixture(params=HL_IMU_SIZES)
+    def variant(self, request):
+        return request.param
+
+    def make_backend(self, variant=None):
+        return backend("hl", emulator=EmulatorParams(hl_imu_bytes=variant))
 
 
 # -- CRC ------------------------------------------------------------------------------------------------
@@ -179,18 +194,58 @@ def test_si_to_counts_follows_the_stick_scales_and_clamps():
     assert scaling.hl_to_ll_command(*scaling.hl_command_counts(*cmd, curve)) == ll_counts
 
 
-def test_telemetry_counts_convert_to_si_in_the_body_frame():
+@pytest.mark.parametrize("firmware", tuple(scaling.LL_FIRMWARES))
+def test_telemetry_counts_convert_to_si_in_the_body_frame(firmware):
+    axes = scaling.LL_FIRMWARES[firmware]
     f_rest = (0.0, 0.0, -9.81)
-    assert scaling.ll_acc_counts(*f_rest) == (0, 0, -10000)
+    assert scaling.ll_acc_counts(*f_rest, axes) == (0, 0, -10000)
     accel, gyro, angles = (0.3, -0.2, -9.7), (0.1, -0.05, 0.4), (0.05, -0.1, 3.0)
-    assert scaling.ll_acc_si(*scaling.ll_acc_counts(*accel)) == pytest.approx(accel, abs=1e-3)
-    assert scaling.ll_rates_si(*scaling.ll_rates_counts(*gyro)) == pytest.approx(gyro, abs=3e-4)
-    assert scaling.ll_angles_si(*scaling.ll_angles_counts(*angles)) == pytest.approx(angles, abs=2e-5)
+    assert scaling.ll_acc_si(*scaling.ll_acc_counts(*accel, axes), axes) == pytest.approx(accel, abs=1e-3)
+    assert scaling.ll_rates_si(*scaling.ll_rates_counts(*gyro, axes), axes) == pytest.approx(gyro, abs=3e-4)
+    assert scaling.ll_angles_si(*scaling.ll_angles_counts(*angles, axes), axes) == pytest.approx(angles, abs=2e-5)
     c = scaling.hl_imu_counts(accel, gyro, *angles)
     a2, g2, ang2 = scaling.hl_imu_si(c[0:3], c[3:6], *c[6:9])
     assert a2 == pytest.approx(accel, abs=0.01) and g2 == pytest.approx(gyro, abs=3e-4)
     assert ang2 == pytest.approx(angles, abs=2e-4)
     assert scaling.hl_imu_counts(f_rest, (0, 0, 0), 0, 0, 0)[2] == 1000  # specific force, +1 g up in ENU
+
+
+# What ETH's HL firmware does with the LL's data to make HLI_IMU (ENU), per LL generation, sign by sign:
+# (acc x, y, z), (rate roll, pitch, yaw), (angle roll, pitch) in asctec_hl_firmware/sdk.c sendImuData.
+ETH_SENDIMUDATA_SIGNS = {
+    "pre2012": ((-1, -1, -1), (-1, 1, -1), (-1, 1)),  # before 986cabe: acc_x = -LL.acc_x, ang_roll = -LL.angle_roll
+    "2012": ((1, -1, -1), (1, -1, -1), (1, -1)),  # @c132196, "LL firmware 2012 is NED now"
+}
+
+
+@pytest.mark.parametrize("firmware", tuple(scaling.LL_FIRMWARES))
+def test_the_ll_sign_tables_are_what_eths_hl_firmware_undoes_for_each_generation(firmware):
+    """Our LL counts, turned into ENU the way sdk.c does for that generation, have the signs of our HL counts."""
+    axes = scaling.LL_FIRMWARES[firmware]
+    acc_signs, rate_signs, angle_signs = ETH_SENDIMUDATA_SIGNS[firmware]
+    accel, gyro, (roll, pitch, yaw) = (0.4, -0.3, -9.6), (0.2, -0.15, 0.25), (0.07, -0.05, 1.0)
+    acc_ll = scaling.ll_acc_counts(*accel, axes)
+    nick_rate, roll_rate, yaw_rate = scaling.ll_rates_counts(*gyro, axes)
+    nick, roll_c, _ = scaling.ll_angles_counts(roll, pitch, yaw, axes)
+    hl = scaling.hl_imu_counts(accel, gyro, roll, pitch, yaw)
+    via_firmware = ([s * a for s, a in zip(acc_signs, acc_ll)]
+                    + [s * r for s, r in zip(rate_signs, (roll_rate, nick_rate, yaw_rate))]
+                    + [s * a for s, a in zip(angle_signs, (roll_c, nick))])
+    assert np.sign(via_firmware).tolist() == np.sign(hl[:8]).tolist()
+
+
+def test_a_2012_ll_frame_reads_in_the_body_frame_by_default():
+    """IMU_CALCDATA as the 2012 LL sends it (body FRD): +5 deg roll, +3 deg nick, +0.05 g on x at rest."""
+    frame = ll.encode_frame(ll.PD_IMUCALCDATA, ll.ImuCalcData(
+        angle_nick=3000, angle_roll=5000, angle_yaw=90000, angvel_nick=648, angvel_roll=-324,
+        acc_x_calib=500, acc_y_calib=-870, acc_z_calib=-9950, height_reference=1234).pack())
+    session = LlSession(AscTecParams(), None, AscTecLinkStats())
+    session.on_bytes(frame, 1.0)
+    ((sample,), att, (baro,)) = session.imu, session.attitude, session.baro
+    assert (att.roll_rad, att.pitch_rad, att.yaw_rad) == pytest.approx(np.radians((5.0, 3.0, 90.0)))
+    assert sample.gyro_H == pytest.approx((math.radians(-5.0), math.radians(10.0), 0.0))
+    assert sample.accel_H == pytest.approx((500 * 9.81e-4, -870 * 9.81e-4, -9950 * 9.81e-4))  # 1/10000 g
+    assert baro.altitude_m == 1.234 and baro.t_s == sample.t_s
 
 
 # -- the emulator, driven byte by byte ----------------------------------------------------------------------
@@ -460,6 +515,145 @@ def test_parameters_are_checked():
             AscTecParams(**bad).validate()
     with pytest.raises(ValueError, match="newtons"):
         ThrustCurve(newtons=(0.0, 1.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0)).validate()
+    for bad, match in [(dict(ll_firmware="2011"), "ll_firmware"), (dict(hl_imu_bytes=34), "hl_imu_bytes")]:
+        with pytest.raises(ValueError, match=match):
+            AscTecParams(**bad).validate()
+        with pytest.raises(ValueError, match=match):
+            EmulatorParams(**bad).validate()
+    with pytest.raises(ValueError, match="hl_imu_bytes"):
+        EmulatorParams(hl_imu_bytes=None).validate()  # an emulated firmware sends one layout
+
+
+# -- firmware variants: HL IMU layouts, LL sign generations, the check at rest -------------------------------
+def test_an_hl_imu_of_38_bytes_decodes_with_its_motor_speeds():
+    """HLI_IMU as HL_interface.h@c132196 lays it out: the 32-byte fields, then uint8_t motors[6]."""
+    payload = struct.pack("<q3h3h2hHih6B", 123456, 10, -20, 1000, 66, -33, 0, 500, -250, 9000, 4321, -12,
+                          120, 118, 121, 119, 0, 0)
+    assert len(payload) == 38
+    (packet,) = hl.DeviceFrameParser().feed(hl.encode_device_frame(hl.PACKET_IMU, payload))
+    imu = packet.decode()
+    assert isinstance(imu, hl.HliImuMotors) and imu.motors == (120, 118, 121, 119, 0, 0)
+    assert (imu.timestamp, imu.acc_z, imu.ang_roll, imu.ang_yaw, imu.height) == (123456, 1000, 500, 9000, 4321)
+    assert hl.Packet(hl.PACKET_IMU, payload[:32]).decode() == hl.HliImu(*struct.unpack("<q3h3h2hHih", payload[:32]))
+    assert hl.Packet(hl.PACKET_IMU, payload[:35]).decode() is None  # neither layout
+
+
+@pytest.mark.parametrize("imu_bytes", HL_IMU_SIZES)
+def test_the_hl_backend_reads_either_imu_layout_and_decodes_the_motors(imu_bytes):
+    b = backend("hl", emulator=EmulatorParams(hl_imu_bytes=imu_bytes))
+    try:
+        b.arm()
+        fly(b, 1.1 * b.vehicle.hover_thrust_n, 1.0)
+        batch = b.read()
+        assert len(batch.imu) >= 95 and batch.link.rx_errors == 0 and b.session.imu_layout == imu_bytes
+        speeds = b.session.motor_speeds
+        assert speeds is None if imu_bytes == 32 else (speeds[:4] == (speeds[0],) * 4 and 100 < speeds[0] < 200)
+    finally:
+        b.close()
+
+
+def test_an_hl_imu_layout_other_than_the_configured_one_is_dropped_and_logged(caplog):
+    b = backend("hl", hl_imu_bytes=32, emulator=EmulatorParams(hl_imu_bytes=38))
+    try:
+        advance(b, 0.5)
+        assert b.read().imu == () and b.stats.malformed >= 45
+        assert "the firmware sends 38-byte HLI_IMU packets, but hl_imu_bytes is 32: dropped" in caplog.text
+    finally:
+        b.close()
+
+
+@pytest.mark.parametrize("backend_fw, vehicle_fw", [("2012", "pre2012"), ("pre2012", "2012")])
+def test_a_wrong_ll_generation_fails_the_truth_check_instead_of_flying_mirrored(backend_fw, vehicle_fw):
+    """The contract's check, run on a mismatched pair: roll and pitch (angles and rates) come out mirrored."""
+    b = backend("ll", ll_firmware=backend_fw, emulator=EmulatorParams(ll_firmware=vehicle_fw))
+    try:
+        errors = tilted_flight_against_truth(b)
+    finally:
+        b.close()
+    assert errors["angle"] > 0.15 and errors["roll_rate"] > 0.15 and errors["pitch_rate"] > 0.05, errors
+    with pytest.raises(AssertionError):
+        assert errors["angle"] < 0.04
+
+
+def _tilted_rest_frames(firmware: str, roll_rad: float, n: int = 120) -> bytes:
+    """IMU_CALCDATA of a vehicle standing on a slope (rolled by roll_rad), as the LL of that generation sends it."""
+    axes, g = scaling.LL_FIRMWARES[firmware], scaling.G_M_S2
+    nick, roll, yaw = scaling.ll_angles_counts(roll_rad, 0.0, 0.3, axes)
+    acc = scaling.ll_acc_counts(0.0, -g * math.sin(roll_rad), -g * math.cos(roll_rad), axes)
+    value = ll.ImuCalcData(angle_nick=nick, angle_roll=roll, angle_yaw=yaw, acc_x_calib=acc[0], acc_y_calib=acc[1],
+                           acc_z_calib=acc[2])
+    return ll.encode_frame(ll.PD_IMUCALCDATA, value.pack()) * n
+
+
+@pytest.mark.parametrize("vehicle_fw", tuple(scaling.LL_FIRMWARES))
+def test_standing_tilted_the_rest_check_tells_the_ll_generation(vehicle_fw):
+    for backend_fw in scaling.LL_FIRMWARES:
+        session = LlSession(AscTecParams(ll_firmware=backend_fw), None, AscTecLinkStats())
+        session.motors_on = False
+        session.on_bytes(_tilted_rest_frames(vehicle_fw, math.radians(4.0)), 1.0)
+        verdict, roll = session.rest.verdict()
+        assert verdict == ("agrees" if backend_fw == vehicle_fw else "mirrored")
+        assert abs(math.degrees(roll)) == pytest.approx(4.0, abs=0.01)
+        level = LlSession(AscTecParams(ll_firmware=backend_fw), None, AscTecLinkStats())
+        level.motors_on = False
+        level.on_bytes(_tilted_rest_frames(vehicle_fw, math.radians(1.0)), 1.0)
+        assert level.rest.verdict()[0] is None  # on level ground the configured generation stands
+
+
+def test_arming_is_refused_when_the_vehicle_stands_tilted_and_its_roll_is_mirrored():
+    b = backend("ll", ll_firmware="pre2012", emulator=EmulatorParams(ll_firmware="2012"))
+    try:
+        advance(b, 0.3)
+        b.session.on_bytes(_tilted_rest_frames("2012", math.radians(5.0)), b.clock().now())
+        with pytest.raises(HalError, match="wrong sign.*set ll_firmware: 2012"):
+            b.arm()
+        assert not b.read().armed
+    finally:
+        b.close()
+
+
+# -- the barometer and the emergency cut -------------------------------------------------------------------------
+def test_the_emulated_barometer_has_its_noise_and_drift_and_is_seeded():
+    params = EmulatedBaroParams(rate_hz=50.0, noise_m=0.06, drift_m_per_sqrt_s=0.01, station_altitude_m=420.0)
+    walks = []
+    for seed in range(40):
+        model = BaroModel(params, np.random.default_rng(seed))
+        readings = np.array([s.altitude_m for s in model.sample(100.0, 1.0)])
+        assert len(readings) == 5001
+        assert np.std(np.diff(readings)) == pytest.approx(0.06 * math.sqrt(2.0), rel=0.05)  # white noise dominates
+        walks.append(np.mean(readings[-500:]) - np.mean(readings[:500]))
+    assert np.std(walks) == pytest.approx(0.01 * math.sqrt(90.0), rel=0.3)  # random walk over ~90 s
+    first = BaroModel(params, np.random.default_rng(5)).sample(1.0, 1.0)
+    assert first == BaroModel(params, np.random.default_rng(5)).sample(1.0, 1.0)
+    assert np.mean([s.altitude_m for s in first]) == pytest.approx(421.0, abs=0.05)
+
+
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_the_height_fields_carry_a_pressure_altitude_not_the_truth(transport):
+    b = backend(transport, seed=6)
+    try:
+        advance(b, 2.0)
+        baro = b.read().baro
+        truth_height = b.evaluation_channel().latest().height_m
+        altitudes = np.array([s.altitude_m for s in baro])
+        assert len(altitudes) >= 190 and np.mean(altitudes) == pytest.approx(420.0 + truth_height, abs=0.1)
+        assert 0.03 < np.std(altitudes) < 0.1  # the barometer's noise (the LL quantises to mm)
+    finally:
+        b.close()
+
+
+def test_the_ll_emergency_cut_sends_the_estop_and_is_logged(caplog):
+    b = backend("ll", seed=2)
+    try:
+        b.arm()
+        fly(b, 1.2 * b.vehicle.hover_thrust_n, 1.0)
+        assert not b.evaluation_channel().latest().on_ground
+        b.emergency_disarm()
+        assert not b.read().armed and not b.emulator.sim.armed
+        assert any(why == "motors off (emergency stop)" for _, why in b.emulator.core.events)
+        assert "EMERGENCY motor cut" in caplog.text
+    finally:
+        b.close()
 
 
 # -- a real port on the wall clock, against an emulator process ----------------------------------------------

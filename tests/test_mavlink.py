@@ -35,15 +35,17 @@ from executive.tick import Executive
 from hal.backend import HalError, NotSupported, WallClock
 from hal.mavlink import autopilot as ap
 from hal.mavlink.backend import MavlinkBackend
-from hal.mavlink.convert import (euler_from_quaternion, normalised_to_thrust, quaternion_from_euler, quaternion_norm,
-                                 thrust_to_normalised)
+from hal.mavlink.convert import (euler_from_quaternion, normalised_to_thrust, pressure_altitude_m,
+                                 pressure_at_altitude_pa, quaternion_from_euler, quaternion_norm, thrust_to_normalised)
+from hal.mavlink.hover import HoverThrustEstimate
+from hal.mavlink.telemetry import MavlinkLinkStats, Telemetry
 from executive.gcs import GroundStationLink, command_for, statustext_chunks
 from hal.mavlink.params import MavlinkParams, VehicleSimParams
 from hal.types import AttitudeCommand
 from hal.vehicle import VehicleParams
 from hal.wire.mavlink_signing import SignatureVerifier, key_from_passphrase, signing_timestamp
 from tests.doubles import RecordingController, ScriptedEstimator, default_params
-from tests.hal_contract import LinkContract, advance, fly
+from tests.hal_contract import LinkContract, advance, fly, vertical_acceleration_change_in_a_tilt
 from tests.link_flights import (assert_the_failsafe_lands_within_half_a_second, executive_on,
                                 fly_and_kill_the_link_in_hover)
 
@@ -67,13 +69,24 @@ def free_udp_port() -> int:
 
 # -- the HAL contract, on both autopilots (emulated vehicle, lockstep) -------------------------------------------
 class TestMavlinkPx4Contract(LinkContract):
-    def make_backend(self):
+    def make_backend(self, variant=None):
         return backend("px4")
 
 
+ARDUPILOT_VARIANTS = {"boost-compensated": (1, "compensate"), "no-boost": (0, "compensate"),
+                      "boost-disabled": (1, "disable")}  # (ATC_ANGLE_BOOST on the vehicle, the backend's angle_boost)
+
+
 class TestMavlinkArduPilotContract(LinkContract):
-    def make_backend(self):
-        return backend("ardupilot")
+    """ArduPilot with and without ATC_ANGLE_BOOST, the backend compensating for it or switching it off."""
+
+    @pytest.fixture(params=tuple(ARDUPILOT_VARIANTS))
+    def variant(self, request):
+        return request.param
+
+    def make_backend(self, variant=None):
+        boost, strategy = ARDUPILOT_VARIANTS[variant]
+        return backend("ardupilot", angle_boost=strategy, emulator=VehicleSimParams(angle_boost=boost))
 
 
 # -- conversions and SET_ATTITUDE_TARGET --------------------------------------------------------------------------
@@ -110,10 +123,10 @@ def test_thrust_is_normalised_through_the_hover_calibration():
 
 
 def _wire_round_trip(rules: ap.AutopilotRules, roll: float, pitch: float, yaw_sp: float, yaw_rate: float,
-                     thrust_n: float, ratio: float):
+                     thrust_n: float, ratio: float, autopilot_boosts: bool = False):
     """Encode as the backend does, pack to bytes, decode with a fresh parser."""
     hover = VehicleParams().hover_thrust_n
-    sp = rules.setpoint(roll, pitch, yaw_sp, yaw_rate, thrust_n, hover, ratio)
+    sp = rules.setpoint(roll, pitch, yaw_sp, yaw_rate, thrust_n, hover, ratio, autopilot_boosts)
     sender = mavlink.MAVLink(None, 1, 191)
     wire = sender.set_attitude_target_encode(1234, 1, 1, sp.type_mask, sp.q, 0.0, 0.0, sp.body_yaw_rate,
                                              sp.thrust).pack(sender)
@@ -167,7 +180,8 @@ def test_the_vehicle_decodes_what_the_backend_wrote_and_yaw_rate_integrates(auto
         assert (sp.roll_rad, sp.pitch_rad) == pytest.approx((0.1, -0.05), abs=1e-6)
         v = b.vehicle  # default calibration: thrust 1.0 is the vehicle's max_thrust_n
         assert b.hover_ratio == pytest.approx(v.hover_thrust_n / v.max_thrust_n) and b.limits().max_thrust_n == 30.0
-        assert sp.thrust == pytest.approx(b.hover_ratio, abs=1e-6)
+        tilt = math.cos(0.1) * math.cos(0.05) if autopilot == "ardupilot" else 1.0  # ATC_ANGLE_BOOST 1 boosts
+        assert sp.thrust == pytest.approx(b.hover_ratio * tilt, abs=1e-6)
         assert math.remainder(sp.yaw_rad - yaw0, 2 * math.pi) == pytest.approx(0.2, abs=0.04)
         assert sp.yaw_rate_rad_s == (pytest.approx(0.5) if autopilot == "px4" else None)
         assert sp.type_mask == ap.rules_for(autopilot).type_mask
@@ -257,6 +271,194 @@ def test_ardupilot_holds_on_a_mixed_body_rate_mask():
         assert b.peer.hold  # "The body rates are ill-defined": the vehicle holds instead
     finally:
         b.close()
+
+
+# -- firmware variants: ArduPilot's angle boost, the landed check, the hover thrust, the barometer -------------------
+def test_towards_a_boosting_ardupilot_the_thrust_goes_without_our_tilt_compensation():
+    """get_throttle_boosted divides by cos(tilt) again: the backend sends T cos(roll*) cos(pitch*) so it cancels."""
+    roll, pitch, thrust, ratio = 0.4, -0.3, 1.3 * VehicleParams().hover_thrust_n, 0.45
+    _, plain = _wire_round_trip(ap.ARDUPILOT, roll, pitch, 0.0, 0.0, thrust, ratio, autopilot_boosts=False)
+    _, boosted = _wire_round_trip(ap.ARDUPILOT, roll, pitch, 0.0, 0.0, thrust, ratio, autopilot_boosts=True)
+    assert plain.thrust == pytest.approx(1.3 * ratio, rel=1e-6)
+    assert boosted.thrust == pytest.approx(1.3 * ratio * math.cos(roll) * math.cos(pitch), rel=1e-6)
+    assert boosted.thrust / math.cos(roll) / math.cos(pitch) == pytest.approx(plain.thrust, rel=1e-6)
+    assert ap.PX4.angle_boost_param is None and ap.ARDUPILOT.angle_boost_param == "ATC_ANGLE_BOOST"
+
+
+@pytest.mark.parametrize("vehicle_boost, strategy, boosts_after", [(1, "compensate", True), (0, "compensate", False),
+                                                                    (1, "disable", False)])
+def test_ardupilot_angle_boost_is_read_before_arming_or_set_and_verified(vehicle_boost, strategy, boosts_after):
+    b = backend("ardupilot", angle_boost=strategy, emulator=VehicleSimParams(angle_boost=vehicle_boost))
+    try:
+        b.arm()
+        assert b.autopilot_boosts is boosts_after and b.read().armed
+        assert b.peer.params_store["ATC_ANGLE_BOOST"] == (0.0 if strategy == "disable" else float(vehicle_boost))
+    finally:
+        b.close()
+
+
+def test_arming_is_refused_when_the_angle_boost_cannot_be_read():
+    b = backend("ardupilot")
+    try:
+        del b.peer.params_store["ATC_ANGLE_BOOST"]  # an autopilot that does not answer for it
+        with pytest.raises(HalError, match="no PARAM_VALUE for ATC_ANGLE_BOOST"):
+            b.arm()
+        assert not b.read().armed
+    finally:
+        b.close()
+    b = backend("px4")
+    try:
+        b.arm()
+        assert b.autopilot_boosts is False  # PX4's offboard thrust is not boosted: nothing to read
+    finally:
+        b.close()
+
+
+def test_a_backend_that_ignores_the_boost_climbs_in_a_tilt(monkeypatch):
+    """Today's behaviour (no ATC_ANGLE_BOOST check) against a boosting ArduPilot: +15 % thrust at 30 deg."""
+    monkeypatch.setattr(MavlinkBackend, "_ensure_angle_boost", lambda self: setattr(self, "autopilot_boosts", False))
+    b = backend("ardupilot", emulator=VehicleSimParams(angle_boost=1))
+    try:
+        excess = vertical_acceleration_change_in_a_tilt(b)
+    finally:
+        b.close()
+    full = VehicleParams().g_m_s2 * (1.0 / math.cos(math.radians(30.0)) - 1.0)  # 1.5 m/s^2 before drag
+    assert 0.5 * full < excess < 1.1 * full  # the contract allows 0.35 m/s^2
+
+
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_only_the_emergency_cut_forces_a_disarm_in_flight(autopilot, caplog):
+    b = backend(autopilot, seed=5)
+    try:
+        truth = b.evaluation_channel()
+        b.arm()
+        fly(b, 1.15 * b.vehicle.hover_thrust_n, 1.5)
+        plain = b.command(ap.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 0.0))  # what disarm() sends: param2 0
+        assert plain == (mavlink.MAV_RESULT_TEMPORARILY_REJECTED if autopilot == "px4" else mavlink.MAV_RESULT_FAILED)
+        assert b.read().armed and not truth.latest().on_ground
+        assert any(e == "Disarming denied: not landed" for _, e in b.peer.events)
+        b.emergency_disarm()
+        assert not b.read().armed and not truth.latest().on_ground
+        assert "disarmed (forced)" in [e for _, e in b.peer.events]
+        assert "EMERGENCY motor cut" in caplog.text and "cut by a forced disarm (21196)" in caplog.text
+    finally:
+        b.close()
+
+
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_a_disarm_the_landed_check_keeps_refusing_is_logged_and_never_forced(autopilot, caplog):
+    b = backend(autopilot, seed=5, disarm_timeout_s=1.0, emulator=VehicleSimParams(land_detect_s=30.0))
+    try:
+        b.arm()
+        b.disarm()
+        assert b.read().armed and not any("forced" in e for _, e in b.peer.events)
+        assert "refused to disarm for 1.0 s" in caplog.text
+    finally:
+        b.close()
+
+
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_a_disarm_at_touchdown_waits_for_the_land_detector(autopilot):
+    b = backend(autopilot, seed=5, emulator=VehicleSimParams(land_detect_s=1.0))
+    try:
+        truth = b.evaluation_channel()
+        b.arm()
+        _hold_height(b, 3.0, 0.5)
+        for _ in range(200):  # down at 0.3 m/s
+            if truth.latest().on_ground:
+                break
+            ratio = 1.0 + 1.0 * (float(truth.latest().v_I[2]) - 0.3)
+            fly(b, ratio * b.vehicle.hover_thrust_n, 0.05)
+        assert truth.latest().on_ground and not truth.latest().crashed
+        touchdown = b.clock().now()
+        b.disarm()
+        disarmed = [t for t, e in b.peer.events if e == "disarmed (commanded, landed)"]
+        assert not b.read().armed and len(disarmed) == 1 and disarmed[0] - touchdown >= 1.0 - 0.06
+    finally:
+        b.close()
+
+
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_the_hover_thrust_comes_from_the_vehicle_parameter(autopilot, caplog):
+    caplog.set_level(logging.INFO)
+    b = backend(autopilot, emulator=VehicleSimParams(hover_param=0.42))
+    try:
+        name = ap.rules_for(autopilot).hover_param
+        assert b.hover.prior == pytest.approx(0.42) and f"from the vehicle's {name}" in caplog.text
+        assert b.limits().max_thrust_n == pytest.approx(b.vehicle.hover_thrust_n / 0.42, rel=1e-6)
+    finally:
+        b.close()
+    b = backend(autopilot, hover_thrust_ratio=0.4, emulator=VehicleSimParams(hover_param=0.42))
+    try:
+        assert b.hover.prior == 0.4  # the mission's value wins (a difference over 10 % would be logged)
+    finally:
+        b.close()
+
+
+def _hold_height(b: MavlinkBackend, seconds: float, height_m: float = 1.0) -> None:
+    """A vertical PD loop on the emulated truth, level attitude: the vehicle hovers (the test's own pilot)."""
+    truth, hover = b.evaluation_channel(), b.vehicle.hover_thrust_n
+    for _ in range(round(seconds / 0.05)):
+        s = truth.latest()
+        ratio = 1.0 + 1.5 * (height_m - s.height_m) + 1.0 * float(s.v_I[2])
+        b.write(AttitudeCommand(0.0, 0.0, 0.0, hover * min(1.4, max(0.6, ratio))))
+        advance(b, 0.05)
+
+
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_the_online_hover_estimate_corrects_a_wrong_parameter_within_its_bound(autopilot, caplog):
+    v = VehicleParams()
+    true_ratio = v.hover_thrust_n / v.max_thrust_n
+    b = backend(autopilot, seed=4, emulator=VehicleSimParams(hover_param=0.92 * true_ratio))
+    try:
+        b.arm()
+        _hold_height(b, 12.0)
+        assert b.hover.prior == pytest.approx(0.92 * true_ratio) and b.hover.samples > 1000
+        assert b.hover_ratio == pytest.approx(true_ratio, rel=0.02)  # battery sag makes it a little higher
+    finally:
+        b.close()
+    b = backend(autopilot, seed=4, hover_estimate_bound=0.05, emulator=VehicleSimParams(hover_param=0.8 * true_ratio))
+    try:
+        b.arm()
+        _hold_height(b, 8.0)
+        assert b.hover_ratio == pytest.approx(0.8 * true_ratio * 1.05)  # never past the bound
+        assert "hover thrust estimate at its bound" in caplog.text
+    finally:
+        b.close()
+
+
+def test_the_hover_estimate_follows_the_accelerometer_and_stays_in_its_bound():
+    """Synthetic samples: a vehicle that needs 0.40 at hover, the prior says 0.36."""
+    m, g = 1.2, 9.81
+    for bound, expected in ((0.2, 0.40), (0.05, 0.378)):
+        est = HoverThrustEstimate(0.36, bound, tau_s=2.0, mass_kg=m, g_m_s2=g)
+        est.update(0.0, 1.3 * m * g, 0.5, -1.3 * m * g * 0.36 / 0.40 / m)  # liftoff: the accelerometer feels it
+        for k in range(1, 4000):
+            thrust = m * g * (1.0 + 0.1 * math.sin(0.01 * k))
+            produced = thrust * est.ratio / 0.40  # what the motors make of u = ratio T / (m g)
+            est.update(0.005 * k, thrust, est.ratio * thrust / (m * g), -produced / m)
+        assert est.airborne and est.ratio == pytest.approx(expected, rel=1e-3)
+    grounded = HoverThrustEstimate(0.36, 0.2, 2.0, m, g)
+    for k in range(400):  # on the ground the accelerometer reads g whatever the thrust: no update
+        grounded.update(0.005 * k, 0.9 * m * g, 0.3, -g)
+    assert grounded.ratio == 0.36 and not grounded.airborne
+
+
+def test_px4_pressure_altitude_rides_in_highres_imu_with_its_bits_and_ardupilots_in_scaled_pressure():
+    px4 = Telemetry(MavlinkParams(), ap.PX4, MavlinkLinkStats())
+    sender = mavlink.MAVLink(None, 1, 1)
+    for fields, altitude in ((0b111111, 420.0), (0b111111 | ap.HIGHRES_IMU_BARO_FIELDS, 421.5)):
+        msg = sender.highres_imu_encode(1_000_000, 0, 0, -9.8, 0, 0, 0, 0, 0, 0, 950.0, 0, altitude, 25.0, fields)
+        px4.handle(mavlink.MAVLink(None).parse_buffer(msg.pack(sender))[0], 1.0)
+    (baro,) = px4.take_baro()
+    assert baro.altitude_m == 421.5 and len(px4.take(1.1)[0]) == 2
+    ardupilot = Telemetry(MavlinkParams(autopilot="ardupilot"), ap.ARDUPILOT, MavlinkLinkStats())
+    for t, hpa in ((1.0, 1013.25), (1.1, 898.7457)):  # the standard atmosphere at 0 m and at 1000 m
+        msg = sender.scaled_pressure_encode(int(t * 1000), hpa, 0.0, 2500)
+        ardupilot.handle(mavlink.MAVLink(None).parse_buffer(msg.pack(sender))[0], t)
+    ground, high = ardupilot.take_baro()
+    assert ground.altitude_m == 0.0 and high.altitude_m == pytest.approx(1000.0, abs=0.5)
+    assert pressure_altitude_m(pressure_at_altitude_pa(37.5), 101325.0) == pytest.approx(37.5, abs=1e-6)
 
 
 # -- link faults against the emulated vehicle ---------------------------------------------------------------------
