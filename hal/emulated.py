@@ -24,27 +24,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from hal.linkbackend import EmulatedBaroParams
 from hal.simparams import FaultSpec, SimParams
 from hal.types import AttitudeEstimate, BaroSample, CameraFrame, ImuSample, SensorBatch
-
-
-@dataclass(frozen=True)
-class EmulatedBaroParams:
-    """The emulated board's barometer while the simulator has none: pressure altitude (m up) = the true
-    height + `station_altitude_m` + a random walk (the weather) + white noise, at `rate_hz`."""
-
-    rate_hz: float = 50.0  # [assumption] a board barometer's output rate
-    noise_m: float = 0.06  # [assumption] white noise per sample (MS5611-class sensor at this rate)
-    drift_m_per_sqrt_s: float = 0.01  # [assumption] random walk of the pressure reference: ~0.1 m in 100 s
-    station_altitude_m: float = 420.0  # the pressure altitude of the ground: an arbitrary zero
-
-    def validate(self) -> None:
-        """Raise ValueError naming the first bad field."""
-        if not self.rate_hz > 0:
-            raise ValueError(f"baro.rate_hz: must be > 0, got {self.rate_hz}")
-        for name in ("noise_m", "drift_m_per_sqrt_s"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"baro.{name}: must be >= 0, got {getattr(self, name)}")
 
 
 class BaroModel:

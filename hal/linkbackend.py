@@ -43,6 +43,26 @@ class LinkStats:
         return self.crc_errors + self.framing_errors + self.malformed
 
 
+@dataclass(frozen=True)
+class EmulatedBaroParams:
+    """The emulated board's barometer while the simulator has none (hal.emulated.BaroModel): pressure
+    altitude (m up) = the true height + `station_altitude_m` + a random walk (the weather) + white noise,
+    at `rate_hz`. Here, not in hal.emulated, so that mission parameters load without the emulators."""
+
+    rate_hz: float = 50.0  # [assumption] a board barometer's output rate
+    noise_m: float = 0.06  # [assumption] white noise per sample (MS5611-class sensor at this rate)
+    drift_m_per_sqrt_s: float = 0.01  # [assumption] random walk of the pressure reference: ~0.1 m in 100 s
+    station_altitude_m: float = 420.0  # the pressure altitude of the ground: an arbitrary zero
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first bad field."""
+        if not self.rate_hz > 0:
+            raise ValueError(f"baro.rate_hz: must be > 0, got {self.rate_hz}")
+        for name in ("noise_m", "drift_m_per_sqrt_s"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"baro.{name}: must be >= 0, got {getattr(self, name)}")
+
+
 class EmulatorChannels:
     """Mixin of LinkBackend: the side channels only an emulator has (its world's camera, ground truth and
     faults), and a mission written for the sim adopted on the emulator. The host class provides
@@ -105,7 +125,37 @@ class EmulatorChannels:
         return frames
 
 
-class LinkBackend(EmulatorChannels, VehicleBackend):
+class ProtocolHooks:
+    """Mixin of LinkBackend: what a protocol may add, each with its default, and `emergency_disarm` (the
+    emergency path only, logged as such) built on `_emergency_cut`. The host class provides `_lock`,
+    `_closed`, `_clock`, `log`, `display_name` and `disarm`."""
+
+    def _accept_command(self, cmd: AttitudeCommand, t_s: float) -> None:
+        """A new (clamped) command arrived at t, before it becomes `_command`. Default: nothing."""
+
+    def _take_baro(self) -> tuple[BaroSample, ...]:
+        """The pressure altitudes since the previous read. Default: none (a protocol without a barometer)."""
+        return ()
+
+    def _heard_from(self, t_s: float) -> bool:
+        """A protocol's own liveness condition besides fresh frames (a heartbeat). Default: True."""
+        return True
+
+    def emergency_disarm(self) -> None:
+        """The emergency motor cut: past any landed check, in flight too."""
+        with self._lock:
+            if self._closed:
+                return
+            self.log.error("t=%.2f %s EMERGENCY motor cut requested (forced, no landed check)", self._clock.now(),
+                           self.display_name)
+        self._emergency_cut()
+
+    def _emergency_cut(self) -> None:
+        """Cut the motors past any landed check. Default: `disarm()`."""
+        self.disarm()
+
+
+class LinkBackend(ProtocolHooks, EmulatorChannels, VehicleBackend):
     """Base of backends that speak a protocol over a link: to hardware (wall clock, an I/O thread) or to
     an emulator (lockstep with its simulator, which also provides a camera, ground truth and faults)."""
 
@@ -215,21 +265,6 @@ class LinkBackend(EmulatorChannels, VehicleBackend):
     @abstractmethod
     def _link_lost_text(self, t_s: float) -> str: ...
 
-    def _accept_command(self, cmd: AttitudeCommand, t_s: float) -> None:
-        """A new (clamped) command arrived at t, before it becomes `_command`. Default: nothing."""
-
-    def _take_baro(self) -> tuple[BaroSample, ...]:
-        """The pressure altitudes since the previous read. Default: none (a protocol without a barometer)."""
-        return ()
-
-    def _emergency_cut(self) -> None:
-        """Cut the motors past any landed check. Default: `disarm()`."""
-        self.disarm()
-
-    def _heard_from(self, t_s: float) -> bool:
-        """A protocol's own liveness condition besides fresh frames (a heartbeat). Default: True."""
-        return True
-
     @property
     def emulated(self) -> Any | None:
         """The in-process emulated vehicle, or None on a real link."""
@@ -260,15 +295,6 @@ class LinkBackend(EmulatorChannels, VehicleBackend):
             self._accept_command(cmd, t)
             self._command, self._last_write_s, self._stale_logged = cmd, t, False
             self._send_command(t)
-
-    def emergency_disarm(self) -> None:
-        """The emergency motor cut, logged as such: past any landed check, in flight too."""
-        with self._lock:
-            if self._closed:
-                return
-            self.log.error("t=%.2f %s EMERGENCY motor cut requested (forced, no landed check)", self._clock.now(),
-                           self.display_name)
-        self._emergency_cut()
 
     def close(self) -> None:
         with self._lock:

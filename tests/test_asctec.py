@@ -32,7 +32,8 @@ from hal.asctec.params import HL_IMU_SIZES, AscTecParams, EmulatorParams
 from hal.asctec.scaling import ThrustCurve
 from hal.asctec.session import AscTecLinkStats, LlSession
 from hal.backend import HalError, NotSupported, WallClock
-from hal.emulated import BaroModel, EmulatedBaroParams
+from hal.emulated import BaroModel
+from hal.linkbackend import EmulatedBaroParams
 from hal.sim.backend import SimBackend
 from hal.simparams import FaultSpec, SimParams
 from hal.types import AttitudeCommand
@@ -40,7 +41,8 @@ from hal.vehicle import VehicleParams
 from hal.wire.transport import SerialTransport
 from hal.world import World
 from tests.hal_contract import LinkContract, advance, fly, tilted_flight_against_truth
-from tests.link_flights import assert_the_failsafe_lands_within_half_a_second, fly_and_kill_the_link_in_hover
+from tests.link_flights import (assert_the_failsafe_lands_within_half_a_second, executive_on,
+                                fly_and_kill_the_link_in_hover)
 
 ROOT = Path(__file__).resolve().parents[1]
 EMAV = ROOT / "missions" / "emav_window.yaml"
@@ -214,7 +216,7 @@ def test_telemetry_counts_convert_to_si_in_the_body_frame(firmware):
 # (acc x, y, z), (rate roll, pitch, yaw), (angle roll, pitch) in asctec_hl_firmware/sdk.c sendImuData.
 ETH_SENDIMUDATA_SIGNS = {
     "pre2012": ((-1, -1, -1), (-1, 1, -1), (-1, 1)),  # before 986cabe: acc_x = -LL.acc_x, ang_roll = -LL.angle_roll
-    "2012": ((1, -1, -1), (1, -1, -1), (1, -1)),  # @c132196, "LL firmware 2012 is NED now"
+    "from2012": ((1, -1, -1), (1, -1, -1), (1, -1)),  # @c132196, "LL firmware 2012 is NED now"
 }
 
 
@@ -562,7 +564,7 @@ def test_an_hl_imu_layout_other_than_the_configured_one_is_dropped_and_logged(ca
         b.close()
 
 
-@pytest.mark.parametrize("backend_fw, vehicle_fw", [("2012", "pre2012"), ("pre2012", "2012")])
+@pytest.mark.parametrize("backend_fw, vehicle_fw", [("from2012", "pre2012"), ("pre2012", "from2012")])
 def test_a_wrong_ll_generation_fails_the_truth_check_instead_of_flying_mirrored(backend_fw, vehicle_fw):
     """The contract's check, run on a mismatched pair: roll and pitch (angles and rates) come out mirrored."""
     b = backend("ll", ll_firmware=backend_fw, emulator=EmulatorParams(ll_firmware=vehicle_fw))
@@ -601,11 +603,11 @@ def test_standing_tilted_the_rest_check_tells_the_ll_generation(vehicle_fw):
 
 
 def test_arming_is_refused_when_the_vehicle_stands_tilted_and_its_roll_is_mirrored():
-    b = backend("ll", ll_firmware="pre2012", emulator=EmulatorParams(ll_firmware="2012"))
+    b = backend("ll", ll_firmware="pre2012", emulator=EmulatorParams(ll_firmware="from2012"))
     try:
         advance(b, 0.3)
-        b.session.on_bytes(_tilted_rest_frames("2012", math.radians(5.0)), b.clock().now())
-        with pytest.raises(HalError, match="wrong sign.*set ll_firmware: 2012"):
+        b.session.on_bytes(_tilted_rest_frames("from2012", math.radians(5.0)), b.clock().now())
+        with pytest.raises(HalError, match="wrong sign.*set ll_firmware: from2012"):
             b.arm()
         assert not b.read().armed
     finally:
@@ -728,6 +730,27 @@ def test_emav_window_mission_on_asctec_has_the_sim_outcome():
         assert asctec["window_passed"] is sim["window_passed"] is True
         assert [s for _, s in asctec["states"]] == [s for _, s in sim["states"]]
         assert not any(e.startswith("crash") for _, e in asctec["events"])
+
+
+@pytest.mark.sitl
+def test_the_hl_backend_flies_and_lands_the_emav_mission_on_38_byte_imu_firmware():
+    """`--backend asctec` over HL against the current ETH firmware (HLI_IMU with motors[6]): a normal landing."""
+    mission = load_mission(EMAV)
+    params = dataclasses.replace(AscTecBackend.adopt_params(mission.backend.params), transport="hl")
+    b = AscTecBackend(dataclasses.replace(params, emulator=dataclasses.replace(params.emulator, hl_imu_bytes=38)),
+                      mission.vehicle, mission.world, mission.seed)
+    records = []
+    ex = executive_on(mission, b, [records.append])
+    try:
+        ex.run(mission.max_time_s)
+    finally:
+        ex.estimator.close()
+        b.close()
+    end = b.evaluation_channel().latest()
+    assert ex.state == "landed" and end.on_ground and not end.crashed and not b.emulator.core.motors_on
+    assert b.session.imu_layout == 38 and b.stats.malformed == 0 and b.session.motor_speeds == (0,) * 6
+    assert sum(len(r.batch.imu) for r in records) > 90 * records[-1].t_s  # every IMU packet read (100 Hz)
+    assert all(r.batch.baro for r in records[5:])
 
 
 def test_a_mission_written_for_the_sim_keeps_its_world_on_the_asctec_emulator():

@@ -30,7 +30,7 @@ from estimators.base import TrackingQuality
 from executive import plugins
 from executive.assembly import make_backend
 from executive.flight import run_mission
-from executive.mission.model import load_mission
+from executive.mission.model import Waypoint, load_mission
 from executive.tick import Executive
 from hal.backend import HalError, NotSupported, WallClock
 from hal.mavlink import autopilot as ap
@@ -1020,6 +1020,60 @@ def test_emav_window_mission_on_mavlink_has_the_sim_outcome(autopilot):
     assert result["window_passed"] is sim["window_passed"] is True
     assert not any("link_lost" in t[4] for t in result["transitions"])
     assert not any(e.startswith("crash") for _, e in result["events"])
+
+
+HOVER = MISSIONS / "hover_60s.yaml"
+STEP_M = 1.0  # a lateral step the executive flies at about 30 deg of tilt
+
+
+def _lateral_step_flight(emulator: VehicleSimParams) -> dict[str, np.ndarray]:
+    """`--backend mavlink` on ArduPilot: hover at 1 m, a 1 m lateral step (cruise speed 0: the setpoint
+    jumps), hover, land; the truth per executive step (time, height, x, tilt) and the final state."""
+    mission = load_mission(HOVER)
+    plan = dataclasses.replace(mission.mission, cruise_speed_m_s=0.0, waypoints=(
+        Waypoint((0.0, 0.0), 1.0, dwell_s=4.0), Waypoint((STEP_M, 0.0), 1.0, dwell_s=4.0)))
+    mission = dataclasses.replace(mission, mission=plan, max_time_s=60.0)
+    params = dataclasses.replace(MavlinkBackend.adopt_params(mission.backend.params), autopilot="ardupilot")
+    b = MavlinkBackend(dataclasses.replace(params, emulator=dataclasses.replace(
+        emulator, sim=params.emulator.sim)), mission.vehicle, mission.world, mission.seed)
+    truth, rows = b.evaluation_channel(), []
+
+    def record(step) -> None:
+        s = truth.latest()
+        rows.append((step.t_s, s.height_m, float(s.r_I[0]), math.acos(math.cos(s.euler_rad[0]) * math.cos(s.euler_rad[1]))))
+
+    ex = executive_on(mission, b, [record])
+    try:
+        ex.run(mission.max_time_s)
+    finally:
+        ex.estimator.close()
+        b.close()
+    end = truth.latest()
+    assert ex.state == "landed" and end.on_ground and not end.crashed and not b.peer.armed
+    return {"rows": np.array(rows)}
+
+
+def _manoeuvre(rows: np.ndarray) -> np.ndarray:
+    """The rows from 1 s before the vehicle is a third of the way across to 3 s after."""
+    t_mid = rows[np.argmax(rows[:, 2] > STEP_M / 3.0), 0]
+    return rows[(rows[:, 0] > t_mid - 1.0) & (rows[:, 0] < t_mid + 3.0)]
+
+
+@pytest.mark.sitl
+def test_a_lateral_step_at_30_deg_on_a_boosting_ardupilot_flies_as_without_boost(monkeypatch):
+    """ATC_ANGLE_BOOST 1 with the backend's compensation flies the step the way an ArduPilot without boost does:
+    truth height within 5 cm of it all the way through; a backend unaware of the boost (today's) climbs."""
+    reference = _lateral_step_flight(VehicleSimParams(angle_boost=0))["rows"]
+    boosted = _lateral_step_flight(VehicleSimParams(angle_boost=1))["rows"]
+    monkeypatch.setattr(MavlinkBackend, "_ensure_angle_boost", lambda self: setattr(self, "autopilot_boosts", False))
+    unaware = _lateral_step_flight(VehicleSimParams(angle_boost=1))["rows"]
+    step, ref = _manoeuvre(boosted), _manoeuvre(reference)
+    assert math.degrees(step[:, 3].max()) > 27.0  # the manoeuvre tilts the vehicle about 30 deg
+    n = min(len(step), len(ref))
+    assert np.max(np.abs(step[:n, 1] - ref[:n, 1])) < 0.05
+    today = _manoeuvre(unaware)
+    n = min(len(today), len(ref))
+    assert np.max(today[:n, 1] - ref[:n, 1]) > 0.15  # the double tilt compensation climbs
 
 
 def main(argv: list[str]) -> int:

@@ -195,8 +195,9 @@ class AscTecBackend(LinkBackend):
                 fix = "the HL firmware's LL conversion does not match the LL firmware (ETH commit 986cabe)"
             raise HalError(f"cannot arm: at rest the reported roll ({math.degrees(roll):.1f} deg) has the wrong sign "
                            f"for the accelerometer: {fix}")
-        log.info("t=%.2f AscTec telemetry signs at rest: %s (roll %.1f deg; ll_firmware %s)", self._clock.now(),
-                 verdict or "no verdict on level ground", math.degrees(roll), self.params.ll_firmware)
+        setting = f"ll_firmware {self.params.ll_firmware}" if isinstance(self.session, LlSession) else "HL firmware"
+        log.info("t=%.2f AscTec telemetry signs at rest: %s (roll %.1f deg, %s)", self._clock.now(),
+                 verdict or "no verdict, too level to tell", math.degrees(roll), setting)
 
     def limits(self) -> CommandLimits:
         v = self.vehicle

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from hal.asctec import codec_hl as hl
 from hal.asctec import codec_ll as ll
 from hal.asctec.scaling import LL_FIRMWARES, ThrustCurve
-from hal.emulated import EmulatedBaroParams
+from hal.linkbackend import EmulatedBaroParams
 from hal.simparams import SimParams
 
 LL_REPLY_BYTES = {ll.PD_LLSTATUS: 16 + 11, ll.PD_IMUCALCDATA: 92 + 11, ll.PD_RCDATA: 33 + 11}
@@ -34,7 +34,7 @@ class EmulatorParams:
     ll_command_timeout_s: float = 0.5  # [assumption] LL falls back to the R/C sticks without CTRL_INPUT
     hl_status_period_s: float = 0.5  # HLI_STATUS every 500 SDK loops
     hl_motor_sequence_s: float = 1.5  # the HLP plays the stick gesture for at most this long
-    ll_firmware: str = "2012"  # the LL's telemetry sign convention (hal.asctec.scaling.LL_FIRMWARES)
+    ll_firmware: str = "from2012"  # the LL's telemetry sign convention (hal.asctec.scaling.LL_FIRMWARES)
     hl_imu_bytes: int = 38  # the HL firmware's HLI_IMU: 38 (current, with motors[6]) or 32 (2012-2013)
     baro: EmulatedBaroParams = field(default_factory=EmulatedBaroParams)  # until the simulator has a barometer
     thrust_curve: ThrustCurve | None = None  # the vehicle's true curve; None: the backend's
@@ -84,9 +84,9 @@ class AscTecParams:
     gesture_repeat_s: float = 0.2  # LL: the start/stop gesture is resent this often...
     gesture_timeout_s: float = 3.0  # ...until LL_STATUS shows the new motor state, at most this long
     battery_warning_v: float = 10.2  # HL: HLI_CONFIG.battery_warning_voltage
-    # LL: the telemetry sign convention of the LL firmware generation, "2012" (current: body FRD) or
+    # LL: the telemetry sign convention of the LL firmware generation, "from2012" (current: body FRD) or
     # "pre2012" (CCNY's mapping); checked at rest before arming where the vehicle stands tilted enough
-    ll_firmware: str = "2012"
+    ll_firmware: str = "from2012"
     hl_imu_bytes: int | None = None  # HL: the HLI_IMU layout, 38 or 32 bytes; None: either, by its length
     thrust_curve: ThrustCurve = field(default_factory=ThrustCurve)
     realtime: bool = False  # emulator only: pace the lockstep to the wall clock

@@ -65,7 +65,7 @@ LL_FIRMWARES: dict[str, LlAxes] = {
     # CCNY asctec_proc.cpp@14be558f; ETH sdk.c before 986cabe: ang_roll = -LL.angle_roll, ang_pitch = LL.angle_pitch
     "pre2012": LlAxes(roll=-1, pitch=-1, acc_x=-1),
     # ETH sdk.c@c132196 sendImuData, "LL firmware 2012 is NED now": acc_x = LL.acc_x, ang_roll = LL.angle_roll
-    "2012": LlAxes(roll=1, pitch=1, acc_x=1),
+    "from2012": LlAxes(roll=1, pitch=1, acc_x=1),
 }
 
 

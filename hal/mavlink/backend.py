@@ -232,41 +232,6 @@ class MavlinkBackend(AutopilotParameters, AutopilotCommands, LinkBackend):
         log.info("t=%.2f MAVLink %s armed in %s", self._clock.now(), self.rules.name,
                  self.rules.mode_name(tm.custom_mode))
 
-    def disarm(self) -> None:
-        """Through the autopilot's landed check: refused (and logged) while it believes the vehicle flies."""
-        with self._lock:
-            if self._closed:
-                return
-            self._command = AttitudeCommand.idle()
-            if self.telemetry.armed is False:
-                return
-            if not self.link_health(self._clock.now()).connected:
-                log.warning("t=%.2f MAVLink disarm with the link down: sent blind (the landed check applies)",
-                            self._clock.now())
-                self._send_command_long(ap.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 0.0), 0)
-                return
-            self._begin_sequence()
-        try:
-            if self._disarm_through_landed_check():
-                log.info("t=%.2f MAVLink %s disarmed", self._clock.now(), self.rules.name)
-        finally:
-            with self._lock:
-                self._end_sequence()
-
-    def _emergency_cut(self) -> None:
-        """The forced disarm (21196): the autopilot cuts the motors without its landed check."""
-        with self._lock:
-            if self._closed or self.telemetry.armed is False:
-                return
-            self._begin_sequence()
-        try:
-            self._forced_disarm()
-        except HalError as exc:
-            log.error("t=%.2f MAVLink %s", self._clock.now(), exc)
-        finally:
-            with self._lock:
-                self._end_sequence()
-
     def limits(self) -> CommandLimits:
         v = self.vehicle
         return CommandLimits(max_tilt_rad=v.max_tilt_rad, max_yaw_rate_rad_s=v.max_yaw_rate_rad_s,

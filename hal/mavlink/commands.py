@@ -17,6 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from hal.backend import HalError
 from hal.mavlink import autopilot as ap
+from hal.types import AttitudeCommand
 
 log = logging.getLogger("hal.mavlink")
 
@@ -29,7 +30,8 @@ class AutopilotCommands:
     """Mixin of the MAVLink backend: COMMAND_LONG exchanges and the two disarms.
 
     The host class (a LinkBackend) provides `params`, `rules`, `stats`, `telemetry`, `mav`, `_lock`,
-    `_clock`, `_check_open`, `_wait_until` and `link_health`.
+    `_clock`, `_closed`, `_command`, `_check_open`, `_wait_until`, `link_health` and the arming
+    sequence's `_begin_sequence` / `_end_sequence`.
     """
 
     def _send_command_long(self, command: int, params: tuple[float, ...], confirmation: int) -> None:
@@ -76,6 +78,42 @@ class AutopilotCommands:
         if not self._wait_until(done, self.params.state_timeout_s):
             raise HalError(f"{what}: accepted, but the HEARTBEAT did not show it within "
                            f"{self.params.state_timeout_s:.1f} s")
+
+    def disarm(self) -> None:
+        """Through the autopilot's landed check, the thrust at idle meanwhile: refused (and logged) while the
+        autopilot believes the vehicle flies."""
+        with self._lock:
+            if self._closed:
+                return
+            self._command = AttitudeCommand.idle()
+            if self.telemetry.armed is False:
+                return
+            if not self.link_health(self._clock.now()).connected:
+                log.warning("t=%.2f MAVLink disarm with the link down: sent blind (the landed check applies)",
+                            self._clock.now())
+                self._send_command_long(ap.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 0.0), 0)
+                return
+            self._begin_sequence()
+        try:
+            if self._disarm_through_landed_check():
+                log.info("t=%.2f MAVLink %s disarmed", self._clock.now(), self.rules.name)
+        finally:
+            with self._lock:
+                self._end_sequence()
+
+    def _emergency_cut(self) -> None:
+        """The forced disarm (21196): the autopilot cuts the motors without its landed check."""
+        with self._lock:
+            if self._closed or self.telemetry.armed is False:
+                return
+            self._begin_sequence()
+        try:
+            self._forced_disarm()
+        except HalError as exc:
+            log.error("t=%.2f MAVLink %s", self._clock.now(), exc)
+        finally:
+            with self._lock:
+                self._end_sequence()
 
     def _disarm_through_landed_check(self) -> bool:
         """COMPONENT_ARM_DISARM(0) with param2 0: the autopilot disarms once its land detector says landed

@@ -22,7 +22,7 @@ from hal.frames import wrap_angle
 from hal.mavlink import autopilot as ap
 from hal.mavlink.convert import euler_from_quaternion, normalised_to_thrust, quaternion_norm
 from hal.mavlink.params import VehicleSimParams
-from hal.types import AttitudeCommand
+from hal.types import AttitudeCommand, AttitudeEstimate
 
 SETPOINT_STREAM_GAP_S = 0.5  # "> 2 Hz": a longer gap breaks PX4's proof-of-life stream
 
@@ -40,7 +40,47 @@ class ReceivedSetpoint:
     type_mask: int
 
 
-class EmulatedAutopilot:
+@dataclass
+class LandDetector:
+    """[assumption] The autopilot's land detector: landed once on the ground for `delay_s`."""
+
+    delay_s: float
+    ground_since_s: float | None
+
+    def update(self, t_s: float, on_ground: bool) -> None:
+        if not on_ground:
+            self.ground_since_s = None
+        elif self.ground_since_s is None:
+            self.ground_since_s = t_s
+
+    def landed(self, t_s: float) -> bool:
+        return self.ground_since_s is not None and t_s - self.ground_since_s >= self.delay_s - 1e-9
+
+
+class InnerLoops:
+    """Mixin of EmulatedAutopilot: the loops it closes on the simulated vehicle, yaw (to the setpoint's
+    yaw) and vertical speed (its altitude-hold and landing behaviour). The host provides `sim`,
+    `sensors`, `params` and `vehicle`."""
+
+    def _yaw_rate(self, sp: ReceivedSetpoint) -> float:
+        yaw = self.sensors.attitude.yaw_rad if self.sensors.attitude is not None else sp.yaw_rad
+        rate = (sp.yaw_rate_rad_s or 0.0) + self.params.yaw_gain_per_s * wrap_angle(sp.yaw_rad - yaw)
+        limit = self.vehicle.max_yaw_rate_rad_s
+        return min(limit, max(-limit, rate))
+
+    def _attitude_command(self, sp: ReceivedSetpoint, thrust_n: float) -> AttitudeCommand:
+        return AttitudeCommand(sp.roll_rad, sp.pitch_rad, self._yaw_rate(sp), thrust_n)
+
+    def _climb_command(self, climb_m_s: float) -> AttitudeCommand:
+        """Level attitude, thrust from a vertical-speed loop (the autopilot's altitude-hold behaviour)."""
+        if self.sim.on_ground and climb_m_s <= 0.0:
+            return AttitudeCommand(0.0, 0.0, 0.0, 0.5 * self.vehicle.hover_thrust_n)
+        v_down = float(self.sim.body.state[5])
+        ratio = 1.0 + self.params.climb_gain_s_m * (v_down + climb_m_s)
+        return AttitudeCommand(0.0, 0.0, 0.0, min(1.5, max(0.5, ratio)) * self.vehicle.hover_thrust_n)
+
+
+class EmulatedAutopilot(InnerLoops):
     """Base of the emulated vehicle: the autopilot's state and rules. The vehicle class provides `sim`
     (the SimBackend flown), `sensors` (the board's, for the reported yaw) and `mav` (where acks,
     parameter values and status texts go)."""
@@ -57,16 +97,8 @@ class EmulatedAutopilot:
         self.hold = False  # ArduPilot: a setpoint asked it to hold (throttle ignored, mixed rates)
         self.companion_heartbeat_s: float | None = None
         self.landed_since_s: float | None = None
-        self.ground_since_s: float | None = 0.0 if self.sim.on_ground else None  # the land detector's input
-        hover_param = params.hover_param or self.hover_ratio
-        if self.rules.name == "ardupilot":
-            self.param_types = {ap.GUID_OPTIONS: ap.MAV_PARAM_TYPE_INT32, ap.ATC_ANGLE_BOOST: ap.MAV_PARAM_TYPE_INT8,
-                                ap.MOT_THST_HOVER: ap.MAV_PARAM_TYPE_REAL32}
-            self.params_store = {ap.GUID_OPTIONS: float(params.guid_options),
-                                 ap.ATC_ANGLE_BOOST: float(params.angle_boost), ap.MOT_THST_HOVER: hover_param}
-        else:
-            self.param_types = {ap.MPC_THR_HOVER: ap.MAV_PARAM_TYPE_REAL32}
-            self.params_store = {ap.MPC_THR_HOVER: hover_param}
+        self.land_detector = LandDetector(params.land_detect_s, 0.0 if self.sim.on_ground else None)
+        self.params_store, self.param_types = vehicle_parameters(self.rules, params, self.hover_ratio)
         self.intervals_s = {ap.MSG_ATTITUDE: 1.0 / params.attitude_rate_hz,
                             self.rules.imu_message: 1.0 / params.imu_rate_hz,
                             ap.MSG_SYS_STATUS: 1.0 / params.status_rate_hz}
@@ -101,8 +133,7 @@ class EmulatedAutopilot:
             name = _param_name(msg.param_id)
             if self._for_me(msg.target_system, msg.target_component) and name in self.params_store:
                 value = float(msg.param_value)
-                self.params_store[name] = value if self.param_types[name] == ap.MAV_PARAM_TYPE_REAL32 else float(
-                    round(value))
+                self.params_store[name] = value if self.param_types[name] == ap.MAV_PARAM_TYPE_REAL32 else round(value)
                 self.events.append((t_s, f"param {name} = {self.params_store[name]:g}"))
                 self._param_value(name)
         elif kind == "VISION_POSITION_ESTIMATE":
@@ -196,16 +227,13 @@ class EmulatedAutopilot:
             return mavlink.MAV_RESULT_ACCEPTED
         if not self.armed:
             return mavlink.MAV_RESULT_ACCEPTED
-        if not force and not self._landed(t_s):
+        if not force and not self.land_detector.landed(t_s):
             self._status(t_s, mavlink.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")
             return (mavlink.MAV_RESULT_TEMPORARILY_REJECTED if self.rules.name == "px4"
                     else mavlink.MAV_RESULT_FAILED)
         self._disarm(t_s, "forced" if force else "commanded, landed")
         return mavlink.MAV_RESULT_ACCEPTED
 
-    def _landed(self, t_s: float) -> bool:
-        """The land detector: on the ground for `land_detect_s`."""
-        return self.ground_since_s is not None and t_s - self.ground_since_s >= self.params.land_detect_s - 1e-9
 
     def _disarm(self, t_s: float, why: str) -> None:
         self.sim.disarm()
@@ -222,10 +250,7 @@ class EmulatedAutopilot:
 
     # -- the autopilot's control step -------------------------------------------------------------------------
     def _control(self, t_s: float) -> None:
-        if not self.sim.on_ground:
-            self.ground_since_s = None
-        elif self.ground_since_s is None:
-            self.ground_since_s = t_s
+        self.land_detector.update(t_s, self.sim.on_ground)
         if self.armed and self.sim.crashed:
             self._disarm(t_s, "crashed")
         if not self.armed:
@@ -249,7 +274,10 @@ class EmulatedAutopilot:
             self.sim.write(self._climb_command(0.0))  # level, zero climb rate
             return
         if int(self.params_store[ap.GUID_OPTIONS]) & ap.GUID_OPTION_THRUST_AS_THRUST:
-            thrust = normalised_to_thrust(min(1.0, self._boosted(sp)), self.vehicle.hover_thrust_n, self.hover_ratio)
+            thrust = min(1.0, max(-1.0, sp.thrust))
+            if int(self.params_store[ap.ATC_ANGLE_BOOST]):
+                thrust = boosted_thrust(thrust, sp, self.sensors.attitude)
+            thrust = normalised_to_thrust(min(1.0, thrust), self.vehicle.hover_thrust_n, self.hover_ratio)
             self.sim.write(self._attitude_command(sp, thrust))
             return
         stick = min(1.0, max(0.0, sp.thrust))  # default: thrust is a climb-rate stick around 0.5
@@ -257,18 +285,6 @@ class EmulatedAutopilot:
                  else -(0.5 - stick) * 2.0 * self.params.wpnav_speed_dn_m_s)
         level = self._climb_command(climb)
         self.sim.write(self._attitude_command(sp, level.thrust_n))
-
-    def _boosted(self, sp: ReceivedSetpoint) -> float:
-        """``set_throttle_out(thrust, true, ...)``: with ATC_ANGLE_BOOST, ``get_throttle_boosted`` divides by
-        the cosine of the target's thrust angle and fades out past ~84 deg of actual tilt."""
-        thrust = min(1.0, max(-1.0, sp.thrust))
-        if not int(self.params_store[ap.ATC_ANGLE_BOOST]):
-            return thrust
-        att = self.sensors.attitude
-        cos_tilt = math.cos(att.roll_rad) * math.cos(att.pitch_rad) if att is not None else 1.0
-        inverted_factor = min(1.0, max(0.0, 10.0 * cos_tilt))
-        cos_tilt_target = math.cos(sp.roll_rad) * math.cos(sp.pitch_rad)  # cos(_thrust_angle) of the target
-        return thrust * inverted_factor / min(1.0, max(0.1, cos_tilt_target))
 
     def _failsafes(self, t_s: float) -> None:
         if self._landing():
@@ -299,26 +315,30 @@ class EmulatedAutopilot:
         if t_s - self.landed_since_s >= self.params.auto_disarm_s:
             self._disarm(t_s, "landed")
 
-    def _yaw_rate(self, sp: ReceivedSetpoint) -> float:
-        yaw = self.sensors.attitude.yaw_rad if self.sensors.attitude is not None else sp.yaw_rad
-        rate = (sp.yaw_rate_rad_s or 0.0) + self.params.yaw_gain_per_s * wrap_angle(sp.yaw_rad - yaw)
-        limit = self.vehicle.max_yaw_rate_rad_s
-        return min(limit, max(-limit, rate))
-
-    def _attitude_command(self, sp: ReceivedSetpoint, thrust_n: float) -> AttitudeCommand:
-        return AttitudeCommand(sp.roll_rad, sp.pitch_rad, self._yaw_rate(sp), thrust_n)
-
-    def _climb_command(self, climb_m_s: float) -> AttitudeCommand:
-        """Level attitude, thrust from a vertical-speed loop (the autopilot's altitude-hold behaviour)."""
-        if self.sim.on_ground and climb_m_s <= 0.0:
-            return AttitudeCommand(0.0, 0.0, 0.0, 0.5 * self.vehicle.hover_thrust_n)
-        v_down = float(self.sim.body.state[5])
-        ratio = 1.0 + self.params.climb_gain_s_m * (v_down + climb_m_s)
-        return AttitudeCommand(0.0, 0.0, 0.0, min(1.5, max(0.5, ratio)) * self.vehicle.hover_thrust_n)
-
     def _status(self, t_s: float, severity: int, text: str) -> None:
         self.events.append((t_s, text))
         self.mav.statustext_send(severity, text.encode()[:50])
+
+
+def vehicle_parameters(rules: ap.AutopilotRules, params: VehicleSimParams, hover_ratio: float
+                       ) -> tuple[dict[str, float], dict[str, int]]:
+    """The parameters the emulated autopilot answers for, with their MAV_PARAM_TYPE."""
+    hover = params.hover_param or hover_ratio
+    if rules.name == "ardupilot":
+        return ({ap.GUID_OPTIONS: float(params.guid_options), ap.ATC_ANGLE_BOOST: float(params.angle_boost),
+                 ap.MOT_THST_HOVER: hover},
+                {ap.GUID_OPTIONS: ap.MAV_PARAM_TYPE_INT32, ap.ATC_ANGLE_BOOST: ap.MAV_PARAM_TYPE_INT8,
+                 ap.MOT_THST_HOVER: ap.MAV_PARAM_TYPE_REAL32})
+    return {ap.MPC_THR_HOVER: hover}, {ap.MPC_THR_HOVER: ap.MAV_PARAM_TYPE_REAL32}
+
+
+def boosted_thrust(thrust: float, sp: ReceivedSetpoint, attitude: AttitudeEstimate | None) -> float:
+    """ArduPilot's ``get_throttle_boosted`` (AC_AttitudeControl_Multi.cpp): divided by the cosine of the
+    target's thrust angle (at least 0.1), faded out by ``10 cos(tilt)`` past ~84 deg of actual tilt."""
+    cos_tilt = math.cos(attitude.roll_rad) * math.cos(attitude.pitch_rad) if attitude is not None else 1.0
+    inverted_factor = min(1.0, max(0.0, 10.0 * cos_tilt))
+    cos_tilt_target = math.cos(sp.roll_rad) * math.cos(sp.pitch_rad)  # cos(_thrust_angle) of the target
+    return thrust * inverted_factor / min(1.0, max(0.1, cos_tilt_target))
 
 
 def _param_name(raw: bytes | str) -> str:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from hal.emulated import EmulatedBaroParams
+from hal.linkbackend import EmulatedBaroParams
 from hal.mavlink import autopilot as ap
 from hal.mavlink.autopilot import rules_for
 from hal.simparams import SimParams
