@@ -412,9 +412,9 @@ def test_the_online_hover_estimate_corrects_a_wrong_parameter_within_its_bound(a
     b = backend(autopilot, seed=4, emulator=VehicleSimParams(hover_param=0.92 * true_ratio))
     try:
         b.arm()
-        _hold_height(b, 12.0)
+        _hold_height(b, 20.0)
         assert b.hover.prior == pytest.approx(0.92 * true_ratio) and b.hover.samples > 1000
-        assert b.hover_ratio == pytest.approx(true_ratio, rel=0.02)  # battery sag makes it a little higher
+        assert b.hover_ratio == pytest.approx(true_ratio, rel=0.015)  # from 8 % off; the battery moves it a little
     finally:
         b.close()
     b = backend(autopilot, seed=4, hover_estimate_bound=0.05, emulator=VehicleSimParams(hover_param=0.8 * true_ratio))
