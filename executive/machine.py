@@ -80,7 +80,7 @@ TRANSITIONS: tuple[Row, ...] = (
     Row(T.LOST, S.LAND, S.BLINDLAND, effects=(r.note_degraded,)),
     Row(T.RECOVERED, S.BLINDLAND, S.LAND, guard=r.map_metric, effects=(r.engage_controller,)),
     Row(T.FS_BLINDLAND, (G.TRACKED, S.SAFETHRUST, S.LAND), S.BLINDLAND, effects=(r.note_degraded,)),
-    Row(T.FS_DISARM, (G.AIRBORNE, S.PREFLIGHT), S.EMERGENCY, effects=(r.cut_motors,)),
+    Row(T.FS_DISARM, (G.AIRBORNE, S.PREFLIGHT), S.EMERGENCY, effects=(r.emergency_stop,)),
     # operator commands (a ground station: abort lands now, pause holds position until resume)
     Row(T.OP_ABORT, G.TRACKED, S.LAND, effects=(r.note_degraded,)),
     Row(T.OP_ABORT, (S.TAKEOFF, S.SAFETHRUST), S.BLINDLAND, effects=(r.note_degraded,)),

@@ -121,4 +121,11 @@ def note_degraded(ctx: MissionContext) -> None:
 
 
 def cut_motors(ctx: MissionContext) -> None:
+    """On the ground (touchdown) or before takeoff: the autopilot's normal disarm, through its landed check."""
     ctx.backend.disarm()
+
+
+def emergency_stop(ctx: MissionContext) -> None:
+    """A tumbling vehicle: the motors stop now, in the air (the autopilot's forced disarm)."""
+    log.error("t=%.2f EMERGENCY: motors stopped in the air", ctx.now_s)
+    ctx.backend.emergency_disarm()

@@ -91,6 +91,7 @@ class ScriptedBackend(VehicleBackend):
         self.roll_rad = 0.0
         self.armed = False
         self.writes: list[AttitudeCommand] = []
+        self.emergency = False  # the motors were stopped by the emergency path
         self.world = world
         self._last_read = 0.0
 
@@ -126,6 +127,10 @@ class ScriptedBackend(VehicleBackend):
         self.armed = True
 
     def disarm(self) -> None:
+        self.armed = False
+
+    def emergency_disarm(self) -> None:
+        self.emergency = True
         self.armed = False
 
     def limits(self) -> CommandLimits:

@@ -329,13 +329,18 @@ def test_pose_lost_high_during_landing_goes_blind():
     assert h.state == "blindland"
 
 
-def test_tumbling_disarms():
+def test_tumbling_stops_the_motors_by_the_emergency_path_and_a_touchdown_by_the_normal_one():
     h = Harness()
     h.put("flight_hover")
     h.track(HOVER)
     h.backend.roll_rad = 1.3
     h.tick()
-    assert h.state == "emergency" and not h.backend.armed
+    assert h.state == "emergency" and not h.backend.armed and h.backend.emergency
+    h = airborne(0.1)
+    h.put("blindland")
+    h.lose()
+    fly_until_landed(h, 20.0)
+    assert not h.backend.emergency  # the autopilot's landed check agrees: a normal disarm
 
 
 def impact(h: Harness) -> None:
