@@ -21,6 +21,7 @@ from hal.types import AttitudeEstimate, BaroSample, ImuSample
 Z, V, B, O = 0, 1, 2, 3
 GATE_SIGMA = 5.0  # a pose height further than this from the filter is not fused
 REANCHOR_AFTER = 3  # ...and after this many in a row, the filter's height moves to the poses
+BARO_REANCHOR_AFTER = 10  # a barometer this far off for this many readings in a row has a new zero
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,7 @@ class VerticalEstimator:
         self.last_gap_s = 0.0  # length of the newest data gap (0: none since the last report)
         self.last_sample_t: float | None = None
         self._rejected_in_row = 0
+        self._baro_rejected_in_row = 0
 
     # -- outputs -------------------------------------------------------------------------------------
     @property
@@ -130,12 +132,20 @@ class VerticalEstimator:
         for s in samples:
             if not math.isfinite(s.altitude_m):
                 continue
-            if not self._has_baro:
-                self.x[O] = s.altitude_m + self.x[Z]  # the first reading defines the offset
-                self.P[O, O] = self.P[Z, Z]
+            h = np.array([-1.0, 0.0, 0.0, 1.0])
+            r = self.params.baro_noise_m ** 2
+            if self._has_baro and (s.altitude_m - float(h @ self.x)) ** 2 > GATE_SIGMA ** 2 * (h @ self.P @ h + r):
+                self._baro_rejected_in_row += 1  # a step of its reference (a sensor swap, a door): not a climb
+                if self._baro_rejected_in_row < BARO_REANCHOR_AFTER:
+                    continue
+            if not self._has_baro or self._baro_rejected_in_row >= BARO_REANCHOR_AFTER:
+                self.x[O] = s.altitude_m + self.x[Z]  # this reading defines the offset
+                self.P[O, :] = self.P[:, O] = 0.0
+                self.P[O, O] = self.P[Z, Z] + r
                 self.P[O, Z] = self.P[Z, O] = self.P[Z, Z]
                 self._has_baro = True
-            self._update(np.array([-1.0, 0.0, 0.0, 1.0]), s.altitude_m, self.params.baro_noise_m ** 2)
+            self._baro_rejected_in_row = 0
+            self._update(h, s.altitude_m, r)
 
     def update_height(self, z_I: float, std_m: float | None = None) -> None:
         """A measured height (a good pose's z), metres down. A pose far off the filter (a relocalisation, a

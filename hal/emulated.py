@@ -8,47 +8,21 @@ device class provides its wire (`_receive`, `_close_wire`), what it does with th
 after (`_reply`), and the state the fault calls use: `params` (corrupt_probability,
 drop_probability) and `_rng` (a seeded numpy Generator).
 
-The board's barometer is the simulator's once it has one (`SensorBatch.baro`); until then the
-device models it itself (`BaroModel`: the true height plus a station offset, a random-walk drift and
-white noise, seeded), so the protocols' height fields carry a pressure altitude, never the truth.
+The board's barometer is the simulator's (`SensorBatch.baro`: the true height plus a reference, a
+random-walk drift and white noise, seeded), so the protocols' height fields carry a pressure altitude,
+never the truth.
 """
 
 from __future__ import annotations
 
-import math
 import signal
 import threading
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field, replace
 
-import numpy as np
-
-from hal.linkbackend import EmulatedBaroParams
 from hal.simparams import FaultSpec, SimParams
-from hal.types import AttitudeEstimate, BaroSample, CameraFrame, ImuSample, SensorBatch
-
-
-class BaroModel:
-    """A seeded barometer for an emulated board: `sample(t, height)` gives the readings due up to t."""
-
-    def __init__(self, params: EmulatedBaroParams, rng: np.random.Generator) -> None:
-        self.params = params
-        self._rng = rng
-        self._period_s = 1.0 / params.rate_hz
-        self._next_t = 0.0
-        self._drift_m = 0.0
-
-    def sample(self, t_s: float, height_m: float) -> list[BaroSample]:
-        """The readings due in (previous call, t], each stamped at its nominal time, of the height at t."""
-        p, out = self.params, []
-        while self._next_t <= t_s + 1e-9:
-            walk, noise = self._rng.standard_normal(2)
-            self._drift_m += p.drift_m_per_sqrt_s * math.sqrt(self._period_s) * float(walk)
-            out.append(BaroSample(self._next_t, p.station_altitude_m + height_m + self._drift_m
-                                  + p.noise_m * float(noise)))
-            self._next_t += self._period_s
-        return out
+from hal.types import AttitudeEstimate, BaroSample, CameraFrame, ImuSample
 
 
 @dataclass
@@ -80,14 +54,11 @@ def mean_sample(samples: list[ImuSample], t_s: float) -> ImuSample:
 class EmulatedDevice(ABC):
     """Base of the emulated link ends: stepping, sensors, injectable faults, wall-clock serving."""
 
-    def _init_device(self, sim_params: SimParams, sensors: BoardSensors, baro: EmulatedBaroParams,
-                     seed: int) -> SimParams:
+    def _init_device(self, sim_params: SimParams, sensors: BoardSensors) -> SimParams:
         """The state every device has; returns the world to simulate: the timed link drops are the
         device's own (its side of the wire goes silent), not the simulator's."""
         self._link_drops = [f for f in sim_params.faults if f.kind == "link_drop"]
         self.sensors = sensors
-        self._baro_model = BaroModel(baro, np.random.default_rng([seed, 0xBA40]))
-        self._sim_has_baro = False
         self.camera_frames: list[CameraFrame] = []  # the camera side channel (not part of the link)
         self.frames_sent = self.frames_dropped = self.frames_corrupted = 0
         self.killed = False
@@ -143,16 +114,9 @@ class EmulatedDevice(ABC):
                 s.attitude = batch.attitude
             if batch.battery_v is not None:
                 s.battery_v = batch.battery_v
-            s.baro.extend(self._baro_readings(batch))
+            s.baro.extend(batch.baro)  # the simulator's barometer: the board's
             self.camera_frames.extend(batch.frames)
             self._reply(self.time_s)
-
-    def _baro_readings(self, batch: SensorBatch) -> tuple[BaroSample, ...] | list[BaroSample]:
-        """The board's barometer: the simulator's from its first reading on, until then this device's model."""
-        if batch.baro or self._sim_has_baro:
-            self._sim_has_baro = True
-            return batch.baro
-        return self._baro_model.sample(self.time_s, -float(self.sim.body.state[2]))
 
     def _through_faults(self, frame: bytes) -> bytes | None:
         """A frame on its way to the host after the injected and random faults: None when dropped."""

@@ -43,26 +43,6 @@ class LinkStats:
         return self.crc_errors + self.framing_errors + self.malformed
 
 
-@dataclass(frozen=True)
-class EmulatedBaroParams:
-    """The emulated board's barometer while the simulator has none (hal.emulated.BaroModel): pressure
-    altitude (m up) = the true height + `station_altitude_m` + a random walk (the weather) + white noise,
-    at `rate_hz`. Here, not in hal.emulated, so that mission parameters load without the emulators."""
-
-    rate_hz: float = 50.0  # [assumption] a board barometer's output rate
-    noise_m: float = 0.06  # [assumption] white noise per sample (MS5611-class sensor at this rate)
-    drift_m_per_sqrt_s: float = 0.01  # [assumption] random walk of the pressure reference: ~0.1 m in 100 s
-    station_altitude_m: float = 420.0  # the pressure altitude of the ground: an arbitrary zero
-
-    def validate(self) -> None:
-        """Raise ValueError naming the first bad field."""
-        if not self.rate_hz > 0:
-            raise ValueError(f"baro.rate_hz: must be > 0, got {self.rate_hz}")
-        for name in ("noise_m", "drift_m_per_sqrt_s"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"baro.{name}: must be >= 0, got {getattr(self, name)}")
-
-
 class EmulatorChannels:
     """Mixin of LinkBackend: the side channels only an emulator has (its world's camera, ground truth and
     faults), and a mission written for the sim adopted on the emulator. The host class provides

@@ -32,8 +32,6 @@ from hal.asctec.params import HL_IMU_SIZES, AscTecParams, EmulatorParams
 from hal.asctec.scaling import ThrustCurve
 from hal.asctec.session import AscTecLinkStats, LlSession
 from hal.backend import HalError, NotSupported, WallClock
-from hal.emulated import BaroModel
-from hal.linkbackend import EmulatedBaroParams
 from hal.sim.backend import SimBackend
 from hal.simparams import FaultSpec, SimParams
 from hal.types import AttitudeCommand
@@ -615,21 +613,6 @@ def test_arming_is_refused_when_the_vehicle_stands_tilted_and_its_roll_is_mirror
 
 
 # -- the barometer and the emergency cut -------------------------------------------------------------------------
-def test_the_emulated_barometer_has_its_noise_and_drift_and_is_seeded():
-    params = EmulatedBaroParams(rate_hz=50.0, noise_m=0.06, drift_m_per_sqrt_s=0.01, station_altitude_m=420.0)
-    walks = []
-    for seed in range(40):
-        model = BaroModel(params, np.random.default_rng(seed))
-        readings = np.array([s.altitude_m for s in model.sample(100.0, 1.0)])
-        assert len(readings) == 5001
-        assert np.std(np.diff(readings)) == pytest.approx(0.06 * math.sqrt(2.0), rel=0.05)  # white noise dominates
-        walks.append(np.mean(readings[-500:]) - np.mean(readings[:500]))
-    assert np.std(walks) == pytest.approx(0.01 * math.sqrt(90.0), rel=0.3)  # random walk over ~90 s
-    first = BaroModel(params, np.random.default_rng(5)).sample(1.0, 1.0)
-    assert first == BaroModel(params, np.random.default_rng(5)).sample(1.0, 1.0)
-    assert np.mean([s.altitude_m for s in first]) == pytest.approx(421.0, abs=0.05)
-
-
 @pytest.mark.parametrize("transport", TRANSPORTS)
 def test_the_height_fields_carry_a_pressure_altitude_not_the_truth(transport):
     b = backend(transport, seed=6)
@@ -638,7 +621,8 @@ def test_the_height_fields_carry_a_pressure_altitude_not_the_truth(transport):
         baro = b.read().baro
         truth_height = b.evaluation_channel().latest().height_m
         altitudes = np.array([s.altitude_m for s in baro])
-        assert len(altitudes) >= 190 and np.mean(altitudes) == pytest.approx(420.0 + truth_height, abs=0.1)
+        assert len(altitudes) >= 190 and np.mean(altitudes) == pytest.approx(
+            b.params.emulator.sim.baro.reference_altitude_m + truth_height, abs=0.1)
         assert 0.03 < np.std(altitudes) < 0.1  # the barometer's noise (the LL quantises to mm)
     finally:
         b.close()

@@ -779,3 +779,13 @@ def _attitude(roll_rad: float):
     from hal.types import AttitudeEstimate
 
     return AttitudeEstimate(0.0, roll_rad, 0.0, 0.0)
+
+
+def test_a_step_of_the_barometers_zero_is_not_read_as_a_climb():
+    """Issue 18's emulators once switched between two barometers 10 m apart: the takeoff read it as a climb."""
+    h = Harness(world=VerticalWorld())
+    h.lose()
+    h.run_for(1.5)
+    h.backend.world.baro_offset_m += 10.0
+    h.run_for(1.0)
+    assert abs(h.ctx.vertical.height_m - h.backend.world.height_m) < 0.2

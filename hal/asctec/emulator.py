@@ -64,7 +64,7 @@ class Emulator(EmulatedDevice):
             raise ValueError(f"transport: must be 'll' or 'hl', got {transport!r}")
         self.transport = transport
         self.params = params
-        self.sim = SimBackend(self._init_device(params.sim, Sensors(), params.baro, seed), vehicle, world, seed)
+        self.sim = SimBackend(self._init_device(params.sim, Sensors()), vehicle, world, seed)
         self.core = LowLevelCore(self.sim, params, params.thrust_curve or thrust_curve)
         self.device = LlDevice(self.core) if transport == "ll" else HlDevice(self.core, params)
         self._rng = np.random.default_rng([seed, 0xA5C7])

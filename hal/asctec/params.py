@@ -11,7 +11,6 @@ from dataclasses import dataclass, field
 from hal.asctec import codec_hl as hl
 from hal.asctec import codec_ll as ll
 from hal.asctec.scaling import LL_FIRMWARES, ThrustCurve
-from hal.linkbackend import EmulatedBaroParams
 from hal.simparams import SimParams
 
 LL_REPLY_BYTES = {ll.PD_LLSTATUS: 16 + 11, ll.PD_IMUCALCDATA: 92 + 11, ll.PD_RCDATA: 33 + 11}
@@ -36,7 +35,6 @@ class EmulatorParams:
     hl_motor_sequence_s: float = 1.5  # the HLP plays the stick gesture for at most this long
     ll_firmware: str = "from2012"  # the LL's telemetry sign convention (hal.asctec.scaling.LL_FIRMWARES)
     hl_imu_bytes: int = 38  # the HL firmware's HLI_IMU: 38 (current, with motors[6]) or 32 (2012-2013)
-    baro: EmulatedBaroParams = field(default_factory=EmulatedBaroParams)  # until the simulator has a barometer
     thrust_curve: ThrustCurve | None = None  # the vehicle's true curve; None: the backend's
     corrupt_probability: float = 0.0  # per reply frame: flip one bit
     drop_probability: float = 0.0  # per reply frame: never sent
@@ -53,7 +51,6 @@ class EmulatorParams:
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name}: must be in [0, 1], got {getattr(self, name)}")
         _check_firmware(self.ll_firmware, self.hl_imu_bytes, allow_any_imu=False)
-        self.baro.validate()
         if self.thrust_curve is not None:
             self.thrust_curve.validate()
 

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from hal.linkbackend import EmulatedBaroParams
 from hal.mavlink import autopilot as ap
 from hal.mavlink.autopilot import rules_for
 from hal.simparams import SimParams
@@ -27,7 +26,6 @@ class VehicleSimParams:
     hover_param: float | None = None  # MPC_THR_HOVER / MOT_THST_HOVER as set on the vehicle; None: the true ratio
     angle_boost: int = 1  # ArduPilot ATC_ANGLE_BOOST as set on the vehicle (its default: 1, boost on)
     land_detect_s: float = 1.0  # [assumption] on the ground this long before the land detector says landed
-    baro: EmulatedBaroParams = field(default_factory=EmulatedBaroParams)  # until the simulator has a barometer
     system_id: int = 1
     component_id: int = 1
     heartbeat_rate_hz: float = 1.0
@@ -64,7 +62,6 @@ class VehicleSimParams:
                 raise ValueError(f"{name}: must be in (0, 1), got {value}")
         if self.angle_boost not in (0, 1):
             raise ValueError(f"angle_boost: ATC_ANGLE_BOOST is 0 or 1, got {self.angle_boost}")
-        self.baro.validate()
         for name in ("corrupt_probability", "drop_probability"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name}: must be in [0, 1], got {getattr(self, name)}")

@@ -73,7 +73,7 @@ class VehiclePeer(EmulatedAutopilot, EmulatedDevice):
                  world: World | None = None, seed: int = 0, port: int = 0) -> None:
         params = params or VehicleSimParams()
         params.validate()
-        self.sim = SimBackend(self._init_device(params.sim, BoardSensors(), params.baro, seed), vehicle, world, seed)
+        self.sim = SimBackend(self._init_device(params.sim, BoardSensors()), vehicle, world, seed)
         self._init_autopilot(autopilot, params)
         self.transport = UdpTransport(f"udpin:{LOOPBACK}:{port}", LOOPBACK, port, listen=True)
         self.port = self.transport.local_address[1]

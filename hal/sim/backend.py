@@ -129,6 +129,7 @@ class SimBackend(VehicleBackend):
         self._schedule = SampleSchedule(params.physics_rate_hz, (params.imu.rate_hz, params.imu.attitude_rate_hz,
                                                                  params.camera.rate_hz, params.baro.rate_hz))
         self._samplers = (self._sample_imu, self._sample_attitude, self._capture_frame, self._sample_baro)
+        self._baro_buf.append(self.baro.sample(0.0, -self.body.state[2]))  # a board reports a height from power-on
         self._offboard_lost = False
         self._loss_ground_since: float | None = None
         self._loss_landing_since: float | None = None
