@@ -20,7 +20,23 @@ class UsageError(Exception):
     """A command line argparse refused: reported like every other error."""
 
 
+class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """Descriptions as written; each option's default shown unless it has none (None, False, suppressed)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if default is None or default is False or default == argparse.SUPPRESS or "%(default)" in text \
+                or not action.option_strings:
+            return text
+        return text + " (default: %(default)s)"
+
+
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
+
     def error(self, message: str):  # argparse's own exits with the usage text and code 2
         raise UsageError(message)
 
@@ -171,16 +187,25 @@ def _cmd_plugins(args: argparse.Namespace) -> int:
 def _cmd_validate(args: argparse.Namespace) -> int:
     from executive.mission.model import load_mission
 
-    mission = load_mission(args.mission)
+    mission = load_mission(_mission_file(args))
     print(f"{args.mission}: ok ({mission.name}: backend {mission.backend.name}, "
           f"estimator {mission.estimator.name}, controller {mission.controller.name}, "
           f"{len(mission.mission.waypoints)} waypoints)")
     return 0
 
 
+def _mission_file(args: argparse.Namespace) -> str:
+    """The mission file a command names: a path, or the name of a shipped mission (`emav_window`)."""
+    from executive.mission.shipped import mission_file
+
+    args.mission = str(mission_file(args.mission))
+    return args.mission
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from executive.flight import fly
 
+    _mission_file(args)
     created = _check_run(args)
     try:
         return fly(args)
@@ -195,7 +220,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from executive.replay import replay
 
     log = flight_log(args.log)
-    with Progress("replay") as bar:
+    with Progress("replay", unit="step") as bar:
         report = replay(log, args.estimator, progress=bar.update)
     verdict = "identical" if report.identical else "DIFFERENT"
     cut = f" (log truncated at step {report.steps_logged}: the run was killed)" if report.truncated else ""
@@ -210,7 +235,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     from executive.progress import Progress
 
     log, out = flight_log(args.log), writable_dir(args.out, "--out")
-    with Progress("plot") as bar:
+    with Progress("plot", unit="figure") as bar:
         written = plot_log(log, out, progress=bar.update)
     for path in written:
         print(f"wrote {path}")
@@ -225,19 +250,64 @@ def _cmd_graph(args: argparse.Namespace) -> int:
     return graph_command(args.png)
 
 
+DESCRIPTION = """Mission executive for GPS-denied micro aerial vehicles (Weiss, Scaramuzza, Siegwart 2011): a state
+machine flies the mission, a monocular-SLAM or motion-capture estimator gives the pose, an LQG/LTR controller
+holds position, through a HAL (sim, asctec, mavlink)."""
+
+EPILOG = """examples:
+  executive run emav_window                 fly a shipped mission in simulation (or give a mission file)
+  executive run missions/rect_loop.yaml --estimator ptam --out out/loop
+  executive plot out/flight.mcap --out out/plots
+  executive replay out/flight.mcap          re-run the decisions of a flight log
+  executive COMMAND --help                  the options of one command
+
+exit codes: 0 done (landed, identical, written); 1 error, nothing flown; 2 flown but not landed, or a replay
+that differs; 130 interrupted (Ctrl-C)."""
+
+
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("mav-executive")
+    except metadata.PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+def _add_verbosity(parser: argparse.ArgumentParser, default) -> None:
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("-v", "--verbose", action="count", default=default,
+                       help="more on the console: -v every INFO line of the package's loggers, -vv DEBUG")
+    group.add_argument("-q", "--quiet", action="store_true", default=default,
+                       help="errors only on the console: no state changes, no progress bars")
+
+
+def _finish_subparsers(parser: argparse.ArgumentParser) -> None:
+    """Every sub-command (nested ones too) takes -v / -q after its name and describes itself with its help."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            helps = {a.dest: a.help for a in action._choices_actions}
+            for name, child in action.choices.items():
+                child.description = child.description or helps.get(name)
+                _add_verbosity(child, argparse.SUPPRESS)
+                _finish_subparsers(child)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="executive", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = _Parser(prog="executive", description=DESCRIPTION, epilog=EPILOG)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    _add_verbosity(parser, None)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", title="commands")
 
     p = sub.add_parser("plugins", help="list registered backends, estimators and controllers")
     p.set_defaults(func=_cmd_plugins)
 
     p = sub.add_parser("validate", help="check a mission file (exit 0, or 1 with a one-line error)")
-    p.add_argument("mission")
+    p.add_argument("mission", help="mission file, or the name of a shipped mission")
     p.set_defaults(func=_cmd_validate)
 
     p = sub.add_parser("run", help="fly a mission (sim backend by default) and print a summary")
-    p.add_argument("mission")
+    p.add_argument("mission", help="mission file, or the name of a shipped mission (emav_window, hover_60s, rect_loop)")
     p.add_argument("--backend", help="override the mission's backend plugin")
     p.add_argument("--estimator", help="override the mission's estimator plugin")
     p.add_argument("--seed", type=int, help="override the mission's seed")
@@ -246,7 +316,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-frames", type=_non_negative_int, default=0, metavar="N",
                    help="also log every N-th camera frame (PNG) in the flight log; 0 logs none")
     rerun = p.add_mutually_exclusive_group()
-    rerun.add_argument("--rrd", metavar="FILE", help="rerun recording file (default DIR/flight.rrd)")
+    rerun.add_argument("--rrd", metavar="FILE", help="rerun recording file (default: OUT/flight.rrd)")
     rerun.add_argument("--rerun", choices=["spawn", "serve"], help="stream to a live rerun viewer instead of a file")
     rerun.add_argument("--no-rerun", action="store_true", help="write no rerun recording")
     p.add_argument("--rerun-bind", metavar="HOST:PORT",
@@ -282,14 +352,15 @@ def build_parser() -> argparse.ArgumentParser:
     from executive.plugins import add_command_parsers
 
     add_command_parsers(sub)
+    _finish_subparsers(parser)
     return parser
 
 
 def _add_map_and_estimate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("map", help="fly a short survey over the takeoff patch and store the estimator's map")
-    p.add_argument("mission", help="mission file: its backend, world and start are surveyed")
+    p.add_argument("mission", help="mission file (or shipped mission name): its backend, world and start are surveyed")
     p.add_argument("--out", required=True, help="map directory to write (replaced atomically)")
-    p.add_argument("--estimator", default="ptam", help="the map-building estimator (default ptam)")
+    p.add_argument("--estimator", default="ptam", help="the map-building estimator")
     p.add_argument("--height-m", type=float, default=1.0, help="survey height above the ground")
     p.add_argument("--radius-m", type=float, default=0.6, help="half side of the surveyed square")
     p.add_argument("--seed", type=int, help="override the mission's seed")
@@ -298,11 +369,11 @@ def _add_map_and_estimate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("estimate", help="run an estimator alone on a recorded EuRoC/ASL sequence")
     p.add_argument("--dataset", required=True, help="sequence directory (DIR/mav0/cam0/...)")
     p.add_argument("--out", required=True, help="TUM trajectory to write (tracked frames only)")
-    p.add_argument("--estimator", default="ptam", help="the estimator (default ptam)")
+    p.add_argument("--estimator", default="ptam", help="the estimator")
     p.add_argument("--mission", help="take the estimator's parameters from this mission file")
     p.add_argument("--no-imu", action="store_true", help="ignore mav0/imu0 (vision only, scale unknown)")
     p.add_argument("--every", type=int, default=1, help="process every N-th frame")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="the estimator's random seed")
     p.add_argument("--map", help="start from this stored map")
     p.add_argument("--save-map", help="write the final map to this directory")
     p.set_defaults(func=_cmd_estimate)
@@ -310,16 +381,21 @@ def _add_map_and_estimate(sub: argparse._SubParsersAction) -> None:
 
 def _cmd_map(args: argparse.Namespace) -> int:
     from executive.mission.model import load_mission
-    from executive.survey import fly_survey
+    from executive.survey import fly_survey, survey_plan
 
     if args.height_m <= 0 or args.radius_m < 0:
         raise ValueError("--height-m must be > 0 and --radius-m >= 0")
     replaceable_dir(args.out, "--out")
-    mission = load_mission(args.mission)
+    mission = load_mission(_mission_file(args))
     if mission.backend.name != "sim":
         raise ValueError(f"{args.mission}: the survey needs the sim backend (ground truth flies the pilot), "
                          f"the mission names {mission.backend.name!r}")
-    result = fly_survey(mission, Path(args.out), args.height_m, args.radius_m, args.seed, mapper_name=args.estimator)
+    from executive.progress import FlightProgress, StateChangeLog
+
+    with FlightProgress(f"map {mission.name}", len(survey_plan(mission, args.height_m, args.radius_m).waypoints)) \
+            as bar:
+        result = fly_survey(mission, Path(args.out), args.height_m, args.radius_m, args.seed,
+                            mapper_name=args.estimator, observers=[StateChangeLog(), bar])
     if result.map_dir is None:
         raise ValueError(f"the survey ({result.outcome}) built no map: bootstrap failed over this ground")
     print(f"map {result.map_dir}: {result.keyframes} keyframes, {result.points} points (survey {result.outcome})")
@@ -330,10 +406,15 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     from executive.estimate import estimate_dataset
 
     writable_file(args.out, "--out")
+    if args.mission:
+        _mission_file(args)
     if args.save_map:
         replaceable_dir(args.save_map, "--save-map")
-    r = estimate_dataset(args.dataset, Path(args.out), args.estimator, args.mission, not args.no_imu, args.every,
-                         args.seed, args.map, args.save_map)
+    from executive.progress import Progress
+
+    with Progress("estimate", unit="frame") as bar:
+        r = estimate_dataset(args.dataset, Path(args.out), args.estimator, args.mission, not args.no_imu, args.every,
+                             args.seed, args.map, args.save_map, progress=bar.update)
     if r.poses == 0:
         raise ValueError(f"{args.dataset}: no pose: the estimator tracked none of the frames ({r.lost} lost)")
     scale = "metric (IMU)" if r.imu else "unknown scale (no IMU)"
@@ -353,11 +434,19 @@ def _known_errors() -> tuple[type[BaseException], ...]:
 KNOWN_ERRORS = _known_errors()
 
 
+def _verbosity(args: argparse.Namespace) -> int:
+    if getattr(args, "quiet", None):
+        return -1
+    return int(getattr(args, "verbose", None) or 0)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    from executive.logs import configure_console
     from executive.mission.schema import MissionError
 
     try:
         args = build_parser().parse_args(argv)
+        configure_console(_verbosity(args))
         return int(args.func(args) or 0)
     except MissionError as exc:  # already one line naming file, line, column and key
         print(f"error: {exc}", file=sys.stderr)

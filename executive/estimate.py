@@ -13,6 +13,7 @@ from pathlib import Path
 from estimators.base import Estimator, EstimatorContext, MapInfo
 from executive import plugins
 from executive.euroc import batches, load_dataset
+from executive.progress import tracking_change
 from executive.summary import tum_lines
 from hal.vehicle import VehicleParams
 
@@ -47,14 +48,15 @@ def build_estimator(name: str, mission_path: str | None, calibration, seed: int,
 
 def estimate_dataset(dataset_dir: str, out: Path, name: str = "ptam", mission_path: str | None = None,
                      use_imu: bool = True, every: int = 1, seed: int = 0, map_dir: str | None = None,
-                     save_map_dir: str | None = None) -> EstimateResult:
-    """Feed every `every`-th image (and all IMU samples) to the estimator; write its poses."""
+                     save_map_dir: str | None = None, progress=None) -> EstimateResult:
+    """Feed every `every`-th image (and all IMU samples) to the estimator; write its poses. `progress(done, total)`
+    is called per image; each change of the tracking quality is one console line."""
     if every < 1:
         raise ValueError("--every must be >= 1")
     dataset = load_dataset(dataset_dir, use_imu=use_imu)
     imu = bool(dataset.imu) and use_imu
     estimator = build_estimator(name, mission_path, dataset.calibration, seed, imu)
-    rows, lost = [], 0
+    rows, lost, quality = [], 0, None
     try:
         if map_dir:
             estimator.load_map(Path(map_dir))
@@ -62,10 +64,15 @@ def estimate_dataset(dataset_dir: str, out: Path, name: str = "ptam", mission_pa
             if i % every:
                 batch = dataclasses.replace(batch, frames=())
             for pose in estimator.update(batch):
+                if pose.quality.value != quality:
+                    tracking_change(pose.t_capture_s, quality, pose.quality.value)
+                    quality = pose.quality.value
                 if pose.has_pose:
                     rows.append((pose.t_capture_s, pose.r_I, pose.R_IH))
                 else:
                     lost += 1
+            if progress is not None:
+                progress(i + 1, len(dataset.image_paths))
         info = estimator.map_info()
         if save_map_dir and info.keyframes:
             estimator.save_map(Path(save_map_dir))

@@ -8,14 +8,15 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import logging
 import time
 from pathlib import Path
 
 
 from executive.assembly import executive_params, make_backend, make_controller, make_estimator, waypoint_targets
 from executive.flightlog import FlightLogWriter
+from executive.logs import run_log
 from executive.mission.model import Mission, load_mission
+from executive.progress import FlightProgress, StateChangeLog
 from executive.summary import FlightRecorder, estimate_rows, flight_summary, truth_rows, tum_lines
 from executive.tick import Executive
 from executive.truth_figures import TruthWatch, truth_keys
@@ -166,18 +167,14 @@ def fly(args: argparse.Namespace) -> int:
     """`executive run`, its paths and links already checked by the CLI."""
     from hal.wire.mavlink_signing import default_state_path, key_from_file
 
-    mission = load_mission(args.mission)
+    mission_path = Path(args.mission)
+    mission = load_mission(mission_path)
     key = key_from_file(args.gcs_key_file) if args.gcs_key_file else None
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     if args.rrd:
         Path(args.rrd).parent.mkdir(parents=True, exist_ok=True)
-    handler = logging.FileHandler(out_dir / "executive.log", mode="w")
-    handler.setFormatter(logging.Formatter("%(levelname)s %(message)s"))
-    logger = logging.getLogger("executive")
-    logger.addHandler(handler)
-    logger.setLevel(logging.INFO)
-    try:
+    with run_log(out_dir / "executive.log"), FlightProgress(f"run {mission.name}", len(mission.mission.waypoints)) as bar:
         rerun_mode, rerun_target = ("save", args.rrd or str(out_dir / "flight.rrd"))
         if args.rerun:
             rerun_mode, rerun_target = args.rerun, args.rerun_bind
@@ -186,10 +183,7 @@ def fly(args: argparse.Namespace) -> int:
                           dataset_dir=Path(args.dataset) if args.dataset else None, gcs_url=args.gcs, gcs_key=key,
                           gcs_state=default_state_path(key) if key is not None else None)
         result = run_mission(mission, args.backend, args.estimator, args.seed, args.realtime,
-                             outputs=outputs, mission_path=Path(args.mission))
-    finally:
-        logger.removeHandler(handler)
-        handler.close()
+                             observers=[StateChangeLog(), bar], outputs=outputs, mission_path=mission_path)
     write_outputs(result, out_dir)
     print_summary(result.summary, out_dir, args)
     return 0 if result.summary["outcome"] in ("landed", "safe_landed") else 2

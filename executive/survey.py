@@ -66,8 +66,9 @@ def _start_xy(mission: Mission) -> tuple[float, float]:
 
 
 def fly_survey(mission: Mission, out_dir: Path, height_m: float, radius_m: float, seed: int | None = None,
-               mapper_name: str = "ptam", pilot_name: str = "mocap") -> SurveyResult:
-    """Fly the survey on the mission's backend and world; the mapper's map is written to out_dir."""
+               mapper_name: str = "ptam", pilot_name: str = "mocap", observers: list | None = None) -> SurveyResult:
+    """Fly the survey on the mission's backend and world; the mapper's map is written to out_dir. `observers` see
+    every step (the console's state changes and progress bar)."""
     if not getattr(plugins.load("estimator", mapper_name), "builds_maps", False):
         raise ValueError(f"estimator {mapper_name!r} builds no map to store")
     mission = dataclasses.replace(mission, mission=survey_plan(mission, height_m, radius_m))
@@ -77,7 +78,7 @@ def fly_survey(mission: Mission, out_dir: Path, height_m: float, radius_m: float
     mapper = make_estimator(mission, backend, mapper_name, seed)
     estimator = SurveyEstimator(pilot, mapper)
     executive = Executive(backend, estimator, make_controller(mission), mission.vehicle, executive_params(mission),
-                          waypoint_targets(mission))
+                          waypoint_targets(mission), observers=observers)
     try:
         executive.run(mission.max_time_s)
         info = mapper.map_info()

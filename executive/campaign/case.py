@@ -14,8 +14,7 @@ import traceback
 from pathlib import Path
 
 from executive.campaign.sampler import Case
-
-LOGGERS = ("executive", "estimators", "hal")  # everything the flight logs goes into its executive.log
+from executive.logs import run_log
 
 
 def case_row(campaign_name: str, mission_name: str, case: Case, summary: dict | None, error: str | None,
@@ -54,27 +53,16 @@ def fly_case(campaign_name: str, mission_name: str, case: Case, mission_text: st
     run_dir.mkdir(parents=True, exist_ok=True)
     mission_path = run_dir / "mission.yaml"
     mission_path.write_text(mission_text)
-    handler = logging.FileHandler(run_dir / "executive.log", mode="w")
-    handler.setFormatter(logging.Formatter("%(levelname)s %(message)s"))
-    loggers = [logging.getLogger(name) for name in LOGGERS]
-    levels = [logger.level for logger in loggers]
-    for logger in loggers:
-        logger.addHandler(handler)
-        logger.setLevel(logging.INFO)
     summary, error = None, None
     wall0 = time.perf_counter()
-    try:
-        mission = load_mission(mission_path)
-        outputs = Outputs(log_path=run_dir / "flight.mcap" if flight_log else None)
-        summary = run_mission(mission, outputs=outputs, mission_path=mission_path).summary
-    except Exception as exc:  # the run failed: that is the case's outcome, the campaign goes on
-        error = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
-        logging.getLogger("executive").error("the run raised %s\n%s", error, traceback.format_exc())
-    finally:
-        for logger, level in zip(loggers, levels):
-            logger.removeHandler(handler)
-            logger.setLevel(level)
-        handler.close()
+    with run_log(run_dir / "executive.log"):
+        try:
+            mission = load_mission(mission_path)
+            outputs = Outputs(log_path=run_dir / "flight.mcap" if flight_log else None)
+            summary = run_mission(mission, outputs=outputs, mission_path=mission_path).summary
+        except Exception as exc:  # the run failed: that is the case's outcome, the campaign goes on
+            error = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+            logging.getLogger("executive").error("the run raised %s\n%s", error, traceback.format_exc())
     wall = time.perf_counter() - wall0
     written = summary if summary is not None else {"mission": mission_name, "truth_outcome": "error", "error": error}
     (run_dir / "summary.json").write_text(json.dumps(written, indent=2) + "\n")

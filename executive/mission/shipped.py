@@ -1,0 +1,39 @@
+"""The missions shipped with the package (missions/ in the source tree, `executive.missions` in the wheel), by name.
+
+`executive run emav_window` flies the shipped missions/emav_window.yaml wherever the package was installed;
+an existing file always wins over a shipped name.
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+from pathlib import Path
+
+SUFFIX = ".yaml"
+
+
+def shipped_dir() -> Path:
+    """The folder of the shipped missions: the installed package data, else the source tree's missions/."""
+    try:
+        return Path(str(importlib.resources.files("executive.missions")))
+    except ModuleNotFoundError:  # a source checkout: missions/ beside the packages
+        return Path(__file__).resolve().parents[2] / "missions"
+
+
+def shipped_names() -> list[str]:
+    """The names of the shipped missions (campaign files are not missions)."""
+    return sorted(p.stem for p in shipped_dir().glob(f"*{SUFFIX}"))
+
+
+def mission_file(name_or_path: str) -> Path:
+    """An existing mission file as given, or the shipped mission of that name (`emav_window` or
+    `emav_window.yaml`); ValueError naming the shipped ones otherwise."""
+    given = Path(name_or_path)
+    if given.is_file():
+        return given
+    stem = given.name[: -len(SUFFIX)] if given.name.endswith(SUFFIX) else given.name
+    shipped = shipped_dir() / f"{stem}{SUFFIX}"
+    if given.parent == Path(".") and shipped.is_file():
+        return shipped
+    raise ValueError(f"{name_or_path}: no such mission file, and no shipped mission of that name "
+                     f"(shipped: {', '.join(shipped_names())})")
