@@ -1,6 +1,6 @@
 """`executive run`: build the mission's plugins, fly, write the summary and trajectories.
 
-The only place besides the CLI that reads the wall clock, to report `wall_time_s`.
+The only place besides the CLI that reads the wall clock: to report `wall_time_s`, and to date the flight log.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from pathlib import Path
 
 
 from executive.assembly import executive_params, make_backend, make_controller, make_estimator, waypoint_targets
-from executive.flightlog import FlightLogWriter
+from executive.flightlog import FlightLogWriter, LogClock, Scene
 from executive.logs import run_log
 from executive.mission.model import Mission, load_mission
 from executive.progress import FlightProgress, StateChangeLog
@@ -58,8 +58,10 @@ def _output_observers(outputs: Outputs, mission: Mission, mission_path: Path | N
                       names: tuple[str, str]) -> list:
     observers = []
     if outputs.log_path is not None:
+        scene = Scene(mission.world, mission.geofence, tuple(w.r_I for w in waypoint_targets(mission)))
+        clock = LogClock(time.time_ns(), backend.clock().now())
         observers.append(FlightLogWriter(outputs.log_path, mission_info(mission, mission_path, backend, seed, names),
-                                         truth, frame_every=outputs.log_frames_every))
+                                         truth, frame_every=outputs.log_frames_every, clock=clock, scene=scene))
     if outputs.rerun_mode is not None:
         from executive.viz_rerun import RerunObserver
 

@@ -1,15 +1,24 @@
-"""The flight log: every step in an MCAP file (JSON messages with JSON schemas), readable by outside tools.
+"""The flight log: every step in an MCAP file (JSON messages, each channel with a JSON Schema), for outside tools.
 
-MCAP is appendable and self-describing (Foxglove, the `mcap` CLI and its libraries read it).
-Chunks are small and the file is flushed every step, so a run killed mid-flight leaves a log
-readable up to the last flushed chunk; `read_log` stops cleanly at a truncated end.
+MCAP is appendable and self-describing (Foxglove, the `mcap` CLI and its libraries read it). Chunks are
+zstd-compressed and small, and the file is flushed every step, so a run killed mid-flight leaves a log readable up
+to the last flushed chunk; `read_log` stops cleanly at a truncated end.
 
-Topics (stable):
-  /mission          one message: mission file text and path, seed, plugin names
-  /executive/step   one per step: the sensor batch (IMU, attitude, battery, link, frame stamps),
+Log time is wall-clock Unix ns: the run's start (`/mission` `wall_start_ns`) plus the simulated time since
+`sim_start_s`, so Foxglove shows the date of the flight; the executive's own time is inside the messages (`t_s`).
+
+Topics (stable; the schema name in brackets):
+  /mission          [executive.Mission] one message: mission file text and path, seed, plugin names, log clock
+  /executive/step   [executive.Step] one per step: the sensor batch (IMU, attitude, battery, link, frame stamps),
                     the estimator's poses, flags, action, state, transitions, setpoint, command
-  /sim/truth        one per step, simulator only: ground truth on its own channel
-  /camera/image     optional, decimated: PNG frames (foxglove.CompressedImage layout)
+  /sim/truth        [executive.Truth] one per step, simulator only: ground truth on its own channel
+  /camera/image     [foxglove.CompressedImage] optional, decimated: PNG frames (`seq` added for replay)
+  /tf               [foxglove.FrameTransform] map -> world once (z up over z down); world -> body (estimate) and
+                    world -> body_truth (simulator) per step
+  /pose/estimate, /pose/truth, /pose/setpoint   [foxglove.PoseInFrame] in `world`, per step
+  /scene/world      [foxglove.SceneUpdate] once: walls, window rims, geofence, waypoint path
+  /executive/log    [foxglove.Log] the state changes (and estimator errors) with their reasons
+The JSON Schemas are in executive.logschema (own records) and executive.foxglove (Foxglove's types).
 """
 
 from __future__ import annotations
@@ -28,18 +37,20 @@ from mcap.records import Channel, Message
 from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 from estimators.base import PoseEstimate, PoseFlag, RealignResult, TrackingQuality
+from executive import foxglove
+from executive.logschema import SCHEMAS as RECORD_SCHEMAS
 from executive.records import StepRecord
+from executive.vocabulary import FAILSAFE_TRIGGERS, OPERATOR_TRIGGERS, State
+from hal.frames import R_IH
 from hal.types import AttitudeCommand, AttitudeEstimate, BaroSample, ImuSample, LinkHealth, SensorBatch
 
-OBJECT_SCHEMA = json.dumps({"type": "object"}).encode()
-IMAGE_SCHEMA = json.dumps({"type": "object", "properties": {
-    "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
-    "frame_id": {"type": "string"}, "format": {"type": "string"},
-    "data": {"type": "string", "contentEncoding": "base64"}}}).encode()
-
-
-def _ns(t_s: float) -> int:
-    return max(0, int(round(t_s * 1e9)))
+CHUNK_BYTES = 64 * 1024  # compressed in memory until this size: what a kill can lose at most
+TOPICS = {"/mission": "executive.Mission", "/executive/step": "executive.Step", "/sim/truth": "executive.Truth",
+          "/camera/image": "foxglove.CompressedImage", "/tf": "foxglove.FrameTransform",
+          "/pose/estimate": "foxglove.PoseInFrame", "/pose/truth": "foxglove.PoseInFrame",
+          "/pose/setpoint": "foxglove.PoseInFrame", "/scene/world": "foxglove.SceneUpdate",
+          "/executive/log": "foxglove.Log"}
+SCHEMAS = {**RECORD_SCHEMAS, **foxglove.SCHEMAS}
 
 
 def _vec(v) -> list[float] | None:
@@ -115,25 +126,60 @@ def _finite(obj: Any) -> Any:
 
 
 # -- writing -------------------------------------------------------------------------------------
+def transition_level(trigger: str, dest: str) -> str:
+    """The log level of a state change: ERROR into emergency, WARNING for failsafe and operator ones, else INFO."""
+    if dest == State.EMERGENCY:
+        return "ERROR"
+    if trigger in FAILSAFE_TRIGGERS or trigger in OPERATOR_TRIGGERS:
+        return "WARNING"
+    return "INFO"
+
+
+@dataclass(frozen=True)
+class LogClock:
+    """Log time of the executive's time t_s: `wall_start_ns` at `sim_start_s`, then the executive's clock."""
+
+    wall_start_ns: int = 0
+    sim_start_s: float = 0.0
+
+    def ns(self, t_s: float) -> int:
+        return max(0, self.wall_start_ns + int(round((t_s - self.sim_start_s) * 1e9)))
+
+
+@dataclass(frozen=True)
+class Scene:
+    """The static world for /scene/world: walls with their openings, the geofence, the waypoint positions."""
+
+    world: Any = None
+    geofence: Any = None
+    waypoints: tuple = ()
+
+
 class FlightLogWriter:
     """Observer writing each StepRecord (and sim truth) to an MCAP file; flushed every step."""
 
-    def __init__(self, path: Path, mission_info: dict, truth=None, frame_every: int = 0) -> None:
+    def __init__(self, path: Path, mission_info: dict, truth=None, frame_every: int = 0,
+                 clock: LogClock = LogClock(), scene: Scene | None = None) -> None:
         self.path = Path(path)
+        self.clock = clock
         self._file = open(self.path, "wb")
-        self._writer = Writer(self._file, chunk_size=16 * 1024, compression=CompressionType.NONE)
+        self._writer = Writer(self._file, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="mav-executive")
-        schema = self._writer.register_schema("executive.Object", "jsonschema", OBJECT_SCHEMA)
-        image_schema = self._writer.register_schema("foxglove.CompressedImage", "jsonschema", IMAGE_SCHEMA)
-        self._channels = {topic: self._writer.register_channel(topic, "json", schema)
-                          for topic in ("/mission", "/executive/step", "/sim/truth")}
-        self._channels["/camera/image"] = self._writer.register_channel("/camera/image", "json", image_schema)
+        schema_ids = {name: self._writer.register_schema(name, "jsonschema", json.dumps(schema).encode())
+                      for name, schema in SCHEMAS.items()}
+        self._channels = {topic: self._writer.register_channel(topic, "json", schema_ids[name])
+                          for topic, name in TOPICS.items()}
         self._truth = truth
         self._frame_every = frame_every
         self._frames_seen = 0
         self._seq = 0
         self._closed = False
-        self._put("/mission", 0.0, mission_info)
+        t0 = clock.sim_start_s
+        self._put("/mission", t0, {**mission_info, "wall_start_ns": clock.wall_start_ns, "sim_start_s": t0})
+        self._put("/tf", t0, foxglove.map_to_world(clock.ns(t0)))
+        if scene is not None and scene.world is not None:
+            self._put("/scene/world", t0, foxglove.world_scene(clock.ns(t0), scene.world, scene.geofence,
+                                                               list(scene.waypoints)))
         self._file.flush()
 
     def _put(self, topic: str, t_s: float, message: dict) -> None:
@@ -141,17 +187,26 @@ class FlightLogWriter:
             data = json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
         except ValueError:
             data = json.dumps(_finite(message), separators=(",", ":")).encode()
-        self._writer.add_message(self._channels[topic], log_time=_ns(t_s), data=data, publish_time=_ns(t_s),
-                                 sequence=self._seq)
+        ns = self.clock.ns(t_s)
+        self._writer.add_message(self._channels[topic], log_time=ns, data=data, publish_time=ns, sequence=self._seq)
         self._seq += 1
 
     def __call__(self, record: StepRecord) -> None:
-        self._put("/executive/step", record.t_s, encode_step(record))
+        t, ns = record.t_s, self.clock.ns(record.t_s)
+        self._put("/executive/step", t, encode_step(record))
+        for tr in record.transitions:
+            self._put("/executive/log", t, foxglove.log(ns, transition_level(tr.trigger, tr.dest), f"t={tr.t_s:.2f} s "
+                      f"{tr.source} -> {tr.dest} ({tr.trigger}: {tr.reason})", "executive"))
+        if record.estimator_error:
+            self._put("/executive/log", t, foxglove.log(ns, "ERROR", record.estimator_error, "estimator"))
+        pose = record.pose
+        if pose is not None and pose.has_pose:
+            self._put("/pose/estimate", t, foxglove.pose_in_frame(ns, pose.r_I, pose.R_IH))
+            self._put("/tf", t, foxglove.frame_transform(ns, foxglove.WORLD, "body", pose.r_I, pose.R_IH))
+        if record.setpoint_r_I is not None:
+            self._put("/pose/setpoint", t, foxglove.pose_in_frame(ns, record.setpoint_r_I))
         if self._truth is not None:
-            t = self._truth.latest()
-            self._put("/sim/truth", record.t_s, {"t_s": t.t_s, "r_I": _vec(t.r_I), "v_I": _vec(t.v_I),
-                                                 "euler_rad": _vec(t.euler_rad), "thrust_n": t.thrust_n,
-                                                 "on_ground": t.on_ground, "crashed": t.crashed})
+            self._put_truth(t, ns, self._truth.latest())
         if self._frame_every:
             for frame in record.batch.frames:
                 if self._frames_seen % self._frame_every == 0:
@@ -159,15 +214,23 @@ class FlightLogWriter:
                 self._frames_seen += 1
         self._file.flush()
 
+    def _put_truth(self, t: float, ns: int, truth) -> None:
+        self._put("/sim/truth", t, {"t_s": truth.t_s, "r_I": _vec(truth.r_I), "v_I": _vec(truth.v_I),
+                                    "euler_rad": _vec(truth.euler_rad), "thrust_n": truth.thrust_n,
+                                    "on_ground": truth.on_ground, "crashed": truth.crashed})
+        R = R_IH(*(float(a) for a in truth.euler_rad))
+        self._put("/pose/truth", t, foxglove.pose_in_frame(ns, truth.r_I, R))
+        self._put("/tf", t, foxglove.frame_transform(ns, foxglove.WORLD, "body_truth", truth.r_I, R))
+
     def _put_frame(self, frame) -> None:
         import cv2
 
         ok, png = cv2.imencode(".png", frame.image)
-        sec = int(frame.t_capture_s)
-        self._put("/camera/image", frame.t_capture_s, {
-            "timestamp": {"sec": sec, "nsec": int(round((frame.t_capture_s - sec) * 1e9))},
-            "frame_id": "camera", "format": "png", "data": base64.b64encode(png.tobytes()).decode(),
-            "seq": frame.seq})
+        if not ok:
+            return
+        message = foxglove.compressed_image(self.clock.ns(frame.t_capture_s), "camera",
+                                            base64.b64encode(png.tobytes()).decode(), "png")
+        self._put("/camera/image", frame.t_capture_s, {**message, "seq": frame.seq})
 
     def close(self) -> None:
         if not self._closed:
@@ -198,15 +261,19 @@ def mcap_records(f: BinaryIO) -> Iterator[Any]:
         yield r
 
 
-def read_log(path: Path) -> Iterator[LogMessage]:
-    """Every message in file order; a truncated tail (killed run) ends the iteration quietly."""
+def read_log(path: Path, topics: frozenset[str] | None = None) -> Iterator[LogMessage]:
+    """Every message in file order (only those of `topics`, if given: the others are not decoded); a truncated
+    tail (killed run) ends the iteration quietly. `t_s` is the log time in seconds: Unix time, or the executive's
+    time on logs of the earlier format (no `wall_start_ns` in /mission)."""
     channels: dict[int, str] = {}
     with open(path, "rb") as f:
         for r in mcap_records(f):
             if isinstance(r, Channel):
                 channels[r.id] = r.topic
             elif isinstance(r, Message):
-                yield LogMessage(channels.get(r.channel_id, "?"), r.log_time / 1e9, json.loads(r.data))
+                topic = channels.get(r.channel_id, "?")
+                if topics is None or topic in topics:
+                    yield LogMessage(topic, r.log_time / 1e9, json.loads(r.data))
 
 
 def log_is_complete(path: Path) -> bool:
@@ -223,7 +290,7 @@ def load_steps(path: Path) -> tuple[dict, list[dict], list[dict]]:
     """(mission info, step messages, truth messages) of a flight log."""
     mission: dict = {}
     steps, truth = [], []
-    for m in read_log(path):
+    for m in read_log(path, frozenset({"/mission", "/executive/step", "/sim/truth"})):
         if m.topic == "/mission":
             mission = m.data
         elif m.topic == "/executive/step":

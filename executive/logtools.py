@@ -45,7 +45,7 @@ def recover_log(log: Path, out: Path) -> Recovered:
 
 def _copy(records, header: Header, sink, provenance: dict[str, str]) -> tuple[int, int]:
     """Write the records to a new MCAP file (ids renumbered, summary repeats skipped); (messages, steps)."""
-    writer = Writer(sink, compression=CompressionType.NONE)
+    writer = Writer(sink, compression=CompressionType.ZSTD)
     writer.start(profile=header.profile, library=header.library)
     schemas: dict[int, int] = {0: 0}
     channels: dict[int, int] = {}

@@ -137,7 +137,7 @@ def record_decision(r: StepRecord) -> tuple:
 
 def load_frames(path: Path) -> dict[int, np.ndarray]:
     frames = {}
-    for m in read_log(path):
+    for m in read_log(path, frozenset({"/camera/image"})):
         if m.topic == "/camera/image":
             png = np.frombuffer(base64.b64decode(m.data["data"]), np.uint8)
             frames[m.data["seq"]] = cv2.imdecode(png, cv2.IMREAD_GRAYSCALE)

@@ -19,7 +19,7 @@ from estimators.base import Estimator, EstimatorContext
 from estimators.mocap.estimator import MocapEstimator
 from executive.cli import main
 from executive.flight import Outputs, run_mission
-from executive.flightlog import decode_pose, encode_pose, load_steps, read_log
+from executive.flightlog import TOPICS, decode_pose, encode_pose, load_steps, read_log
 from executive.mission.model import load_mission
 from executive.plot import plot_log
 from executive.replay import ReplayClock, ReplayEstimator, replay
@@ -189,8 +189,7 @@ def test_log_recover_writes_a_copy_the_standard_mcap_reader_opens(killed_log, tm
         read = [(channel.topic, message.log_time, message.data) for _, channel, message in reader.iter_messages()]
         assert [m.name for m in reader.iter_metadata()] == ["executive.recovered"]
     assert summary.statistics.message_count == len(messages) == len(read)
-    assert summary.chunk_indexes and sorted(c.topic for c in summary.channels.values()) == [
-        "/camera/image", "/executive/step", "/mission", "/sim/truth"]
+    assert summary.chunk_indexes and sorted(c.topic for c in summary.channels.values()) == sorted(TOPICS)
     assert [(t, json.loads(d)) for t, _, d in read] == [(m.topic, m.data) for m in messages]
     assert [round(lt / 1e9, 9) for _, lt, _ in read] == [round(m.t_s, 9) for m in messages]
     assert replay(recovered).identical and not replay(recovered).truncated
