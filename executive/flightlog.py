@@ -104,7 +104,7 @@ def encode_step(r: StepRecord) -> dict:
         "poses": [encode_pose(p) for p in r.poses],
         "realign": None if r.realign is None else {"applied": r.realign.applied, "rotation_rad": r.realign.rotation_rad,
                                                    "delta_r_I": _vec(r.realign.delta_r_I), "reason": r.realign.reason},
-        "estimator_error": r.estimator_error,
+        "estimator_error": r.estimator_error, "safe_thrust_n": r.safe_thrust_n,
     }
 
 

@@ -53,7 +53,8 @@ STEP = _record(
     transitions={"type": "array", "items": _tuple("t_s, source, dest, trigger, reason", FLOAT, STR, STR, STR, STR)},
     setpoint_r_I=_nullable(VEC3), command=_nullable(_floats(4, "roll, pitch (rad), yaw rate (rad/s), thrust (N)")),
     forces_I=_nullable(VEC3), realign_count=INT, batch=BATCH, poses={"type": "array", "items": POSE},
-    realign=_nullable(REALIGN), estimator_error=_nullable(STR))
+    realign=_nullable(REALIGN), estimator_error=_nullable(STR),
+    safe_thrust_n=_nullable({**FLOAT, "description": "Eq. (7): the thrust safe thrust would apply, N"}))
 
 TRUTH = _record(
     "executive.Truth", "The simulator's ground truth at the step (its evaluation channel, never the estimator's)",

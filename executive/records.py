@@ -46,6 +46,7 @@ class StepRecord:
     realign: RealignResult | None = None  # the estimator's answer when this step realigned
     estimator_error: str | None = None  # the exception the estimator raised this step, if any
     snapshot: EstimatorSnapshot | None = None  # estimator internals, when an observer asked for them
+    safe_thrust_n: float | None = None  # Eq. (7): the thrust safe thrust would apply now (mean of hover periods)
 
 
 Observer = Callable[[StepRecord], None]

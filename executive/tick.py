@@ -206,4 +206,5 @@ class Executive:
             command=command, forces_I=None if forces is None else tuple(float(v) for v in forces),
             battery_v=batch.battery_v, imu_count=len(batch.imu), frame_count=len(batch.frames),
             realign_count=ctx.progress.realign_count, batch=batch, realign=ctx.realign_result,
-            estimator_error=self._estimator_error, snapshot=self.estimator.snapshot() if self.snapshots else None)
+            estimator_error=self._estimator_error, snapshot=self.estimator.snapshot() if self.snapshots else None,
+            safe_thrust_n=ctx.thrust.mean_n())

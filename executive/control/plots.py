@@ -55,8 +55,8 @@ def _nyquist(families: list[tuple[str, AxisDesign]], profile: str, path: Path) -
     ax.set_ylim(-2.5, 2.5)
     ax.set_aspect("equal")
     ax.grid(True, alpha=0.3)
-    ax.set_xlabel("Re L")
-    ax.set_ylabel("Im L")
+    ax.set_xlabel("Re L(jw) [-]")
+    ax.set_ylabel("Im L(jw) [-]")
     ax.set_title(f"Nyquist, loop at the plant input ({profile})")
     ax.legend(loc="lower right", fontsize=8)
     return _save(fig, path)
@@ -65,7 +65,7 @@ def _nyquist(families: list[tuple[str, AxisDesign]], profile: str, path: Path) -
 def _bode(families: list[tuple[str, AxisDesign]], profile: str, path: Path) -> Path:
     import matplotlib.pyplot as plt
 
-    fig, (ax_m, ax_p) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    fig, (ax_m, ax_p) = plt.subplots(2, 1, figsize=(7.5, 6.5), sharex=True)
     for label, d in families:
         omega = frequency_grid(d.plant.dt_s)
         resp = ct.frequency_response(d.loop_ss(), omega)
@@ -73,19 +73,44 @@ def _bode(families: list[tuple[str, AxisDesign]], profile: str, path: Path) -> P
         phase = np.degrees(np.unwrap(np.asarray(resp.phase)))
         i_c = int(np.argmin(np.abs(np.log(omega / d.figures.gain_crossover_rad_s))))
         phase -= 360.0 * math.ceil(phase[i_c] / 360.0)  # phase at the gain crossover in (-360, 0]
-        ax_m.semilogx(omega, mag_db, label=label)
-        ax_p.semilogx(omega, phase, label=label)
+        line, = ax_m.semilogx(omega, mag_db)
+        margins = _margin_markers(ax_m, ax_p, d, omega, mag_db, phase, line.get_color())
+        line.set_label(f"{label}: {margins}")
+        ax_p.semilogx(omega, phase, label=label, color=line.get_color())
     ax_m.axhline(0, color="grey", linewidth=0.8)
     ax_p.axhline(-180, color="grey", linewidth=0.8)
-    ax_m.set_ylabel("|L| dB")
-    ax_p.set_ylabel("phase deg")
-    ax_p.set_xlabel("rad/s (up to Nyquist)")
-    ax_m.set_ylim(-60, 80)
+    ax_m.set_ylabel("|L(jw)| [dB]")
+    ax_p.set_ylabel("phase of L(jw) [deg]")
+    ax_p.set_xlabel("frequency w [rad/s] (up to Nyquist)")
+    ax_m.set_ylim(-40, 60)
+    ax_p.set_ylim(-360, -90)  # around the -180 deg crossing; the delay's phase runs on below it near Nyquist
     for a in (ax_m, ax_p):
         a.grid(True, which="both", alpha=0.3)
-        a.legend(fontsize=8)
-    ax_m.set_title(f"Bode, loop at the plant input ({profile})")
+        a.legend(fontsize=8, loc="lower left")
+    ax_m.set_title(f"Bode, loop at the plant input ({profile}); arrows: gain and phase margins")
     return _save(fig, path)
+
+
+def _margin_markers(ax_m, ax_p, d: AxisDesign, omega: np.ndarray, mag_db: np.ndarray, phase: np.ndarray,
+                    colour: str) -> str:
+    """Arrows: the phase margin from -180 deg to the phase at the gain crossover, the gain margin from |L| at the
+    phase crossover to 0 dB; returns their legend text."""
+    f = d.figures
+    log_w = np.log(omega)
+    text = []
+    if math.isfinite(f.gain_crossover_rad_s) and f.gain_crossover_rad_s > 0:
+        wc = f.gain_crossover_rad_s
+        at = float(np.interp(math.log(wc), log_w, phase))
+        ax_p.annotate("", xy=(wc, at), xytext=(wc, -180.0), arrowprops={"arrowstyle": "->", "color": colour, "lw": 1.5})
+        ax_m.plot([wc], [0.0], "o", color=colour, ms=4)
+        text.append(f"PM {f.phase_margin_deg:.1f} deg at {wc:.2f} rad/s")
+    if math.isfinite(f.phase_crossover_rad_s) and f.phase_crossover_rad_s > 0 and math.isfinite(f.gain_margin_db):
+        w180 = f.phase_crossover_rad_s
+        at = float(np.interp(math.log(w180), log_w, mag_db))
+        ax_m.annotate("", xy=(w180, at), xytext=(w180, 0.0), arrowprops={"arrowstyle": "->", "color": colour, "lw": 1.5})
+        ax_p.plot([w180], [-180.0], "o", color=colour, ms=4)
+        text.append(f"GM {f.gain_margin_db:.2f} dB at {w180:.2f} rad/s")
+    return ", ".join(text)
 
 
 def _step(families: list[tuple[str, AxisDesign]], profile: str, path: Path) -> Path:
@@ -99,9 +124,9 @@ def _step(families: list[tuple[str, AxisDesign]], profile: str, path: Path) -> P
         ax_u.step(step["t"], step["u"], where="post", label=label)
     ax_y.axhline(0.9, color="grey", linewidth=0.8, linestyle=":")
     ax_y.axhline(1.0, color="grey", linewidth=0.8)
-    ax_y.set_ylabel("measured position, m")
-    ax_u.set_ylabel("net force command, N")
-    ax_u.set_xlabel("s")
+    ax_y.set_ylabel("measured position [m]")
+    ax_u.set_ylabel("net force command [N]")
+    ax_u.set_xlabel("time [s]")
     ax_u.set_xlim(0, 6)
     for a in (ax_y, ax_u):
         a.grid(True, alpha=0.3)
@@ -132,8 +157,8 @@ def _pzmap(families: list[tuple[str, AxisDesign]], profile: str, dt: float, path
     ax.grid(True, alpha=0.3)
     ax.set_xlim(-1.2, 1.2)
     ax.set_ylim(-1.2, 1.2)
-    ax.set_xlabel("Re z")
-    ax.set_ylabel("Im z")
+    ax.set_xlabel("Re z [-]")
+    ax.set_ylabel("Im z [-]")
     ax.set_title(f"closed-loop poles and zeros; dotted: 1 and 32 rad/s ({profile})")
     ax.legend(fontsize=8, loc="lower left")
     return _save(fig, path)
