@@ -246,7 +246,9 @@ def _cmd_graph(args: argparse.Namespace) -> int:
     from executive.graph import graph_command
 
     if args.png:
-        writable_file(args.png, "--png")
+        from executive.graph import png_path
+
+        writable_file(str(png_path(args.png)), "--png")
     return graph_command(args.png)
 
 
@@ -340,7 +342,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_plot)
 
     p = sub.add_parser("graph", help="print the state diagram (mermaid) drawn from the live machine")
-    p.add_argument("--png", help="also draw it to this PNG file")
+    p.add_argument("--png", metavar="FILE", help="also draw it to this PNG file (an existing directory: "
+                   "DIR/state_machine.png); needs graphviz's dot")
     p.set_defaults(func=_cmd_graph)
 
     _add_map_and_estimate(sub)

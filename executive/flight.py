@@ -88,16 +88,17 @@ def _paced(mission: Mission) -> Mission:
         mission.backend, params=dataclasses.replace(params, realtime=True)))
 
 
-def _ground_station(outputs: Outputs, executive: Executive) -> list:
+def _ground_station(outputs: Outputs, executive: Executive, mission: Mission) -> list:
     """The ground-station link as an observer and operator-command source, when asked for."""
     if outputs.gcs_url is None:
         return []
     from executive.gcs import GroundStationLink
+    from executive.gcs_info import mission_parameters
 
     if outputs.gcs_key is None:
         raise ValueError("a ground-station link needs a signing key (--gcs-key-file)")
     link = GroundStationLink(outputs.gcs_url, outputs.gcs_key, on_command=executive.operator,
-                             state_path=outputs.gcs_state)
+                             state_path=outputs.gcs_state, parameters=mission_parameters(mission))
     executive.observers.append(link)
     return [link]
 
@@ -126,7 +127,7 @@ def run_mission(mission: Mission, backend_name: str | None = None, estimator_nam
         executive.observers.append(watch)
     wall0 = time.perf_counter()
     try:
-        closing += _ground_station(outputs, executive)  # inside: a link that fails to open closes the rest
+        closing += _ground_station(outputs, executive, mission)  # inside: a link that fails to open closes the rest
         executive.run(mission.max_time_s)
     finally:
         estimator.close()

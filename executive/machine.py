@@ -123,8 +123,10 @@ def state_tree(states: Iterable[str]) -> list:
 
 
 def build_machine(model, ctx, states: Iterable[str], rows: Iterable[Row], groups: dict[Group, tuple[str, ...]],
-                  on_change: Callable[[], None]) -> HierarchicalMachine:
-    """Attach the mission machine to `model` (it gets `state` and the triggers); rules are called on `ctx`."""
+                  on_change: Callable[[], None], machine_cls: Callable[..., HierarchicalMachine] = HierarchicalMachine
+                  ) -> HierarchicalMachine:
+    """Attach the mission machine to `model` (it gets `state` and the triggers); rules are called on `ctx`.
+    `machine_cls` builds it (the diagram passes pytransitions' HierarchicalGraphMachine)."""
     transitions = []
     for row in rows:
         spec = dict(trigger=str(row.trigger), source=[str(s) for s in row.sources(groups)], dest=str(row.dest),
@@ -134,7 +136,7 @@ def build_machine(model, ctx, states: Iterable[str], rows: Iterable[Row], groups
         if row.unless is not None:
             spec["unless"] = [_Bound(row.unless, ctx)]
         transitions.append(spec)
-    return HierarchicalMachine(model=model, states=state_tree(str(s) for s in states), transitions=transitions,
+    return machine_cls(model=model, states=state_tree(str(s) for s in states), transitions=transitions,
                                initial=str(State.PREFLIGHT), queued=True, auto_transitions=False,
                                ignore_invalid_triggers=True, after_state_change=[lambda *_: on_change()])
 

@@ -12,8 +12,8 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import os
 import queue
-import shutil
 import signal
 import socket
 import subprocess
@@ -563,8 +563,9 @@ def test_only_correctly_signed_ground_station_commands_reach_the_executive(caplo
 class Peer:
     """A peer process whose stdout lines are collected by a thread; stopped with a bounded wait."""
 
-    def __init__(self, argv: list[str]) -> None:
-        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+    def __init__(self, argv: list[str], env: dict[str, str] | None = None) -> None:
+        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT,
+                                     env=env)
         self.lines: queue.SimpleQueue[str] = queue.SimpleQueue()
         self.seen: list[str] = []
         threading.Thread(target=self._read, daemon=True).start()
@@ -753,20 +754,29 @@ def test_the_emulator_as_a_process_on_the_wall_clock_and_its_death(caplog):
 
 @pytest.mark.mavproxy
 def test_mavproxy_as_a_ground_station_sees_the_telemetry():
-    """MAVProxy (master udpin, forwarding to a listener) detects the vehicle and relays every telemetry message."""
-    exe = shutil.which("mavproxy.py") or shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
-    if exe is None:
-        pytest.skip("MAVProxy is not installed (pip install --no-deps MAVProxy defusedxml pynmeagps)")
+    """MAVProxy (master udpin, forwarding to a listener) detects the vehicle, relays every telemetry message, shows
+    the PX4 mode of the state, fetches every mission parameter and asks for the home position."""
+    target = Path(os.environ.get("MAVPROXY_TARGET", Path(sys.prefix) / "mavproxy"))
+    if not (target / "MAVProxy" / "mavproxy.py").is_file():
+        message = f"MAVProxy is not installed in {target} (make test-tools: tests/tools/mavproxy.txt)"
+        if os.environ.get("CI"):
+            pytest.fail(message)
+        pytest.skip(message)
+    from executive.gcs_info import PX4_MODES, mission_parameters
+
     master, out = free_udp_port(), free_udp_port()
     listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     listener.bind((LOOPBACK, out))
     listener.settimeout(0.1)
-    mavproxy = Peer([exe, f"--master=udpin:{LOOPBACK}:{master}", f"--out=udpout:{LOOPBACK}:{out}", "--daemon",
-                     "--no-state", "--default-modules="])
+    mavproxy = Peer([sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpin:{LOOPBACK}:{master}",
+                     f"--out=udpout:{LOOPBACK}:{out}", "--daemon", "--no-state",
+                     "--default-modules=param,cmdlong,mode,wp"],
+                    env={**os.environ, "PYTHONPATH": os.pathsep.join([str(target), str(ROOT)])})
+    parameters = mission_parameters(load_mission(EMAV))
     link = None
     try:
-        link = GroundStationLink(f"udpout:{LOOPBACK}:{master}", KEY, lambda command, source: None)
-        assert mavproxy.wait_for("Detected vehicle 1:191", 20.0), mavproxy.output()
+        link = GroundStationLink(f"udpout:{LOOPBACK}:{master}", KEY, lambda command, source: None,
+                                 parameters=parameters)
         from tests.doubles import Harness
 
         h = Harness()
@@ -776,8 +786,10 @@ def test_mavproxy_as_a_ground_station_sees_the_telemetry():
         parser.robust_parsing = True
         seen: set[str] = set()
         texts = []
-        deadline = time.monotonic() + 15.0
-        while time.monotonic() < deadline and not {"HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED", "STATUSTEXT"} <= seen:
+        wanted = {"HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED", "STATUSTEXT", "SYS_STATUS", "BATTERY_STATUS"}
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and not (wanted <= seen and link.sent["HOME_POSITION"] >= 2
+                                                   and mavproxy.wait_for(f"Received {len(parameters)} parameters", 0)):
             h.tick()
             try:
                 data, _ = listener.recvfrom(65535)
@@ -788,13 +800,29 @@ def test_mavproxy_as_a_ground_station_sees_the_telemetry():
                     seen.add(m.get_type())
                     if m.get_type() == "STATUSTEXT":
                         texts.append(m.text)
-        assert {"HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED", "STATUSTEXT"} <= seen, seen
+        assert mavproxy.wait_for("Detected vehicle 1:191", 1.0), mavproxy.output()
+        assert wanted <= seen, seen
         assert any("preflight -> takeoff" in t for t in texts)
+        assert mavproxy.wait_for(f"Received {len(parameters)} parameters", 1.0), mavproxy.output()
+        assert link.sent["PARAM_VALUE"] >= len(parameters) and link.sent["HOME_POSITION"] >= 2  # set, then asked
+        shown = {line.rsplit("Mode ", 1)[1] for line in mavproxy.output().splitlines() if "> Mode " in line}
+        names = {"MISSION", "TAKEOFF", "LOITER", "STABILIZED", "LAND", "MANUAL"}
+        assert shown and shown <= names, mavproxy.output()
+        visited = {str(s) for s in h.visited} | {"preflight"}
+        expected = {mavutil_name(PX4_MODES[s]) for s in visited}
+        assert shown <= expected, (shown, expected)
     finally:
         if link is not None:
             link.close()
         mavproxy.stop()
         listener.close()
+
+
+def mavutil_name(mode: tuple[int, int]) -> str:
+    """The name pymavlink (and so MAVProxy) gives a PX4 (main, sub) mode."""
+    from pymavlink import mavutil
+
+    return mavutil.interpret_px4_mode(0, (mode[0] << 16) | (mode[1] << 24))
 
 
 # -- whole missions --------------------------------------------------------------------------------------------------
