@@ -90,6 +90,7 @@ class EstimatorSnapshot:
     map_points_I: np.ndarray  # (M, 3)
     keyframes_r_I: np.ndarray  # (K, 3) keyframe camera centres
     frame_seq: int = -1  # the camera frame the features belong to
+    keyframes_R_IC: np.ndarray | None = None  # (K, 3, 3) keyframe camera orientations (camera to I), if known
 
 
 @dataclass(frozen=True)

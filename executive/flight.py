@@ -28,6 +28,7 @@ class FlightResult:
     summary: dict
     recorder: FlightRecorder
     executive: Executive
+    served: object | None = None  # the rerun observer still serving its stream (`--rerun serve`), if any
 
 
 def mission_info(mission: Mission, mission_path: Path | None, backend, seed: int, names: tuple[str, str]) -> dict:
@@ -66,7 +67,8 @@ def _output_observers(outputs: Outputs, mission: Mission, mission_path: Path | N
         from executive.viz_rerun import RerunObserver
 
         observers.append(RerunObserver(outputs.rerun_mode, outputs.rerun_target, mission.world,
-                                       [w.r_I for w in waypoint_targets(mission)], truth))
+                                       [w.r_I for w in waypoint_targets(mission)], truth,
+                                       calibration=backend.camera_calibration()))
         if observers[-1].url:
             print(f"rerun: serving on {observers[-1].url} (open it with: rerun {observers[-1].url})", flush=True)
     if outputs.dataset_dir is not None:
@@ -136,7 +138,8 @@ def run_mission(mission: Mission, backend_name: str | None = None, estimator_nam
             observer.close()
     summary = flight_summary(mission, executive, recorder, truth, names, seed, time.perf_counter() - wall0)
     summary.update(truth_keys(watch, summary["outcome"], mission.geofence, mission.max_time_s))
-    return FlightResult(summary, recorder, executive)
+    served = next((o for o in closing if getattr(o, "serving", False)), None)
+    return FlightResult(summary, recorder, executive, served)
 
 
 def write_outputs(result: FlightResult, out_dir: Path) -> None:
@@ -189,4 +192,19 @@ def fly(args: argparse.Namespace) -> int:
                              observers=[StateChangeLog(), bar], outputs=outputs, mission_path=mission_path)
     write_outputs(result, out_dir)
     print_summary(result.summary, out_dir, args)
+    if result.served is not None:
+        keep_serving(result.served)
     return 0 if result.summary["outcome"] in ("landed", "safe_landed") else 2
+
+
+def keep_serving(observer) -> None:
+    """`--rerun serve`: the stream stays up after the flight for late viewers, until Ctrl-C."""
+    print(f"rerun: still serving the flight on {observer.url} (open it with: rerun {observer.url}); "
+          "Ctrl-C to stop", flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        print("rerun: stopped serving", flush=True)
+    finally:
+        observer.shutdown()

@@ -112,9 +112,18 @@ def test_the_rerun_recording_reads_back_with_rerun_s_own_reader(emav_flight):
     reader = RrdReader(out / "flight.rrd")
     assert [e.application_id for e in reader.recordings()] == ["mav_executive"]
     summary = str(reader.store().summary())
-    for entity in ("/camera/image", "/world/estimate", "/world/truth", "/world/setpoint", "/world/walls/0",
+    for entity in ("/world/camera/image", "/world/estimate", "/world/truth", "/world/setpoint", "/world/walls/0",
                    "/plots/thrust_n", "/plots/error/x_m", "/log/state", "/world/waypoints"):
         assert entity in summary, entity
+    rows: dict[str, str] = {}
+    for line in summary.splitlines():  # an entity's chunks, joined
+        rows[line.split(" rows=")[0]] = rows.get(line.split(" rows=")[0], "") + line
+    assert "Pinhole:image_from_camera" in rows["/world/camera/image"]  # the image placed in 3D...
+    assert "Transform3D:" in rows["/world/camera"]  # ...at the camera's estimated pose
+    (blueprint,) = reader.blueprints()
+    layout = str(reader.store(store=blueprint).summary())
+    views = [line for line in layout.splitlines() if line.startswith("/view/") and "ViewContents" not in line]
+    assert len(views) == 4 and layout.count("ContainerBlueprint:container_kind") == 2  # 3D | camera, error, log
 
 
 def test_a_ptam_flight_shows_its_features_and_map_in_the_rerun_recording(tmp_path):
@@ -128,8 +137,10 @@ def test_a_ptam_flight_shows_its_features_and_map_in_the_rerun_recording(tmp_pat
                          outputs=Outputs(rerun_mode="save", rerun_target=str(tmp_path / "flight.rrd")))
     assert result.summary["outcome"] == "landed"
     summary = str(RrdReader(tmp_path / "flight.rrd").store().summary())
-    for entity in ("/camera/image/features", "/world/map/points", "/world/map/keyframes"):
+    for entity in ("/world/camera/image/features", "/world/map/points", "/world/map/keyframes"):
         assert entity in summary, entity
+    frusta = [line for line in summary.splitlines() if line.startswith("/world/map/keyframes/")]
+    assert frusta and all("Pinhole:image_from_camera" in line and "Transform3D:mat3x3" in line for line in frusta)
 
 
 def test_plots_are_written_and_not_empty(emav_flight, tmp_path):
@@ -265,3 +276,38 @@ class _FollowingReplay(ReplayEstimator):
     def update(self, batch):
         self._clock.sleep_until(batch.t_s)
         return super().update(batch)
+
+
+def test_rerun_serve_keeps_serving_after_the_flight_until_ctrl_c(tmp_path):
+    """`--rerun serve` prints its URL, flies, and then keeps the stream up on loopback until SIGINT."""
+    import socket
+
+    path = tmp_path / "mission.yaml"
+    path.write_text("name: hover_short\nseed: 3\nmission:\n  takeoff_height_m: 1.0\n"
+                    "  waypoints:\n    - {xy_m: [0.0, 0.0], height_m: 1.0, dwell_s: 1.0}\n")
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    proc = subprocess.Popen([sys.executable, "-m", "executive", "run", str(path), "--out", str(tmp_path / "out"),
+                             "--rerun", "serve", "--rerun-bind", f"127.0.0.1:{port}", "-q"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
+    lines = []
+    try:
+        for line in proc.stdout:
+            lines.append(line)
+            if line.startswith("rerun: still serving"):
+                break
+        assert lines and lines[-1].startswith(f"rerun: still serving the flight on rerun+http://127.0.0.1:{port}"), lines
+        assert lines[0].startswith(f"rerun: serving on rerun+http://127.0.0.1:{port}")
+        assert any(line.startswith("mission hover_short: landed") for line in lines)
+        time.sleep(1.0)
+        with socket.create_connection(("127.0.0.1", port), timeout=5.0):
+            pass  # still listening after the flight
+        assert proc.poll() is None
+        proc.send_signal(signal.SIGINT)
+        rest = proc.communicate(timeout=30)[0]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    assert proc.returncode == 0 and "rerun: stopped serving" in rest

@@ -190,9 +190,11 @@ class PtamEstimator(Estimator):
         if self._viz_key != key or self._viz_snap is not snap:
             self._viz_snap = snap
             self._viz_key = key
-            self._viz_map = (self.alignment.point_to_I(snap.points_xyz), self.alignment.point_to_I(snap.centers))
+            self._viz_map = (self.alignment.point_to_I(snap.points_xyz), self.alignment.point_to_I(snap.centers),
+                             np.array([self.alignment.R_IM @ kf.pose.R.T for kf in snap.keyframes]).reshape(-1, 3, 3))
         uv = self.tracker.uv.copy()
-        return EstimatorSnapshot(uv, np.ones(len(uv), bool), self._viz_map[0], self._viz_map[1], self.last_frame_seq)
+        return EstimatorSnapshot(uv, np.ones(len(uv), bool), self._viz_map[0], self._viz_map[1], self.last_frame_seq,
+                                 keyframes_R_IC=self._viz_map[2])
 
     def close(self) -> None:
         if self._closed:
