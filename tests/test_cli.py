@@ -52,11 +52,43 @@ def test_run_with_an_unknown_backend_is_a_one_line_error_and_leaves_no_folder(tm
 
 
 def test_graph_prints_mermaid_from_the_live_machine(tmp_path, capsys):
+    import shutil
+
+    if shutil.which("dot") is None:
+        if __import__("os").environ.get("CI"):
+            pytest.fail("graphviz's dot is missing: .ci/run installs the Debian package graphviz")
+        pytest.skip("graphviz's dot is not installed (apt-get install graphviz)")
     png = tmp_path / "machine.png"
     assert main(["graph", "--png", str(png)]) == 0
     out = capsys.readouterr().out
     assert out.startswith("stateDiagram-v2") and "safethrust --> flight_hover: recovered" in out
-    assert png.stat().st_size > 10_000
+    assert png.read_bytes().startswith(b"\x89PNG\r\n\x1a\n") and png.stat().st_size > 10_000
+    assert out.splitlines()[-1] == f"%% wrote {png} ({png.stat().st_size} bytes)"
+    assert main(["graph", "--png", str(tmp_path)]) == 0  # a directory: its state_machine.png
+    assert capsys.readouterr().out.splitlines()[-1].startswith(f"%% wrote {tmp_path / 'state_machine.png'} (")
+    assert (tmp_path / "state_machine.png").read_bytes() == png.read_bytes()
+
+
+def test_the_diagram_is_transitions_own_with_the_superstate_guards_and_initial_state():
+    from executive.graph import diagram
+
+    source = diagram().source
+    assert "subgraph cluster_flight" in source  # the superstate as a cluster, its initial child inside
+    assert "tracking [pose_good]" in source and "start [!preflight_ok]" in source  # guards on the edges
+    assert "start -> preflight" in source.replace('"', "")  # the initial state, entered from a start point
+    for final in ("landed", "abort", "emergency"):
+        assert f"{final} [" in source and "peripheries=2" in source.split(f"\t{final} [")[-1].split("\n")[0]
+
+
+def test_graph_without_dot_writes_the_source_and_says_no_png_was_written(tmp_path, capsys, monkeypatch):
+    import shutil
+
+    monkeypatch.setattr(shutil, "which", lambda name, *a, **k: None)
+    png = tmp_path / "machine.png"
+    assert main(["graph", "--png", str(png)]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "graphviz's dot is not installed" in err and "no PNG was written" in err
+    assert not png.exists() and (tmp_path / "machine.gv").read_text().startswith("digraph")
 
 
 def test_the_console_script_never_prints_a_traceback(tmp_path):
@@ -171,3 +203,97 @@ def test_replay_and_plot_say_what_is_not_a_flight_log(tmp_path, capsys, command)
         err = one_error_line(capsys)
         assert err.startswith(f"error: {log}: ") and ("not an MCAP flight log" in err or "cannot read" in err), err
     assert not (tmp_path / "plots").exists()
+
+
+# -- console and logs -------------------------------------------------------------------------------------------------
+def test_every_package_logger_reaches_the_run_log_with_its_level_and_name(tmp_path):
+    import logging
+
+    from executive.logs import CONSOLE, run_log
+
+    before = {name: logging.getLogger(name).level for name in ("executive", "hal", "estimators")}
+    with run_log(tmp_path / "executive.log"):
+        logging.getLogger("hal.asctec").warning("link up")
+        logging.getLogger("hal.mavlink").info("armed, mode OFFBOARD")
+        logging.getLogger("estimators.ptam.mapping").error("bundle adjustment failed")
+        logging.getLogger("executive.gcs").info("ground station heard")
+        logging.getLogger("executive").debug("not at INFO")
+        logging.getLogger(CONSOLE).info("t=1.00 s a -> b (the console's copy)")
+        logging.getLogger("ray").warning("not ours")
+    logging.getLogger("hal.asctec").warning("after the run")
+    assert (tmp_path / "executive.log").read_text().splitlines() == [
+        "WARNING hal.asctec link up", "INFO hal.mavlink armed, mode OFFBOARD",
+        "ERROR estimators.ptam.mapping bundle adjustment failed", "INFO executive.gcs ground station heard"]
+    assert {name: logging.getLogger(name).level for name in before} == before
+
+
+def test_the_console_shows_state_changes_by_default_errors_under_q_and_info_under_v():
+    import io
+    import logging
+
+    from executive.logs import configure_console
+    from executive.progress import StateChangeLog
+    from executive.records import Transition
+    from tests.doubles import Harness
+
+    h = Harness()
+    record = h.tick()
+    record = type(record)(**{**record.__dict__, "transitions": (
+        Transition(2.5, "takeoff", "acquire", "tracking", "the estimator tracks the takeoff patch"),)})
+    shown = {}
+    for verbosity in (-1, 0, 1):
+        stream = io.StringIO()
+        configure_console(verbosity, stream)
+        StateChangeLog()(record)
+        logging.getLogger("hal.mavlink").info("MAVLink link up")
+        logging.getLogger("estimators.ptam").warning("relocalised")
+        logging.getLogger("executive").error("command not sent")
+        shown[verbosity] = stream.getvalue().splitlines()
+    configure_console(0)
+    change = "t=   2.50 s  takeoff -> acquire  (tracking: the estimator tracks the takeoff patch)"
+    assert shown[-1] == ["ERROR executive: command not sent"]
+    assert shown[0] == [change, "WARNING estimators.ptam: relocalised", "ERROR executive: command not sent"]
+    assert shown[1] == [change, "INFO hal.mavlink: MAVLink link up", "WARNING estimators.ptam: relocalised",
+                        "ERROR executive: command not sent"]
+
+
+def test_a_run_prints_each_state_change_as_it_happens_and_logs_them(tmp_path):
+    mission = tmp_path / "hover.yaml"
+    mission.write_text("name: hover_short\nseed: 3\nmission:\n  takeoff_height_m: 1.0\n"
+                       "  waypoints:\n    - {xy_m: [0.0, 0.0], height_m: 1.0, dwell_s: 1.0}\n")
+    proc = subprocess.run([sys.executable, "-m", "executive", "run", str(mission), "--out", str(tmp_path / "out"),
+                           "--no-rerun"], capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr
+    import re
+
+    changes = [re.fullmatch(r"t=\s*([\d.]+) s  (\S+) -> (\S+)  \((\w+): (.*)\)", line)
+               for line in proc.stderr.splitlines() if " -> " in line]
+    assert changes and all(changes), proc.stderr
+    assert changes[0].groups()[:4] == ("0.50", "preflight", "takeoff", "start")
+    assert changes[-1].groups()[1:] == ("land", "landed", "touchdown",
+                                        "specific force at g with thrust below hover: on the ground")
+    states = proc.stdout.split("states: ")[1].splitlines()[0].split(" -> ")
+    assert [c.group(3) for c in changes] == states[1:]
+    times = [float(c.group(1)) for c in changes]
+    assert times == sorted(times)
+    log = (tmp_path / "out" / "executive.log").read_text().splitlines()
+    assert sum(" -> " in line and line.startswith("INFO executive t=") for line in log) == len(changes)
+    quiet = subprocess.run([sys.executable, "-m", "executive", "-q", "run", str(mission), "--out",
+                            str(tmp_path / "quiet"), "--no-rerun"], capture_output=True, text=True, timeout=300,
+                           cwd=REPO)
+    assert quiet.returncode == 0 and quiet.stderr == ""
+
+
+def test_version_help_and_python_m_executive():
+    version = subprocess.run([sys.executable, "-m", "executive", "--version"], capture_output=True, text=True,
+                             timeout=120)
+    assert version.returncode == 0 and version.stdout.startswith("executive ")
+    top = subprocess.run([sys.executable, "-m", "executive", "--help"], capture_output=True, text=True, timeout=120)
+    assert top.returncode == 0 and "examples:" in top.stdout and "exit codes:" in top.stdout
+    for command in ("run", "replay", "plot", "graph", "map", "estimate", "campaign", "design", "log"):
+        assert f"    {command} " in top.stdout, command
+    run = subprocess.run([sys.executable, "-m", "executive", "run", "--help"], capture_output=True, text=True,
+                         timeout=120)
+    text = " ".join(run.stdout.split())
+    assert "(default: out)" in text and "(default: 0)" in text and "-q, --quiet" in text
+    assert "(default: None)" not in text and "(default: False)" not in text

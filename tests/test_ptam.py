@@ -279,6 +279,29 @@ def test_the_map_round_trip_keeps_every_keyframe_point_and_observation(hover_fli
     assert stored.metric and stored.alignment.scale == pytest.approx(est.alignment.scale)
 
 
+def test_the_stored_map_opens_in_pycolmap_with_each_point_s_reprojection_error(hover_flight, tmp_path):
+    """The documented layout: pycolmap.Reconstruction(DIR / "current" / "sparse"); every point's error is its mean
+    reprojection error over its track, recomputed here from the stored cameras, poses and keypoints."""
+    import pycolmap
+
+    est = hover_flight.estimator
+    saved = save_map(tmp_path / "patch", est.runner.the_map(), est.camera, est.alignment, est.metric)
+    rec = pycolmap.Reconstruction(str(saved / "current" / "sparse"))
+    assert len(rec.points3D) == len(est.runner.the_map().points) > 100
+    errors = []
+    for point in rec.points3D.values():
+        residuals = []
+        for element in point.track.elements:
+            image = rec.images[element.image_id]
+            xyz_C = image.cam_from_world() * point.xyz
+            uv = rec.cameras[image.camera_id].img_from_cam(xyz_C.reshape(1, 3)).ravel()
+            residuals.append(np.linalg.norm(uv - image.points2D[element.point2D_idx].xy))
+        errors.append((point.error, float(np.mean(residuals))))
+    stored, recomputed = np.array(errors).T
+    assert np.all(stored >= 0) and np.median(stored) < 2.0
+    assert stored == pytest.approx(recomputed, abs=1e-6)
+
+
 def test_a_missing_map_is_a_one_line_error(tmp_path):
     with pytest.raises(MapStoreError, match="no stored map"):
         load_map(tmp_path / "nothing")

@@ -146,8 +146,25 @@ def test_a_ptam_flight_shows_its_features_and_map_in_the_rerun_recording(tmp_pat
 def test_plots_are_written_and_not_empty(emav_flight, tmp_path):
     _, out = emav_flight
     written = plot_log(out / "flight.mcap", tmp_path)
-    assert {p.name for p in written} == {"trajectory.png", "error.png", "states.png", "thrust.png"}
+    assert {p.name for p in written} == {"position.png", "trajectory.png", "error.png", "states.png", "thrust.png"}
     assert all(p.stat().st_size > 15_000 for p in written)
+
+
+def test_the_figures_rms_and_shaded_states_are_the_logs(emav_flight):
+    """position.png's legend RMS (tracked flight, to the setpoint) recomputed from the log's own numbers."""
+    from executive.plot import state_runs, tracked_errors
+
+    result, out = emav_flight
+    _, steps, truth = load_steps(out / "flight.mcap")
+    est, gt = tracked_errors(steps, truth)
+    flying = [(s, t) for s, t in zip(steps, truth) if s["state"].startswith("flight") and s["poses"]
+              and s["poses"][-1]["r_I"] is not None and s["setpoint_r_I"] is not None]
+    expect_est = [np.subtract(s["poses"][-1]["r_I"], s["setpoint_r_I"]) for s, _ in flying]
+    expect_gt = [np.subtract(t["r_I"], s["setpoint_r_I"]) for s, t in flying]
+    assert est == pytest.approx(np.array(expect_est)) and gt == pytest.approx(np.array(expect_gt))
+    runs = state_runs(steps)
+    assert [state for state, _, _ in runs] == [state for _, state in result.summary["states"]]
+    assert all(a[2] == b[1] for a, b in zip(runs, runs[1:]))  # each stay ends where the next begins
 
 
 @pytest.fixture(scope="module")
@@ -311,3 +328,115 @@ def test_rerun_serve_keeps_serving_after_the_flight_until_ctrl_c(tmp_path):
             proc.kill()
             proc.wait(timeout=10)
     assert proc.returncode == 0 and "rerun: stopped serving" in rest
+
+
+# -- the log as a data set: schemas, Foxglove topics, clock, compression, the earlier format ---------------------------
+def _messages_with_schemas(path: Path):
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        messages = [(schema, channel, message) for schema, channel, message in reader.iter_messages()]
+    return summary, messages
+
+
+def test_every_message_validates_against_the_json_schema_of_its_channel(emav_flight):
+    import jsonschema
+
+    from executive.flightlog import SCHEMAS
+
+    _, out = emav_flight
+    summary, messages = _messages_with_schemas(out / "flight.mcap")
+    named = {c.topic: (summary.schemas[c.schema_id].name, summary.schemas[c.schema_id].encoding, c.message_encoding)
+             for c in summary.channels.values()}
+    assert named == {topic: (name, "jsonschema", "json") for topic, name in TOPICS.items()}
+    validators = {}
+    counts: dict[str, int] = {}
+    for schema, channel, message in messages:
+        if schema.id not in validators:
+            document = json.loads(schema.data)
+            assert document == json.loads(json.dumps(SCHEMAS[schema.name]))
+            jsonschema.Draft202012Validator.check_schema(document)
+            validators[schema.id] = jsonschema.Draft202012Validator(document)
+        errors = list(validators[schema.id].iter_errors(json.loads(message.data)))
+        assert not errors, (channel.topic, errors[0].message)
+        counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    steps = counts["/executive/step"]
+    assert counts["/sim/truth"] == counts["/pose/truth"] == steps and counts["/mission"] == counts["/scene/world"] == 1
+    assert counts["/executive/log"] == len(emav_flight[0].summary["transitions"])
+    assert counts["/tf"] == 1 + counts["/pose/estimate"] + steps  # map -> world, then body and body_truth
+    step_validator = jsonschema.Draft202012Validator(SCHEMAS["executive.Step"])
+    logged = [json.loads(m.data) for _, c, m in messages if c.topic == "/executive/step"]
+    bad = next(s for s in logged if s["batch"]["imu"] and s["command"])
+    assert not list(step_validator.iter_errors(bad))
+    bad["batch"]["imu"][0] = bad["batch"]["imu"][0][:6]  # a schema that judges: one IMU value short
+    assert list(step_validator.iter_errors(bad))
+    bad = next(s for s in logged if s["command"])
+    bad["command"] = ["0.1", 0, 0, 11.0]  # a number written as any string but nan / inf
+    assert list(step_validator.iter_errors(bad))
+
+
+def test_log_time_is_wall_clock_from_the_start_with_sim_time_inside_and_chunks_are_zstd(emav_flight):
+    _, out = emav_flight
+    summary, messages = _messages_with_schemas(out / "flight.mcap")
+    assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
+    mission = json.loads(next(m.data for _, c, m in messages if c.topic == "/mission"))
+    start = mission["wall_start_ns"]
+    assert abs(start / 1e9 - time.time()) < 3600  # the date of the flight, not 1970
+    for _, channel, message in messages:
+        if channel.topic in ("/executive/step", "/sim/truth"):
+            t_s = json.loads(message.data)["t_s"]
+            assert message.log_time == start + round((t_s - mission["sim_start_s"]) * 1e9)
+        elif channel.topic.startswith("/pose/"):
+            stamp = json.loads(message.data)["timestamp"]
+            assert stamp["sec"] * 1_000_000_000 + stamp["nsec"] == message.log_time
+
+
+def test_the_foxglove_topics_carry_the_pose_the_world_and_the_state_changes(emav_flight):
+    from scipy.spatial.transform import Rotation
+
+    result, out = emav_flight
+    _, messages = _messages_with_schemas(out / "flight.mcap")
+    by_topic: dict[str, list[dict]] = {}
+    for _, channel, message in messages:
+        by_topic.setdefault(channel.topic, []).append(json.loads(message.data))
+    first_tf = by_topic["/tf"][0]
+    assert (first_tf["parent_frame_id"], first_tf["child_frame_id"]) == ("map", "world")
+    assert first_tf["rotation"] == {"x": 1.0, "y": 0.0, "z": 0.0, "w": 0.0}  # z up over z down
+    step = next(s for s in by_topic["/executive/step"] if s["state"] == "flight_waypoint" and s["poses"])
+    pose = step["poses"][-1]
+    shown = next(p for p in by_topic["/pose/estimate"] if p["pose"]["position"]["x"] == pose["r_I"][0]
+                 and p["pose"]["position"]["y"] == pose["r_I"][1])
+    q = shown["pose"]["orientation"]
+    R = Rotation.from_quat([q["x"], q["y"], q["z"], q["w"]]).as_matrix()
+    assert R == pytest.approx(np.array(pose["R_IH"]).reshape(3, 3), abs=1e-9)
+    (scene,) = by_topic["/scene/world"]
+    ids = [e["id"] for e in scene["entities"]]
+    assert ids == ["wall_0", "wall_1", "wall_2", "wall_3", "geofence", "waypoints"]
+    (rim,) = scene["entities"][0]["lines"]
+    centre = np.mean([[p["x"], p["y"], p["z"]] for p in rim["points"]], axis=0)
+    assert rim["type"] == 1 and centre == pytest.approx([3.0, 0.0, -1.0], abs=1e-9)  # the window, 1 m up
+    texts = [m["message"] for m in by_topic["/executive/log"]]
+    assert [t.split(" ", 2)[2] for t in texts] == [f"{s} -> {d} ({tr}: {why})"
+                                                   for _, s, d, tr, why in result.summary["transitions"]]
+
+
+def test_a_log_of_the_earlier_format_still_replays_identically(emav_flight, tmp_path):
+    """Uncompressed, `{"type": "object"}` schemas, sim-time log times, no Foxglove topics, no safe_thrust_n."""
+    from mcap.writer import CompressionType, Writer
+
+    _, out = emav_flight
+    old = tmp_path / "old.mcap"
+    with open(old, "wb") as f:
+        writer = Writer(f, chunk_size=16 * 1024, compression=CompressionType.NONE)
+        writer.start(profile="", library="mav-executive")
+        schema = writer.register_schema("executive.Object", "jsonschema", b'{"type": "object"}')
+        channels = {t: writer.register_channel(t, "json", schema) for t in ("/mission", "/executive/step", "/sim/truth")}
+        for m in read_log(out / "flight.mcap", frozenset(channels)):
+            data = {k: v for k, v in m.data.items() if k not in ("safe_thrust_n", "wall_start_ns", "sim_start_s")}
+            ns = round(data.get("t_s", 0.0) * 1e9)
+            writer.add_message(channels[m.topic], log_time=ns, data=json.dumps(data).encode(), publish_time=ns)
+        writer.finish()
+    report = replay(old)
+    assert report.identical and report.steps_replayed == report.steps_logged > 500 and not report.truncated

@@ -5,8 +5,11 @@ Layout of a map directory DIR (what `save_map` writes and `load_map` reads):
                 names one complete, fsynced version: the previous map until the new one is whole
   map.json      symlink to current/map.json (so a mission's `map_path` can name DIR/map.json)
   v000003/      one version:
-    sparse/       COLMAP binary model (pycolmap Reconstruction.write): cameras, rigs, frames, images
-                  with every keypoint, points3D with their tracks; image id = keyframe id, point id = map point id
+    sparse/       COLMAP binary model (pycolmap Reconstruction.write; read it with
+                  `pycolmap.Reconstruction(DIR / "current" / "sparse")` or COLMAP's GUI / model_converter): cameras,
+                  rigs, frames, images with every keypoint, points3D with their tracks and mean reprojection
+                  error (px); image id = keyframe id, point id = map point id; poses are cam_from_world in the
+                  map frame M (x_I = scale R_IM x_M + t_IM, from map.json)
     images/       the keyframe images (PNG), which the tracker searches and relocalises against
     map.json      format, camera, map-to-inertial alignment (scale, R_IM, t_IM), metric flag, keyframe times
     features.npz  ORB descriptors of every keyframe keypoint (relocalisation)
@@ -83,6 +86,7 @@ def _write_version(folder: Path, the_map: Map, camera: CameraModel, alignment: M
     (folder / "images").mkdir()
     kf_ids = sorted(the_map.keyframes)
     rec = build_reconstruction(the_map, camera, kf_ids, the_map.points.keys(), all_keypoints=True)
+    rec.update_point_3d_errors()  # each point's mean reprojection error (px), which COLMAP tools read
     rec.write(str(folder / "sparse"))
     descriptors = {}
     for kf_id in kf_ids:

@@ -6,18 +6,19 @@ an existing file always wins over a shipped name.
 
 from __future__ import annotations
 
-import importlib.resources
+import importlib.util
 from pathlib import Path
 
 SUFFIX = ".yaml"
 
 
 def shipped_dir() -> Path:
-    """The folder of the shipped missions: the installed package data, else the source tree's missions/."""
-    try:
-        return Path(str(importlib.resources.files("executive.missions")))
-    except ModuleNotFoundError:  # a source checkout: missions/ beside the packages
-        return Path(__file__).resolve().parents[2] / "missions"
+    """The folder of the shipped missions: the installed package data (a namespace package: no __init__.py),
+    else the source tree's missions/ beside the packages."""
+    spec = importlib.util.find_spec("executive.missions")
+    if spec is not None and spec.submodule_search_locations:
+        return Path(next(iter(spec.submodule_search_locations)))
+    return Path(__file__).resolve().parents[2] / "missions"
 
 
 def shipped_names() -> list[str]:
