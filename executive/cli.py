@@ -308,28 +308,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("mission", help="mission file, or the name of a shipped mission")
     p.set_defaults(func=_cmd_validate)
 
-    p = sub.add_parser("run", help="fly a mission (sim backend by default) and print a summary")
-    p.add_argument("mission", help="mission file, or the name of a shipped mission (emav_window, hover_60s, rect_loop)")
-    p.add_argument("--backend", help="override the mission's backend plugin")
-    p.add_argument("--estimator", help="override the mission's estimator plugin")
-    p.add_argument("--seed", type=int, help="override the mission's seed")
-    p.add_argument("--realtime", action="store_true", help="pace the simulator to the wall clock")
-    p.add_argument("--out", default="out", help="directory for the summary, trajectories and flight log")
-    p.add_argument("--log-frames", type=_non_negative_int, default=0, metavar="N",
-                   help="also log every N-th camera frame (PNG) in the flight log; 0 logs none")
-    rerun = p.add_mutually_exclusive_group()
-    rerun.add_argument("--rrd", metavar="FILE", help="rerun recording file (default: OUT/flight.rrd)")
-    rerun.add_argument("--rerun", choices=["spawn", "serve"], help="stream to a live rerun viewer instead of a file")
-    rerun.add_argument("--no-rerun", action="store_true", help="write no rerun recording")
-    p.add_argument("--rerun-bind", metavar="HOST:PORT",
-                   help="where --rerun serve listens (default 127.0.0.1:9876; 0.0.0.0:9876 opens it to the network)")
-    p.add_argument("--dataset", metavar="DIR", help="also record camera, IMU and truth in the EuRoC layout")
-    p.add_argument("--gcs", metavar="URL", help="MAVLink ground-station link: udpout:HOST:PORT (e.g. "
-                   "udpout:127.0.0.1:14550; beyond loopback add ?bind=ADDR), udpin:HOST:PORT, tcp:HOST:PORT, "
-                   "serial:DEVICE[,BAUD]")
-    p.add_argument("--gcs-key-file", metavar="FILE",
-                   help="the vehicle's MAVLink 2 signing key: 64 hex characters, or a passphrase (>= 16 characters)")
-    p.set_defaults(func=_cmd_run)
+    _add_run(sub)
 
     p = sub.add_parser("replay", help="re-run the decisions of a flight log and compare the traces")
     p.add_argument("log")
@@ -357,6 +336,31 @@ def build_parser() -> argparse.ArgumentParser:
     add_command_parsers(sub)
     _finish_subparsers(parser)
     return parser
+
+
+def _add_run(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="fly a mission (sim backend by default) and print a summary")
+    p.add_argument("mission", help="mission file, or the name of a shipped mission (emav_window, hover_60s, rect_loop)")
+    p.add_argument("--backend", help="override the mission's backend plugin")
+    p.add_argument("--estimator", help="override the mission's estimator plugin")
+    p.add_argument("--seed", type=int, help="override the mission's seed")
+    p.add_argument("--realtime", action="store_true", help="pace the simulator to the wall clock")
+    p.add_argument("--out", default="out", help="directory for the summary, trajectories and flight log")
+    p.add_argument("--log-frames", type=_non_negative_int, default=0, metavar="N",
+                   help="also log every N-th camera frame (PNG) in the flight log; 0 logs none")
+    rerun = p.add_mutually_exclusive_group()
+    rerun.add_argument("--rrd", metavar="FILE", help="rerun recording file (default: OUT/flight.rrd)")
+    rerun.add_argument("--rerun", choices=["spawn", "serve"], help="stream to a live rerun viewer instead of a file")
+    rerun.add_argument("--no-rerun", action="store_true", help="write no rerun recording")
+    p.add_argument("--rerun-bind", metavar="HOST:PORT",
+                   help="where --rerun serve listens (default 127.0.0.1:9876; 0.0.0.0:9876 opens it to the network)")
+    p.add_argument("--dataset", metavar="DIR", help="also record camera, IMU and truth in the EuRoC layout")
+    p.add_argument("--gcs", metavar="URL", help="MAVLink ground-station link: udpout:HOST:PORT (e.g. "
+                   "udpout:127.0.0.1:14550; beyond loopback add ?bind=ADDR), udpin:HOST:PORT, tcp:HOST:PORT, "
+                   "serial:DEVICE[,BAUD]")
+    p.add_argument("--gcs-key-file", metavar="FILE",
+                   help="the vehicle's MAVLink 2 signing key: 64 hex characters, or a passphrase (>= 16 characters)")
+    p.set_defaults(func=_cmd_run)
 
 
 def _add_map_and_estimate(sub: argparse._SubParsersAction) -> None:
