@@ -27,14 +27,16 @@ def shipped_names() -> list[str]:
 
 
 def mission_file(name_or_path: str) -> Path:
-    """An existing mission file as given, or the shipped mission of that name (`emav_window` or
-    `emav_window.yaml`); ValueError naming the shipped ones otherwise."""
+    """An existing mission file as given, a path with a folder as given (the loader reports it), or the shipped
+    mission of that name (`emav_window` or `emav_window.yaml`); ValueError naming the shipped ones otherwise."""
     given = Path(name_or_path)
     if given.is_file():
         return given
+    if given.parent != Path("."):
+        return given  # a path: the loader says what is wrong with it (file not found, ...)
     stem = given.name[: -len(SUFFIX)] if given.name.endswith(SUFFIX) else given.name
     shipped = shipped_dir() / f"{stem}{SUFFIX}"
-    if given.parent == Path(".") and shipped.is_file():
+    if shipped.is_file():
         return shipped
     raise ValueError(f"{name_or_path}: no such mission file, and no shipped mission of that name "
                      f"(shipped: {', '.join(shipped_names())})")
