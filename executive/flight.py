@@ -1,6 +1,6 @@
 """`executive run`: build the mission's plugins, fly, write the summary and trajectories.
 
-The only place besides the CLI that reads the wall clock, to report `wall_time_s`.
+The only place besides the CLI that reads the wall clock: to report `wall_time_s`, and to date the flight log.
 """
 
 from __future__ import annotations
@@ -8,14 +8,15 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import logging
 import time
 from pathlib import Path
 
 
 from executive.assembly import executive_params, make_backend, make_controller, make_estimator, waypoint_targets
-from executive.flightlog import FlightLogWriter
+from executive.flightlog import FlightLogWriter, LogClock, Scene
+from executive.logs import run_log
 from executive.mission.model import Mission, load_mission
+from executive.progress import FlightProgress, StateChangeLog
 from executive.summary import FlightRecorder, estimate_rows, flight_summary, truth_rows, tum_lines
 from executive.tick import Executive
 from executive.truth_figures import TruthWatch, truth_keys
@@ -27,6 +28,7 @@ class FlightResult:
     summary: dict
     recorder: FlightRecorder
     executive: Executive
+    served: object | None = None  # the rerun observer still serving its stream (`--rerun serve`), if any
 
 
 def mission_info(mission: Mission, mission_path: Path | None, backend, seed: int, names: tuple[str, str]) -> dict:
@@ -57,13 +59,16 @@ def _output_observers(outputs: Outputs, mission: Mission, mission_path: Path | N
                       names: tuple[str, str]) -> list:
     observers = []
     if outputs.log_path is not None:
+        scene = Scene(mission.world, mission.geofence, tuple(w.r_I for w in waypoint_targets(mission)))
+        clock = LogClock(time.time_ns(), backend.clock().now())
         observers.append(FlightLogWriter(outputs.log_path, mission_info(mission, mission_path, backend, seed, names),
-                                         truth, frame_every=outputs.log_frames_every))
+                                         truth, frame_every=outputs.log_frames_every, clock=clock, scene=scene))
     if outputs.rerun_mode is not None:
         from executive.viz_rerun import RerunObserver
 
         observers.append(RerunObserver(outputs.rerun_mode, outputs.rerun_target, mission.world,
-                                       [w.r_I for w in waypoint_targets(mission)], truth))
+                                       [w.r_I for w in waypoint_targets(mission)], truth,
+                                       calibration=backend.camera_calibration()))
         if observers[-1].url:
             print(f"rerun: serving on {observers[-1].url} (open it with: rerun {observers[-1].url})", flush=True)
     if outputs.dataset_dir is not None:
@@ -85,16 +90,17 @@ def _paced(mission: Mission) -> Mission:
         mission.backend, params=dataclasses.replace(params, realtime=True)))
 
 
-def _ground_station(outputs: Outputs, executive: Executive) -> list:
+def _ground_station(outputs: Outputs, executive: Executive, mission: Mission) -> list:
     """The ground-station link as an observer and operator-command source, when asked for."""
     if outputs.gcs_url is None:
         return []
     from executive.gcs import GroundStationLink
+    from executive.gcs_info import mission_parameters
 
     if outputs.gcs_key is None:
         raise ValueError("a ground-station link needs a signing key (--gcs-key-file)")
     link = GroundStationLink(outputs.gcs_url, outputs.gcs_key, on_command=executive.operator,
-                             state_path=outputs.gcs_state)
+                             state_path=outputs.gcs_state, parameters=mission_parameters(mission))
     executive.observers.append(link)
     return [link]
 
@@ -123,7 +129,7 @@ def run_mission(mission: Mission, backend_name: str | None = None, estimator_nam
         executive.observers.append(watch)
     wall0 = time.perf_counter()
     try:
-        closing += _ground_station(outputs, executive)  # inside: a link that fails to open closes the rest
+        closing += _ground_station(outputs, executive, mission)  # inside: a link that fails to open closes the rest
         executive.run(mission.max_time_s)
     finally:
         estimator.close()
@@ -132,7 +138,8 @@ def run_mission(mission: Mission, backend_name: str | None = None, estimator_nam
             observer.close()
     summary = flight_summary(mission, executive, recorder, truth, names, seed, time.perf_counter() - wall0)
     summary.update(truth_keys(watch, summary["outcome"], mission.geofence, mission.max_time_s))
-    return FlightResult(summary, recorder, executive)
+    served = next((o for o in closing if getattr(o, "serving", False)), None)
+    return FlightResult(summary, recorder, executive, served)
 
 
 def write_outputs(result: FlightResult, out_dir: Path) -> None:
@@ -166,18 +173,14 @@ def fly(args: argparse.Namespace) -> int:
     """`executive run`, its paths and links already checked by the CLI."""
     from hal.wire.mavlink_signing import default_state_path, key_from_file
 
-    mission = load_mission(args.mission)
+    mission_path = Path(args.mission)
+    mission = load_mission(mission_path)
     key = key_from_file(args.gcs_key_file) if args.gcs_key_file else None
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     if args.rrd:
         Path(args.rrd).parent.mkdir(parents=True, exist_ok=True)
-    handler = logging.FileHandler(out_dir / "executive.log", mode="w")
-    handler.setFormatter(logging.Formatter("%(levelname)s %(message)s"))
-    logger = logging.getLogger("executive")
-    logger.addHandler(handler)
-    logger.setLevel(logging.INFO)
-    try:
+    with run_log(out_dir / "executive.log"), FlightProgress(f"run {mission.name}", len(mission.mission.waypoints)) as bar:
         rerun_mode, rerun_target = ("save", args.rrd or str(out_dir / "flight.rrd"))
         if args.rerun:
             rerun_mode, rerun_target = args.rerun, args.rerun_bind
@@ -186,10 +189,22 @@ def fly(args: argparse.Namespace) -> int:
                           dataset_dir=Path(args.dataset) if args.dataset else None, gcs_url=args.gcs, gcs_key=key,
                           gcs_state=default_state_path(key) if key is not None else None)
         result = run_mission(mission, args.backend, args.estimator, args.seed, args.realtime,
-                             outputs=outputs, mission_path=Path(args.mission))
-    finally:
-        logger.removeHandler(handler)
-        handler.close()
+                             observers=[StateChangeLog(), bar], outputs=outputs, mission_path=mission_path)
     write_outputs(result, out_dir)
     print_summary(result.summary, out_dir, args)
+    if result.served is not None:
+        keep_serving(result.served)
     return 0 if result.summary["outcome"] in ("landed", "safe_landed") else 2
+
+
+def keep_serving(observer) -> None:
+    """`--rerun serve`: the stream stays up after the flight for late viewers, until Ctrl-C."""
+    print(f"rerun: still serving the flight on {observer.url} (open it with: rerun {observer.url}); "
+          "Ctrl-C to stop", flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        print("rerun: stopped serving", flush=True)
+    finally:
+        observer.shutdown()
