@@ -233,7 +233,7 @@ def test_takeoff_hover_and_a_leg_track_within_centimetres(hover_flight):
     last = f.poses[-1]
     assert last.quality is TrackingQuality.GOOD and "no_metric_scale" not in last.flags
     assert last.keyframes >= 5 and last.points > 300 and last.scale == pytest.approx(1.0, abs=0.03)
-    assert f.estimator.tracker.num_tracked <= 200
+    assert f.estimator.front.tracker.num_tracked <= 200
     first = next(p for p in f.poses if p.has_pose)
     assert "bootstrap_done" in first.flags and -first.r_I[2] > 0.15
     assert all(p.t_available_s >= p.t_capture_s for p in f.poses)
@@ -252,7 +252,7 @@ def test_the_estimate_is_unchanged_when_the_evaluation_channel_is_scrambled(hove
 
 def test_the_viewer_snapshot_puts_the_map_on_the_ground_in_I(hover_flight):
     snap = hover_flight.estimator.snapshot()
-    assert len(snap.map_points_I) == hover_flight.estimator.map_snapshot.num_points > 100
+    assert len(snap.map_points_I) == hover_flight.estimator.front.map_snapshot.num_points > 100
     assert abs(float(np.median(snap.map_points_I[:, 2]))) < 0.02  # the ground is z_I = 0
     assert np.all(snap.keyframes_r_I[:, 2] < -0.1)  # cameras above it
     assert len(snap.tracked_px) > 50 and snap.frame_seq >= 0
@@ -261,8 +261,8 @@ def test_the_viewer_snapshot_puts_the_map_on_the_ground_in_I(hover_flight):
 def test_the_map_round_trip_keeps_every_keyframe_point_and_observation(hover_flight, tmp_path):
     est = hover_flight.estimator
     the_map = est.runner.the_map()
-    saved = save_map(tmp_path / "patch", the_map, est.camera, est.alignment, est.metric)
-    save_map(saved, the_map, est.camera, est.alignment, est.metric)  # replacing a map is atomic too
+    saved = save_map(tmp_path / "patch", the_map, est.camera, est.inertial.alignment, est.front.metric)
+    save_map(saved, the_map, est.camera, est.inertial.alignment, est.front.metric)  # replacing a map is atomic too
     assert sorted(p.name for p in tmp_path.iterdir()) == ["patch"]
     stored = load_map(saved / "map.json")
     loaded = stored.the_map
@@ -276,7 +276,7 @@ def test_the_map_round_trip_keeps_every_keyframe_point_and_observation(hover_fli
     for pid, point in the_map.points.items():
         assert loaded.points[pid].observations == point.observations
         assert np.allclose(loaded.points[pid].xyz, point.xyz)
-    assert stored.metric and stored.alignment.scale == pytest.approx(est.alignment.scale)
+    assert stored.metric and stored.alignment.scale == pytest.approx(est.inertial.alignment.scale)
 
 
 def test_a_missing_map_is_a_one_line_error(tmp_path):
@@ -342,7 +342,7 @@ def test_a_map_in_the_earlier_layout_is_read_and_converted_atomically(tmp_path):
 
 def test_a_takeoff_from_a_stored_map_needs_no_bootstrap(hover_flight, tmp_path):
     est = hover_flight.estimator
-    saved = save_map(tmp_path / "patch", est.runner.the_map(), est.camera, est.alignment, est.metric)
+    saved = save_map(tmp_path / "patch", est.runner.the_map(), est.camera, est.inertial.alignment, est.front.metric)
     flight = Flight(seed=8, params=PtamParams(map_path=str(saved)))
     flight.takeoff()
     flight.legs([((0.0, 0.0, -1.0), 2.0)])
@@ -370,7 +370,7 @@ def test_mapping_in_a_process_adopted_at_fixed_frames_flies_the_inline_flight_bi
     for f in (inline, process):
         f.takeoff()
         f.legs([((0.0, 0.0, -0.9), 1.0), ((0.5, 0.0, -0.9), 2.0)])
-    assert process.estimator.map_snapshot.num_keyframes >= 3
+    assert process.estimator.front.map_snapshot.num_keyframes >= 3
     the_map = process.estimator.runner.the_map()  # the mapper process's map is the inline mapper's
     assert sorted(the_map.points) == sorted(inline.estimator.runner.the_map().points)
     for f in (inline, process):
@@ -417,7 +417,7 @@ def test_a_mapper_process_tracks_and_adds_keyframes():
     flight.takeoff()
     flight.legs([((0.0, 0.0, -1.0), 2.0), ((0.6, 0.0, -1.0), 2.0)])
     runner = flight.estimator.runner
-    snapshot = runner.flush() or flight.estimator.map_snapshot
+    snapshot = runner.flush() or flight.estimator.front.map_snapshot
     the_map = runner.the_map()  # the mapper process's own map, with every keyframe image
     assert sorted(the_map.keyframes) == [kf.id for kf in snapshot.keyframes]
     assert all(np.array_equal(the_map.keyframes[kf.id].image, kf.image) for kf in snapshot.keyframes)
@@ -554,10 +554,10 @@ def test_mapping_runs_in_a_process_on_a_live_backend_and_inline_in_simulation():
 
 def test_relocalisation_by_appearance_without_an_inertial_hint(hover_flight):
     est = hover_flight.estimator
-    kf = est.map_snapshot.keyframes[len(est.map_snapshot.keyframes) // 2]
+    kf = est.front.map_snapshot.keyframes[len(est.front.map_snapshot.keyframes) // 2]
     shifted = cv2.warpAffine(kf.image, np.float32([[1, 0, 6], [0, 1, -4]]), kf.image.shape[::-1],
                              borderMode=cv2.BORDER_REPLICATE)
-    recovery = est.relocaliser.relocalise(shifted, est.map_snapshot, None)
+    recovery = est.front.relocaliser.relocalise(shifted, est.front.map_snapshot, None)
     assert recovery is not None and recovery.source == "appearance"
     assert np.linalg.norm(recovery.pose.center - kf.center) < 0.05
 
