@@ -270,8 +270,9 @@ def test_a_run_prints_each_state_change_as_it_happens_and_logs_them(tmp_path):
                for line in proc.stderr.splitlines() if " -> " in line]
     assert changes and all(changes), proc.stderr
     assert changes[0].groups()[:4] == ("0.50", "preflight", "takeoff", "start")
-    assert changes[-1].groups()[1:] == ("land", "landed", "touchdown",
-                                        "specific force at g with thrust below hover: on the ground")
+    assert changes[-1].groups()[1:4] == ("land", "landed", "touchdown")
+    assert re.fullmatch(r"on the ground: no motion and no acceleration at 0\.\d\d of hover thrust",
+                        changes[-1].group(5))
     states = proc.stdout.split("states: ")[1].splitlines()[0].split(" -> ")
     assert [c.group(3) for c in changes] == states[1:]
     times = [float(c.group(1)) for c in changes]

@@ -8,18 +8,16 @@ for a seed and go much faster than real time (optional real-time pacing).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from hal.backend import Clock, HalError, VehicleBackend
 from hal.lockstep import RealtimePacer
+from hal.sim.autopilot import SimAutopilot
 from hal.sim.camera import SimCamera
-from hal.sim.dynamics import Battery, PointMassVehicle
+from hal.sim.dynamics import Battery, PointMassVehicle, ground_impact
 from hal.sim.faults import FaultSchedule
 from hal.sim.ground import GroundTexture
-from hal.sim.sensors import (Barometer, Gusts, ImuModel, OnboardAttitude, SampleSchedule, body_rates,
-                             specific_force_H)
+from hal.sim.sensors import Barometer, Gusts, ImuModel, OnboardAttitude, SampleSchedule, specific_force_H
 from hal.simparams import TIMED_KINDS, FaultSpec, SimParams
 from hal.types import (AttitudeCommand, AttitudeEstimate, CameraCalibration, CameraFrame, CommandLimits,
                        BaroSample, ImuSample, LinkHealth, SensorBatch, TruthState)
@@ -130,9 +128,7 @@ class SimBackend(VehicleBackend):
                                                                  params.camera.rate_hz, params.baro.rate_hz))
         self._samplers = (self._sample_imu, self._sample_attitude, self._capture_frame, self._sample_baro)
         self._baro_buf.append(self.baro.sample(0.0, -self.body.state[2]))  # a board reports a height from power-on
-        self._offboard_lost = False
-        self._loss_ground_since: float | None = None
-        self._loss_landing_since: float | None = None
+        self.autopilot = SimAutopilot(params.autopilot, self.truth.events)
         self._record_truth()
 
     # -- HAL contract -------------------------------------------------------------------------
@@ -260,45 +256,23 @@ class SimBackend(VehicleBackend):
         self._sample_sensors()
 
     def _autopilot_command(self, t: float) -> AttitudeCommand:
-        """The command in force: the offboard one while it is fresh; else the autopilot's own (AutopilotParams):
-        level attitude holding its height, then a descent, then a disarm on the ground."""
-        cmd, ap = self._cmd, self.params.autopilot
-        silent_s = t - self._cmd_time_s
-        if not self._armed or silent_s <= ap.command_timeout_s:
-            self._offboard_lost = False
-            return cmd
-        if not self._offboard_lost:
-            self._offboard_lost = True
-            self.truth.events.append((t, "autopilot: offboard commands stale, level attitude holding height"))
-        landing = silent_s > ap.offboard_loss_s
-        if landing and self._loss_landing_since is None:
-            self._loss_landing_since = t
-            self.truth.events.append((t, f"autopilot: no offboard command for {ap.offboard_loss_s:.1f} s, "
-                                         f"descending at {ap.loss_descent_m_s:.1f} m/s"))
-        if not landing:
-            self._loss_landing_since = None
-        if self.on_ground:
-            if self._loss_ground_since is None:
-                self._loss_ground_since = t
-            if landing and t - self._loss_ground_since > ap.auto_disarm_s:
-                self._armed = False
-                self.truth.events.append((t, "autopilot: landed without offboard commands, disarmed"))
-        else:
-            self._loss_ground_since = None
-        # A barometer-aided climb-rate loop (as the MAVLink emulator's hold and land modes): on the true climb rate.
-        v_down_wanted = ap.loss_descent_m_s if landing else 0.0
-        ratio = min(1.1, max(0.7, 1.0 + 0.5 * (self.body.state[5] - v_down_wanted)))
+        """The command in force: the offboard one while fresh, else the onboard autopilot's (SimAutopilot)."""
+        if not self._armed:
+            self.autopilot.offboard_lost = False
+            return self._cmd
         hover = self.vehicle.hover_thrust_n / max(self.battery.thrust_gain(), 1e-6)
-        cmd = self._cmd = AttitudeCommand(0.0, 0.0, 0.0, ratio * hover if not self.on_ground else 0.5 * hover)
+        cmd, disarm = self.autopilot.command(t, self._cmd, self._cmd_time_s, self.on_ground, self.body.state[5], hover)
+        if disarm:
+            self._armed = False
+        self._cmd = cmd
         return cmd
 
     def _contact_and_collisions(self, r_prev: list[float], t: float) -> None:
         s, phys = self.body.state, self.params.physics
         if s[2] >= -phys.gear_height_m:
-            tilt = math.acos(max(-1.0, min(1.0, math.cos(s[6]) * math.cos(s[8]))))
-            speed = math.sqrt(s[3] ** 2 + s[4] ** 2 + s[5] ** 2)
-            if s[5] > phys.crash_speed_m_s or speed > 1.5 * phys.crash_speed_m_s or tilt > phys.crash_tilt_rad:
-                self._crash(t, f"crash: ground impact at {s[5]:.2f} m/s down, tilt {math.degrees(tilt):.0f} deg")
+            crash = ground_impact(s, phys)
+            if crash:
+                self._crash(t, crash)
             else:
                 self.on_ground = True
                 # The ground stops the vehicle within one step: the accelerometer feels that impulse.
@@ -315,10 +289,7 @@ class SimBackend(VehicleBackend):
     def _crash(self, t: float, reason: str) -> None:
         self.crashed = True
         self._armed = False
-        s = self.body.state
-        for i in (3, 4, 5, 7, 9):
-            s[i] = 0.0
-        s[2] = max(s[2], -self.params.physics.gear_height_m)  # a wreck does not sink into the ground
+        self.body.wreck()
         self.truth.events.append((t, reason))
 
     def _record_truth(self) -> None:
@@ -338,11 +309,8 @@ class SimBackend(VehicleBackend):
                 a_I = tuple(dv * self.params.imu.rate_hz for dv in self._impact_dv_I)
                 self._impact_dv_I = None
         else:
-            c, trim = self._cmd, self.params.physics.tilt_trim_error_rad
-            ds = self.body.derivative(s, c.roll_rad + trim[0], c.pitch_rad + trim[1], c.yaw_rate_rad_s,
-                                      self._thrust_n, *self.gusts.wind())
-            a_I = (ds[3], ds[4], ds[5])
-            rates = body_rates(s[6], s[8], s[7], s[9], ds[10])
+            a_I, rates = self.body.motion(self._cmd, self.params.physics.tilt_trim_error_rad, self._thrust_n,
+                                          self.gusts.wind())
         f_H = specific_force_H(s[6], s[8], s[10], (a_I[0], a_I[1], a_I[2] - g))
         extra_a, extra_g = self.faults.imu_bias(t)
         accel, gyro = self.imu.sample(f_H, rates, extra_a, extra_g)

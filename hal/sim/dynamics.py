@@ -15,6 +15,7 @@ import math
 import numpy as np
 from scipy.linalg import expm
 
+from hal.sim.sensors import body_rates
 from hal.simparams import PhysicsParams
 from hal.vehicle import VehicleParams
 
@@ -89,6 +90,14 @@ class PointMassVehicle:
                 s[9], w2 * (pitch_cmd - pitch) - two_dw * s[9],
                 yaw_rate_cmd]
 
+    def motion(self, cmd, trim_rad, thrust_n: float, wind: tuple[float, float, float]
+               ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """(a_I, body rates) in flight under an attitude command (its trim error added): what an IMU feels."""
+        s = self.state
+        ds = self.derivative(s, cmd.roll_rad + trim_rad[0], cmd.pitch_rad + trim_rad[1], cmd.yaw_rate_rad_s,
+                             thrust_n, *wind)
+        return (ds[3], ds[4], ds[5]), body_rates(s[6], s[8], s[7], s[9], ds[10])
+
     def step(self, roll_cmd: float, pitch_cmd: float, yaw_rate_cmd: float, thrust_n: float,
              wind: tuple[float, float, float]) -> None:
         """Advance one fixed step dt with constant commands (trim included) and wind."""
@@ -120,12 +129,28 @@ class PointMassVehicle:
             s[3 + i] = vel + h6 * (k1 + 2.0 * (k2 + k3) + k4)
         s[6], s[7], s[8], s[9], s[10] = r_1, rd_1, p_1, pd_1, y_1
 
+    def wreck(self) -> None:
+        """A crash stops the vehicle where it is (attitude kept); it does not sink into the ground."""
+        s = self.state
+        for i in (3, 4, 5, 7, 9):
+            s[i] = 0.0
+        s[2] = max(s[2], -self.physics.gear_height_m)
+
     def rest_on_ground(self) -> None:
         """Sitting on the gear: level, at rest, at gear height (yaw kept)."""
         s = self.state
         s[2] = -self.physics.gear_height_m
         for i in (3, 4, 5, 6, 7, 8, 9):
             s[i] = 0.0
+
+
+def ground_impact(state, phys: PhysicsParams) -> str | None:
+    """Why meeting the ground in this state is a crash (too fast down, too fast overall, too tilted), or None."""
+    tilt = math.acos(max(-1.0, min(1.0, math.cos(state[6]) * math.cos(state[8]))))
+    speed = math.sqrt(state[3] ** 2 + state[4] ** 2 + state[5] ** 2)
+    if state[5] > phys.crash_speed_m_s or speed > 1.5 * phys.crash_speed_m_s or tilt > phys.crash_tilt_rad:
+        return f"crash: ground impact at {state[5]:.2f} m/s down, tilt {math.degrees(tilt):.0f} deg"
+    return None
 
 
 def _thrust_gravity(roll: float, pitch: float, yaw: float, t_over_m: float, g: float) -> tuple[float, float, float]:
