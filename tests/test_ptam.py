@@ -177,6 +177,28 @@ def test_the_scale_ekf_converges_on_a_synthetic_trajectory(true_scale):
     assert ekf.scale_std < 0.02
 
 
+def test_the_rest_detector_averages_the_whole_rest_and_latches_on_the_first_motion():
+    """Running sums against numpy's mean over every rest sample (10 min at 200 Hz), then a 0.3 m/s^2 push."""
+    from estimators.ptam.imu import RestDetector
+    from hal.types import ImuSample
+
+    rng = np.random.default_rng(7)
+    detector, seen = RestDetector(), []
+    for k in range(200 * 600):
+        accel = (0.02, -0.01, -9.81) + rng.normal(0.0, 0.02, 3)
+        assert detector.add(ImuSample(t_s=k / 200.0, accel_H=tuple(accel), gyro_H=(0.0, 0.0, 0.0)))
+        seen.append(accel)
+    np.testing.assert_allclose(detector.mean_accel_H, np.mean(seen, axis=0), atol=1e-9)
+    t0 = 600.0
+    moved_at = next(k for k in range(100) if not detector.add(ImuSample(
+        t_s=t0 + k / 200.0, accel_H=(0.32, -0.01, -9.81), gyro_H=(0.0, 0.0, 0.0))))
+    assert detector.moved and moved_at < 20  # within 0.1 s of the push
+    np.testing.assert_allclose(detector.mean_accel_H, np.mean(seen + [(0.32, -0.01, -9.81)] * moved_at, axis=0),
+                               atol=1e-9)
+    t_moved = t0 + moved_at / 200.0  # the window ends with the sample that showed the motion (replayed by the INS)
+    assert detector.window[-1].t_s == t_moved and detector.window[0].t_s >= t_moved - 0.2
+
+
 # -- features, bootstrap -------------------------------------------------------------------------------------
 def _renderer(faults=()):
     sim = SimBackend(SimParams(faults=faults), seed=0)

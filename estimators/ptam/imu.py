@@ -25,35 +25,49 @@ def attitude_from_gravity(mean_accel_H: np.ndarray, yaw_rad: float) -> np.ndarra
 
 
 class RestDetector:
-    """Latching detector of the vehicle at rest before its first motion (the INS's zero-velocity phase)."""
+    """Latching detector of the vehicle at rest before its first motion (the INS's zero-velocity phase).
 
-    def __init__(self, window_s: float = 0.2, accel_tol_m_s2: float = 0.15, gyro_tol_rad_s: float = 0.01) -> None:
+    Running sums keep the cost per sample flat however long the vehicle idles on the pad.
+    """
+
+    def __init__(self, window_s: float = 0.2, accel_tol_m_s2: float = 0.15, gyro_tol_rad_s: float = 0.01,
+                 reference_samples: int = 400) -> None:
         self.window_s = window_s
         self.accel_tol = accel_tol_m_s2
         self.gyro_tol = gyro_tol_rad_s
         self.min_samples = 40
         self._recent: deque[ImuSample] = deque()
-        self._rest: list[np.ndarray] = []
+        self._recent_sum = np.zeros(3)
+        self._reference: deque[np.ndarray] = deque(maxlen=reference_samples)
+        self._reference_sum = np.zeros(3)
+        self._rest_sum = np.zeros(3)
+        self._rest_count = 0
         self.moved = False
 
     def add(self, sample: ImuSample) -> bool:
         """Feed one sample; True while the vehicle has not moved since the start."""
         if self.moved:
             return False
+        accel = np.array(sample.accel_H, float)
         self._recent.append(sample)
+        self._recent_sum += accel
         while self._recent and self._recent[0].t_s < sample.t_s - self.window_s:
-            self._recent.popleft()
-        accel = np.array(sample.accel_H)
+            self._recent_sum -= self._recent.popleft().accel_H
         gyro = np.array(sample.gyro_H)
-        if len(self._rest) >= self.min_samples:
-            reference = np.mean(self._rest[-400:], axis=0)
-            mean_recent = np.mean([s.accel_H for s in self._recent], axis=0)
+        if self._rest_count >= self.min_samples:
+            reference = self._reference_sum / len(self._reference)
+            mean_recent = self._recent_sum / len(self._recent)
             if (np.linalg.norm(mean_recent - reference) > self.accel_tol / 3
                     or np.linalg.norm(accel - reference) > self.accel_tol * 3
                     or np.linalg.norm(gyro) > self.gyro_tol * 5):
                 self.moved = True
                 return False
-        self._rest.append(accel)
+        if len(self._reference) == self._reference.maxlen:
+            self._reference_sum -= self._reference[0]
+        self._reference.append(accel)
+        self._reference_sum += accel
+        self._rest_sum += accel
+        self._rest_count += 1
         return True
 
     @property
@@ -63,7 +77,8 @@ class RestDetector:
 
     @property
     def mean_accel_H(self) -> np.ndarray | None:
-        return np.mean(self._rest, axis=0) if self._rest else None
+        """Mean specific force over the whole rest so far (gravity in H), None before the first sample."""
+        return self._rest_sum / self._rest_count if self._rest_count else None
 
 
 class Strapdown:
