@@ -379,6 +379,8 @@ def _add_map_and_estimate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--estimator", default="ptam", help="the estimator")
     p.add_argument("--mission", help="take the estimator's parameters from this mission file")
     p.add_argument("--no-imu", action="store_true", help="ignore mav0/imu0 (vision only, scale unknown)")
+    p.add_argument("--known-height-m", type=float, metavar="M",
+                   help="camera height above the ground at the first bootstrap frame: metric scale without an IMU")
     p.add_argument("--every", type=int, default=1, help="process every N-th frame")
     p.add_argument("--seed", type=int, default=0, help="the estimator's random seed")
     p.add_argument("--map", help="start from this stored map")
@@ -421,10 +423,11 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
 
     with Progress("estimate", unit="frame") as bar:
         r = estimate_dataset(args.dataset, Path(args.out), args.estimator, args.mission, not args.no_imu, args.every,
-                             args.seed, args.map, args.save_map, progress=bar.update)
+                             args.seed, args.map, args.save_map, progress=bar.update,
+                             known_height_m=args.known_height_m)
     if r.poses == 0:
         raise ValueError(f"{args.dataset}: no pose: the estimator tracked none of the frames ({r.lost} lost)")
-    scale = "metric (IMU)" if r.imu else "unknown scale (no IMU)"
+    scale = "metric (IMU)" if r.imu else "metric (known height)" if r.known_height else "unknown scale (no IMU)"
     print(f"{r.out}: {r.poses} poses, {r.lost} frames lost (not written), {r.map.keyframes} keyframes, "
           f"{r.map.points} points, {scale}")
     return 0

@@ -25,10 +25,13 @@ class EstimateResult:
     lost: int  # frames without one, not written
     map: MapInfo
     imu: bool  # the IMU was used (metric scale)
+    known_height: bool = False  # a known start height gave the scale
 
 
-def build_estimator(name: str, mission_path: str | None, calibration, seed: int, has_imu: bool) -> Estimator:
-    """The named estimator with the mission's parameters for it (or its defaults), on an offline context."""
+def build_estimator(name: str, mission_path: str | None, calibration, seed: int, has_imu: bool,
+                    known_height_m: float | None = None) -> Estimator:
+    """The named estimator with the mission's parameters for it (or its defaults), on an offline context;
+    `known_height_m` (camera height at the first bootstrap frame) gives a vision-only run its metric scale."""
     cls = plugins.load("estimator", name)
     if getattr(cls, "needs_evaluation_channel", False):
         raise ValueError(f"estimator {name!r} needs ground truth, which a recorded dataset cannot give")
@@ -41,6 +44,12 @@ def build_estimator(name: str, mission_path: str | None, calibration, seed: int,
         params = mission.estimator.params if mission.estimator.name == name else None
     if params is None and getattr(cls, "Params", None) is not None:
         params = cls.Params()
+    if known_height_m is not None:
+        if params is None or "known_height_m" not in {f.name for f in dataclasses.fields(params)}:
+            raise ValueError(f"--known-height-m: estimator {name!r} takes no known height")
+        if not 0.0 < known_height_m <= 100.0:
+            raise ValueError(f"--known-height-m: {known_height_m} is not a height in (0, 100] m")
+        params = dataclasses.replace(params, known_height_m=known_height_m)
     context = EstimatorContext(vehicle=vehicle, seed=seed, calibration=calibration, has_imu=has_imu,
                                starts_on_ground=False)
     return cls(params, context)
@@ -48,14 +57,15 @@ def build_estimator(name: str, mission_path: str | None, calibration, seed: int,
 
 def estimate_dataset(dataset_dir: str, out: Path, name: str = "ptam", mission_path: str | None = None,
                      use_imu: bool = True, every: int = 1, seed: int = 0, map_dir: str | None = None,
-                     save_map_dir: str | None = None, progress=None) -> EstimateResult:
+                     save_map_dir: str | None = None, progress=None, known_height_m: float | None = None
+                     ) -> EstimateResult:
     """Feed every `every`-th image (and all IMU samples) to the estimator; write its poses. `progress(done, total)`
     is called per image; each change of the tracking quality is one console line."""
     if every < 1:
         raise ValueError("--every must be >= 1")
     dataset = load_dataset(dataset_dir, use_imu=use_imu)
     imu = bool(dataset.imu) and use_imu
-    estimator = build_estimator(name, mission_path, dataset.calibration, seed, imu)
+    estimator = build_estimator(name, mission_path, dataset.calibration, seed, imu, known_height_m)
     rows, lost, quality = [], 0, None
     try:
         if map_dir:
@@ -80,4 +90,4 @@ def estimate_dataset(dataset_dir: str, out: Path, name: str = "ptam", mission_pa
         estimator.close()
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(tum_lines(rows))
-    return EstimateResult(out, len(rows), lost, info, imu)
+    return EstimateResult(out, len(rows), lost, info, imu, known_height_m is not None)

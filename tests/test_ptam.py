@@ -685,6 +685,30 @@ def test_estimate_runs_offline_on_a_distorted_euroc_sequence_and_writes_tum(tmp_
     assert np.sqrt(np.mean(np.sum((est + offset - ref) ** 2, axis=1))) < 0.03
 
 
+def test_estimate_without_an_imu_is_metric_from_a_known_height(tmp_path, capsys):
+    """Vision only with `--known-height-m`: evo's Sim(3) fit to the truth finds a scale near 1 (no IMU, so
+    the map frame is the first keyframe's: the fit takes rotation and offset out, the scale must be right)."""
+    from evo.core.geometry import umeyama_alignment
+
+    truth = _write_euroc(tmp_path / "seq", 6.0, (-0.12, 0.03, 1e-4, -2e-4))
+    out = tmp_path / "est.tum"
+    height = 1.0 - SimBackend().camera_calibration().t_H_cam_m[2]  # the camera of a vehicle at 1.0 m
+    args = _parse(["estimate", "--dataset", str(tmp_path / "seq"), "--out", str(out), "--no-imu",
+                   "--known-height-m", str(height)])
+    assert args.func(args) == 0
+    assert "metric (known height)" in capsys.readouterr().out
+    rows = np.loadtxt(out, ndmin=2)
+    truth_at = dict((round(t, 6), r) for t, r in truth)
+    est = np.array([row[1:4] for row in rows]).T
+    ref = np.array([truth_at[round(row[0], 6)] for row in rows]).T
+    assert est.shape[1] > 40
+    _, _, scale = umeyama_alignment(est, ref, True)
+    assert abs(scale - 1.0) < 0.05
+    args = _parse(["estimate", "--dataset", str(tmp_path / "seq"), "--out", str(out), "--known-height-m", "-1"])
+    with pytest.raises(ValueError, match="known-height-m: -1.0 is not a height"):
+        args.func(args)
+
+
 @pytest.mark.parametrize("argv, message", [
     (["estimate", "--dataset", "/nonexistent/seq", "--out", "/tmp/x.tum"], "data.csv"),
     (["map", "/nonexistent/mission.yaml", "--out", "/tmp/map"], "file not found"),

@@ -258,6 +258,27 @@ def test_a_flight_records_a_euroc_dataset(tmp_path):
     assert sensor["resolution"] == [752, 480] and sensor["distortion_model"] == "radial-tangential"
 
 
+def test_run_dataset_estimate_and_evo_close_the_round_trip(tmp_path, capsys):
+    """`run --dataset` -> `estimate --dataset` -> evo's APE against the dataset's own ground truth."""
+    from evo.core import metrics, sync
+    from evo.tools import file_interface
+
+    root = tmp_path / "euroc"
+    result = run_mission(short_hover(3.0), outputs=Outputs(dataset_dir=root))
+    assert result.summary["outcome"] == "landed"
+    out = tmp_path / "est.tum"
+    assert main(["estimate", "--dataset", str(root), "--out", str(out), "-q"]) == 0
+    assert "metric (IMU)" in capsys.readouterr().out
+    truth = file_interface.read_euroc_csv_trajectory(str(root / "mav0" / "state_groundtruth_estimate0" / "data.csv"))
+    estimate = file_interface.read_tum_trajectory_file(str(out))
+    assert estimate.num_poses > 50
+    truth, estimate = sync.associate_trajectories(truth, estimate, max_diff=0.003)
+    estimate.align(truth, correct_scale=False)
+    ape = metrics.APE(metrics.PoseRelation.translation_part)
+    ape.process_data((truth, estimate))
+    assert ape.get_statistic(metrics.StatisticsType.rmse) < 0.03
+
+
 @pytest.mark.sitl
 def test_replay_re_runs_the_estimator_on_logged_frames(tmp_path):
     """The ptam estimator, re-run on the logged camera frames and IMU, reproduces the decision trace."""
