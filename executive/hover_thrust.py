@@ -17,8 +17,9 @@ TRIM_SAMPLES = 20  # fewer hover samples than this (1 s) give no trim: one comma
 
 
 class HoverThrust:
-    """Mean thrust and attitude while hovering converged (any tracked phase at its setpoint with the error RMS
-    below the hover threshold); before any, the thrust of the last 2 s, else m g."""
+    """Mean thrust while hovering converged (any tracked phase at its setpoint with the error RMS below the hover
+    threshold; before any, the thrust of the last 2 s, else m g) and mean attitude while holding a setpoint
+    (the gusts that keep the RMS over the threshold are part of what the attitude holds against)."""
 
     def __init__(self, model_hover_n: float, dt_s: float) -> None:
         self.model_hover_n = model_hover_n
@@ -27,7 +28,11 @@ class HoverThrust:
         self.recent: deque[float] = deque(maxlen=int(2.0 / dt_s))
 
     def add_hover(self, command: AttitudeCommand) -> None:
+        """A command of converged hovering: an Eq. (7) thrust sample."""
         self.hover_samples.append(command.thrust_n)
+
+    def add_holding(self, command: AttitudeCommand) -> None:
+        """A command while holding a reached setpoint (converged or not): a sample of the trim and wind."""
         self._attitudes.append((command.roll_rad, command.pitch_rad))
 
     def add_recent(self, thrust_n: float) -> None:
@@ -42,7 +47,7 @@ class HoverThrust:
         return self.model_hover_n
 
     def trim_rad(self) -> tuple[float, float]:
-        """(roll, pitch) that held the hover, on average; level before any hover."""
+        """(roll, pitch) that held the reached setpoints, on average; level before 1 s of holding."""
         if len(self._attitudes) < TRIM_SAMPLES:
             return 0.0, 0.0
         roll, pitch = np.mean(np.array(self._attitudes), axis=0)

@@ -172,10 +172,11 @@ class ScriptedEstimator(Estimator):
 
 @dataclass
 class RecordingController(PositionController):
-    """Commands a fixed thrust; remembers resets, shifts and the references it was given."""
+    """Commands a fixed thrust and attitude; remembers resets, shifts and the references it was given."""
 
     thrust_n: float = 11.77
     period_s: float = 0.05
+    attitude_rad: tuple[float, float] = (0.0, 0.0)  # (roll, pitch) it commands
     resets: list = field(default_factory=list)
     shifts: list = field(default_factory=list)
     refs: list = field(default_factory=list)
@@ -195,7 +196,7 @@ class RecordingController(PositionController):
         self.refs.append(np.array(r_I_ref))
         if r_I_meas is not None:
             self.measurements.append(np.array(r_I_meas))
-        return AttitudeCommand(0.0, 0.0, 0.0, self.thrust_n)
+        return AttitudeCommand(self.attitude_rad[0], self.attitude_rad[1], 0.0, self.thrust_n)
 
     def shift(self, delta_r_I) -> None:
         self.shifts.append(np.array(delta_r_I))

@@ -619,13 +619,15 @@ def test_on_the_ground_the_thrust_never_creeps_back_up_to_a_lift_off():
 def test_safe_thrust_brakes_the_velocity_at_the_loss_over_the_hover_trim():
     """Class 4: level-attitude safe thrust drifted on at the speed of the loss into the wall."""
     h = Harness(wps=waypoints((3.0, 0.0, -1.0)))
-    h.ctx.thrust.add_hover(AttitudeCommand(0.02, -0.01, 0.0, MG))
-    for _ in range(30):
-        h.ctx.thrust.add_hover(AttitudeCommand(0.02, -0.01, 0.0, MG))
     h.put("flight_waypoint")
     for k in range(12):  # flying +x at 0.5 m/s
         h.track((0.5 * k * h.ex.dt_s, 0.0, -1.0))
         h.tick()
+    h.ctx.thrust.hover_samples.clear()
+    h.ctx.thrust._attitudes.clear()
+    for _ in range(30):  # the hovers before held it at this attitude
+        h.ctx.thrust.add_hover(AttitudeCommand(0.02, -0.01, 0.0, MG))
+        h.ctx.thrust.add_holding(AttitudeCommand(0.02, -0.01, 0.0, MG))
     h.lose()
     h.run_for(0.4)
     assert h.state == "safethrust"
@@ -634,6 +636,24 @@ def test_safe_thrust_brakes_the_velocity_at_the_loss_over_the_hover_trim():
     h.run_for(2.5)
     settled = h.backend.writes[-1]
     assert settled.roll_rad == pytest.approx(0.02, abs=1e-3) and settled.pitch_rad == pytest.approx(-0.01, abs=1e-3)
+
+
+def test_the_trim_is_learnt_while_holding_a_setpoint_even_when_gusts_keep_the_hover_unconverged():
+    """Campaign (issue 12, EMAV in gusts): the hover RMS stayed over the 6 cm gate, no trim sample came, and safe
+    thrust flew level: the onboard trim error and the wind took the vehicle 0.5 m sideways into the wall."""
+    h = Harness()
+    h.controller.attitude_rad = (-0.012, 0.009)  # what holds this vehicle against its trim error and the wind
+    h.put("flight_hover")
+    for k in range(60):  # 3 s at the setpoint, 10 cm off on either side: RMS over the gate
+        h.track((HOVER[0] + (0.1 if k % 2 else -0.1), HOVER[1], HOVER[2]))
+        h.tick()
+    assert not h.ctx.thrust.hover_samples
+    assert h.ctx.thrust.trim_rad() == pytest.approx((-0.012, 0.009), abs=1e-9)
+    h.lose()
+    h.run_for(3.0)
+    assert h.state == "safethrust"
+    held = h.backend.writes[-1]
+    assert (held.roll_rad, held.pitch_rad) == pytest.approx((-0.012, 0.009), abs=1e-3)
 
 
 def test_a_hold_on_a_poor_pose_lands_on_it_after_the_hold_timeout():

@@ -60,8 +60,10 @@ class TrackedPhase(Phase):
     def step(self, ctx: MissionContext, batch: SensorBatch, elapsed_s: float) -> AttitudeCommand:
         arrived = ctx.setpoint.advance()
         command = ctx.control()
-        if arrived and ctx.errors.full and ctx.errors.rms() < ctx.params.hover.converged_rms_m:
-            ctx.thrust.add_hover(command)  # hovering converged: an Eq. (7) sample, and one of the trim
+        if arrived and ctx.poses.fresh:
+            ctx.thrust.add_holding(command)  # holding the setpoint: a trim sample
+            if ctx.errors.full and ctx.errors.rms() < ctx.params.hover.converged_rms_m:
+                ctx.thrust.add_hover(command)  # hovering converged: an Eq. (7) sample
         self.decide(ctx, command, arrived, elapsed_s)
         return command
 
