@@ -4,13 +4,15 @@ Level attitude blind drifts off at the onboard trim error (paper Eq. 7 keeps onl
 the velocity is known from the last poses; the brake commands the deceleration that takes it to zero with
 a time constant, propagating the velocity on the commanded accelerations (a model, not an integral of the
 accelerometer), over the attitude that held the last hover (trim and wind). Poses that still arrive but
-too late for the controller (a delay spike) hold the place of the loss with a slow PD loop instead: at
-0.5 rad/s a few hundred milliseconds of delay cost a few degrees of phase.
+too late for the controller (a delay spike) hold the place of the loss with a PD loop instead, on the late
+pose carried forward to now by the accelerations commanded since its capture (a Smith predictor: the
+delay leaves the loop, only the model's error stays in it).
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 
@@ -32,27 +34,29 @@ class InertialCoast:
         self.max_accel_m_s2 = vehicle.g_m_s2 * math.tan(max_tilt_rad)
         self._last_t: float | None = None
         self.hold_r_I: np.ndarray | None = None  # where the late poses are held to (the first one's place)
+        self._commanded: deque[tuple[float, np.ndarray]] = deque(maxlen=64)  # (t, horizontal accel) sent
 
-    HOLD_KP_PER_S2 = 0.25  # the slow hold on late poses: natural frequency 0.5 rad/s...
-    HOLD_KV_PER_S = 1.0  # ...damping 1
+    HOLD_KP_PER_S2 = 1.0  # the hold on late poses: natural frequency 1 rad/s...
+    HOLD_KV_PER_S = 2.0  # ...damping 1
 
     @property
     def braking(self) -> bool:
         return float(np.linalg.norm(self.v_xy)) > 0.02
 
-    def command(self, now_s: float, thrust_n: float, late_pose: tuple[np.ndarray, np.ndarray] | None = None
-                ) -> AttitudeCommand:
+    def command(self, now_s: float, thrust_n: float,
+                late_pose: tuple[np.ndarray, np.ndarray, float] | None = None) -> AttitudeCommand:
         """The attitude command for a vertical thrust `thrust_n` (the tilt is compensated); `late_pose`, the
-        (position, velocity) of poses too late for the controller, holds the vehicle to where they began."""
+        (position, velocity, capture time) of poses too late for the controller, holds the vehicle to where
+        they began."""
         dt = 0.0 if self._last_t is None else max(0.0, now_s - self._last_t)
         self._last_t = now_s
         accel = np.zeros(2)
         if late_pose is not None:
-            r_I, v_I = late_pose
+            r_xy, v_xy = self._carried_forward(late_pose, now_s)
             if self.hold_r_I is None:
-                self.hold_r_I = np.array(r_I[:2], float)
-            accel = -self.HOLD_KP_PER_S2 * (r_I[:2] - self.hold_r_I) - self.HOLD_KV_PER_S * v_I[:2]
-            self.v_xy = np.array(v_I[:2], float)  # the poses know the speed better than the model
+                self.hold_r_I = np.array(late_pose[0][:2], float)
+            accel = -self.HOLD_KP_PER_S2 * (r_xy - self.hold_r_I) - self.HOLD_KV_PER_S * v_xy
+            self.v_xy = v_xy  # the poses know the speed better than the model
             norm = float(np.linalg.norm(accel))
             if norm > self.max_accel_m_s2:
                 accel *= self.max_accel_m_s2 / norm
@@ -62,7 +66,24 @@ class InertialCoast:
             if norm > self.max_accel_m_s2:
                 accel *= self.max_accel_m_s2 / norm
             self.v_xy = self.v_xy + accel * dt
+        self._commanded.append((now_s, accel.copy()))
         m, g = self.vehicle.mass_kg, self.vehicle.g_m_s2
         force = np.array([m * accel[0], m * accel[1], m * g - thrust_n])
         roll, pitch, thrust = forces_to_attitude(force, self.yaw_rad, self.vehicle, limit=False)
         return AttitudeCommand(self.trim_rad[0] + roll, self.trim_rad[1] + pitch, 0.0, thrust)
+
+    def _carried_forward(self, late_pose: tuple[np.ndarray, np.ndarray, float], now_s: float
+                         ) -> tuple[np.ndarray, np.ndarray]:
+        """Horizontal (position, velocity) of a late pose, integrated from its capture to now over the
+        accelerations commanded since (each held until the next)."""
+        r_I, v_I, t_capture = late_pose
+        r, v = np.array(r_I[:2], float), np.array(v_I[:2], float)
+        t, a = t_capture, np.zeros(2)
+        for t_sent, accel in self._commanded:
+            if t_sent > t:
+                step = t_sent - t
+                r, v, t = r + v * step + 0.5 * a * step * step, v + a * step, t_sent
+            if t_sent >= t_capture:
+                a = accel
+        step = max(0.0, now_s - t)
+        return r + v * step + 0.5 * a * step * step, v + a * step

@@ -139,12 +139,13 @@ class MissionContext:
             return self.level(thrust_n)
         return self.coast.command(self.now_s, thrust_n, self._late_pose())
 
-    def _late_pose(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """(position, velocity) from GOOD poses of the last second, when the pose is late rather than lost."""
+    def _late_pose(self) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """(position, velocity, capture time) from poses of the last second, when the pose is late rather than
+        lost."""
         pose = self.poses.latest
         if not (self.flags.pose_late and pose is not None and pose.has_pose and self.now_s - pose.t_capture_s < 1.0):
             return None
-        return pose.r_I, self.poses.velocity_I(self.now_s)
+        return pose.r_I, self.poses.velocity_I(self.now_s), pose.t_capture_s
 
     def hold_height_thrust(self) -> float:
         """Thrust that holds the height on the vertical filter, never above the hover estimate (Eq. 7)."""

@@ -39,8 +39,9 @@ class HealthFlags:
 class HealthParams:
     """Thresholds of the health checks (mission `failsafe` section)."""
 
-    pose_stale_s: float = 0.45  # no pose captured in this long is stale (latency up to max_pose_latency_s plus a gap)
-    max_pose_latency_s: float = 0.28  # capture to delivery: the loop (designed for 0.1 s) still holds 5 cm at 0.23 s
+    pose_stale_s: float = 0.45  # no pose captured in this long is stale (a late pose, 0.3 s, plus a gap)
+    max_pose_latency_s: float = 0.15  # capture to delivery: the loop is designed for 0.1 s; at 0.225 s it holds a hover
+                                      # (5 cm) but rings at 0.8 rad of pitch on a leg (campaign case 78 hit the window)
     link_timeout_s: float = 0.3  # no data from the vehicle for this long is a lost link
     battery_low_v: float = 10.8  # 3S LiPo under load
     battery_critical_v: float = 10.2

@@ -7,6 +7,7 @@ the state, the command and the side effects.
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 import pytest
@@ -20,6 +21,7 @@ from executive.vocabulary import State
 from executive.params import RealignParams
 from tests.doubles import Harness, RecordingController, VerticalWorld, waypoints
 from hal.types import AttitudeCommand
+from hal.vehicle import VehicleParams
 
 HOVER = (0.0, 0.0, -1.0)
 
@@ -730,21 +732,38 @@ def test_a_phase_that_raises_fails_over_to_the_blind_landing():
 
 
 def test_poses_later_than_the_controller_can_take_are_not_flown_on():
-    """Pose delay spikes of 0.25-0.3 s (issue 12's campaign) made the loop oscillate by 0.2 m and more (0.05 m at
-    0.15 s): past max_pose_latency_s, safe thrust with a slow hold on the late poses instead."""
+    """Pose delay spikes of 0.25-0.3 s (issue 12's campaign) made the loop oscillate by 0.2 m and more, and 0.225 s
+    on a leg rang at 0.8 rad of pitch into the window: past max_pose_latency_s, safe thrust with a hold on the
+    late poses instead."""
     h = Harness()
     h.put("flight_hover")
     h.track(HOVER)
-    h.estimator.latency_s = 0.2
+    h.estimator.latency_s = 0.12
     h.tick(3)
     assert h.state == "flight_hover"
-    h.estimator.latency_s = 0.3
+    h.estimator.latency_s = 0.2
     h.tick(2)
     assert h.state == "safethrust" and "pose_late" in h.tick().flags
     for k in range(20):  # the late poses show the vehicle drifting off along +x: held back to where they began
         h.track((0.02 * k, 0.0, -1.0))
         h.tick()
     assert h.backend.writes[-1].pitch_rad > 0.02  # nose up: accelerating back along -x
+
+
+def test_the_hold_on_late_poses_carries_them_forward_over_the_accelerations_commanded_since():
+    """A pose 0.3 s late shows the speed of 0.3 s ago; the hold brakes on the speed now (a Smith predictor), so
+    the delay does not ring the loop: a second command after braking at the limit sees the braking."""
+    from executive.coast import InertialCoast
+
+    vehicle = VehicleParams()
+    coast = InertialCoast(np.zeros(3), (0.0, 0.0), 0.0, vehicle, 0.8, 0.14)
+    v_late = np.array([0.5, 0.0, 0.0])
+    first = coast.command(10.0, MG, (np.array([2.0, 0.0, -1.0]), v_late, 9.7))
+    assert coast.v_xy[0] == pytest.approx(0.5)  # nothing commanded after 9.7 s: the speed then is the speed now
+    brake = InertialCoast.HOLD_KP_PER_S2 * 0.5 * 0.3 + InertialCoast.HOLD_KV_PER_S * 0.5  # 0.15 m past the hold
+    assert first.pitch_rad == pytest.approx(math.atan(brake / vehicle.g_m_s2), abs=1e-3)  # nose up against +x
+    coast.command(10.3, MG, (np.array([2.15, 0.0, -1.0]), v_late, 10.0))
+    assert coast.v_xy[0] == pytest.approx(0.5 - brake * 0.3, abs=1e-9)  # braked for 0.3 s since that capture
 
 
 def test_a_touchdown_is_found_even_when_the_vertical_speed_estimate_has_drifted():
