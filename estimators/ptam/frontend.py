@@ -12,6 +12,7 @@ import numpy as np
 from estimators.base import PoseEstimate, PoseFlag, TrackingQuality
 from estimators.ptam.bootstrap import Bootstrapper, BootstrapParams
 from estimators.ptam.camera import CameraModel
+from estimators.ptam.exposure import ExposureNormaliser
 from estimators.ptam.frames import MapAlignment, Pose
 from estimators.ptam.inertial import Inertial
 from estimators.ptam.keyframes import KeyframePolicy
@@ -41,6 +42,7 @@ class FrontEnd:
                                          ground_check=params.ground_check and params.use_imu,
                                          known_height_m=params.known_height_m)
         self.keyframes = KeyframePolicy(params, camera)
+        self.exposure = ExposureNormaliser()
         self.map_snapshot: MapSnapshot = EMPTY_SNAPSHOT
         self.metric = False  # the map's scale is metric (an INS baseline or a stored map)
         self.stored_map = False
@@ -101,6 +103,7 @@ class FrontEnd:
             return self._estimate(t, t_available, TrackingQuality.LOST, None, flags | {PoseFlag.TOO_CLOSE})
         if self.bootstrapper.exhausted:
             return self._estimate(t, t_available, TrackingQuality.LOST, None, flags | {PoseFlag.BOOTSTRAP_FAILED})
+        frame = self._at_reference_exposure(frame)
         result = self.bootstrapper.feed(frame.image, t, ins)
         if result is None:
             return self._estimate(t, t_available, TrackingQuality.LOST, None, flags)
@@ -116,6 +119,7 @@ class FrontEnd:
 
     def _track(self, frame: CameraFrame, t_available: float) -> PoseEstimate:
         t = frame.t_capture_s
+        frame = self._at_reference_exposure(frame)
         predicted = self.inertial.predict(t)
         result = self.tracker.track(frame.image, predicted, self.map_snapshot,
                                     hold_rotation=self.inertial.holds_rotation)
@@ -150,6 +154,13 @@ class FrontEnd:
         self.runner.submit(AddKeyframe(request), self.frame_index)
         self.keyframes.frames_since_keyframe = 0
 
+    def _at_reference_exposure(self, frame: CameraFrame) -> CameraFrame:
+        """The frame with a global exposure change divided out (see `exposure.py`)."""
+        image = self.exposure.normalise(frame.image)
+        if image is frame.image:
+            return frame
+        return CameraFrame(frame.t_capture_s, frame.seq, frame.width, frame.height, image=image)
+
     def _lose(self) -> None:
         self.tracker.clear()
         self.quality.lose()
@@ -161,6 +172,7 @@ class FrontEnd:
             flags.add(PoseFlag.NO_METRIC_SCALE)
         if self.frame_index % self.params.relocalise_every_n_frames:
             return self._estimate(t, t_available, TrackingQuality.LOST, None, flags)
+        frame = self._at_reference_exposure(frame)
         recovery = self.relocaliser.relocalise(frame.image, self.map_snapshot, self.inertial.dead_reckoned())
         if recovery is None:
             return self._estimate(t, t_available, TrackingQuality.LOST, None, flags)
