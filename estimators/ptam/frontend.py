@@ -7,6 +7,8 @@ to its capture time. Keyframes go to the mapping runner, which hands back new ma
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
 from estimators.base import PoseEstimate, PoseFlag, TrackingQuality
@@ -21,9 +23,11 @@ from estimators.ptam.mapper import KeyframeRequest
 from estimators.ptam.mapping import AddKeyframe, MappingRunner
 from estimators.ptam.params import PtamParams
 from estimators.ptam.quality import QualityMonitor, QualityParams
-from estimators.ptam.relocaliser import Relocaliser, RelocaliserParams
+from estimators.ptam.relocaliser import Recovery, Relocaliser, RelocaliserParams
 from estimators.ptam.tracker import Tracker, TrackerParams, TrackResult
 from hal.types import CameraFrame, SensorBatch
+
+log = logging.getLogger(__name__)
 
 
 class FrontEnd:
@@ -173,13 +177,21 @@ class FrontEnd:
         if self.frame_index % self.params.relocalise_every_n_frames:
             return self._estimate(t, t_available, TrackingQuality.LOST, None, flags)
         frame = self._at_reference_exposure(frame)
-        recovery = self.relocaliser.relocalise(frame.image, self.map_snapshot, self.inertial.dead_reckoned())
+        recovery = self.relocaliser.relocalise(frame.image, self.map_snapshot, self.inertial.dead_reckoned(),
+                                               lambda found: self._plausible(found, t))
         if recovery is None:
             return self._estimate(t, t_available, TrackingQuality.LOST, None, flags)
         self.tracker.reset(frame.image, recovery.point_ids, recovery.uv)
         self.inertial.reseat(recovery.pose, t, self.metric)
         quality = self.quality.update(True, len(recovery.point_ids), 1.0)
         return self._estimate(t, t_available, quality, recovery.pose, {PoseFlag.RELOCALISED, recovery.source})
+
+    def _plausible(self, recovery: Recovery, t: float) -> bool:
+        """A verified recovery agrees with the inertial state (see `plausibility.py`)."""
+        reason = self.inertial.implausible(recovery.pose, t, len(recovery.point_ids))
+        if reason is not None:
+            log.debug("ptam: a relocalisation at %.2f s rejected: %s", t, reason)
+        return reason is None
 
     def _estimate(self, t_capture: float, t_available: float, quality: TrackingQuality, pose_M: Pose | None,
                   flags: set[PoseFlag]) -> PoseEstimate:

@@ -19,6 +19,7 @@ from estimators.ptam.bootstrap import CameraInI
 from estimators.ptam.frames import MapAlignment, Mount, Pose
 from estimators.ptam.imu import Strapdown
 from estimators.ptam.params import PtamParams
+from estimators.ptam.plausibility import Disagreement, RecoveryBounds, implausible
 from estimators.ptam.realign import gravity_correction
 from estimators.ptam.scale_ekf import ScaleEkf, ScaleEkfParams
 from hal.frames import rotation_angle
@@ -99,6 +100,15 @@ class Inertial:
         if ins is None:
             return None
         return self.alignment.camera_in_M(ins.R_IC, ins.p_C)
+
+    def implausible(self, pose_M: Pose, t_s: float, inliers: int) -> str | None:
+        """Why a relocalised camera pose disagrees with where the IMU says the body is now (None: it agrees,
+        or there is no inertial state to ask)."""
+        if self.attitude is None or not self.ekf.initialized or self.last_t_s is None:
+            return None
+        r_I, R_IH = self.body_in_I(pose_M)
+        disagreement = Disagreement.between(r_I, R_IH, self.ekf.position, self.attitude.R_IH)
+        return implausible(disagreement, t_s - self.last_t_s, inliers, RecoveryBounds())
 
     def body_in_I(self, pose_M: Pose) -> tuple[np.ndarray, np.ndarray]:
         """(r_I, R_IH) of the body for a camera pose in M."""

@@ -8,6 +8,7 @@ counts only once the keyframe's map points, searched from it, give a pose with m
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -60,15 +61,17 @@ class Relocaliser:
         self.attempts = 0
         self._descriptors: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # keyframe id -> (image, descriptors)
 
-    def relocalise(self, image: np.ndarray, snapshot: MapSnapshot, dead_reckoned: Pose | None) -> Recovery | None:
-        """A verified recovery, or None (the caller reports LOST)."""
+    def relocalise(self, image: np.ndarray, snapshot: MapSnapshot, dead_reckoned: Pose | None,
+                   plausible: Callable[["Recovery"], bool] = lambda _: True) -> Recovery | None:
+        """A verified recovery the caller finds plausible (the next hypothesis is tried otherwise), or None
+        (the caller reports LOST)."""
         if snapshot.num_keyframes == 0:
             return None
         self.attempts += 1
         if dead_reckoned is not None:
             kf = self.tracker.nearest_keyframe(snapshot, dead_reckoned, np.zeros(0, np.int64))
             found = self._verify(image, snapshot, dead_reckoned, kf, PoseFlag.DEAD_RECKONING)
-            if found is not None:
+            if found is not None and plausible(found):
                 return found
         corners = detect_corners(image, 400, 10.0, 0.0003)
         if len(corners) < 20:
@@ -79,7 +82,7 @@ class Relocaliser:
             pose = self._pose_from_matches(snapshot, kf, corners, descriptors)
             if pose is not None:
                 found = self._verify(image, snapshot, pose, kf, PoseFlag.APPEARANCE)
-                if found is not None:
+                if found is not None and plausible(found):
                     return found
         return None
 
