@@ -6,6 +6,11 @@ frame) and the scale lambda (metres per map unit). Prediction integrates a_I = R
 the measurement is the visual camera position z = (p + R_IH t_H_cam - t_IM) / lambda (map units,
 rotated into I). The lever arm matters: the camera swings with the tilt that makes the
 accelerations, so ignoring it biases the scale by about |t_H_cam| w^2 / g (percent-level here).
+
+Once the scale is known (its std below `free_scale_std`) its updates are bounded, per update and by a
+budget that refills at a slow rate: the map's scale does not change fast, but in a hover an accelerometer
+bias step looks like a scale change (both explain a vertical position drift), and an unbounded filter
+would take the scale several percent off within a second; bounded, the bias state takes it up instead.
 """
 
 from __future__ import annotations
@@ -32,6 +37,10 @@ class ScaleEkfParams:
     vision_noise_m: float = 0.003  # map units (~ metres)
     initial_velocity_std_m_s: float = 0.1
     initial_bias_std_m_s2: float = 0.05
+    free_scale_std: float = 0.021  # above this std (a metric bootstrap's is 0.02) the scale converges freely
+    max_scale_step: float = 0.0005  # relative change of a known scale in one update
+    scale_rate_per_s: float = 0.001  # ... and sustained, the budget's refill rate
+    max_scale_budget: float = 0.005  # ... and at most in one go
 
 
 class ScaleEkf:
@@ -46,6 +55,7 @@ class ScaleEkf:
         self.t_s: float | None = None
         self.initialized = False
         self.rejected_in_row = 0
+        self.scale_budget = 0.0  # relative scale change available to the next updates
 
     def initialize(self, t_s: float, p_I: np.ndarray, v_I: np.ndarray, scale: float, scale_std: float,
                    t_IM: np.ndarray | None = None) -> None:
@@ -60,6 +70,7 @@ class ScaleEkf:
         self.t_s = t_s
         self.initialized = True
         self.rejected_in_row = 0
+        self.scale_budget = pr.max_scale_budget
 
     @property
     def scale(self) -> float:
@@ -86,6 +97,7 @@ class ScaleEkf:
             return
         self.t_s = t_s
         pr = self.params
+        self.scale_budget = min(self.scale_budget + pr.scale_rate_per_s * dt, pr.max_scale_budget)
         a = R_IH @ (np.asarray(accel_H) - self.x[B]) + self.g * E_Z
         self.x[P] += self.x[V] * dt + 0.5 * a * dt * dt
         self.x[V] += a * dt
@@ -117,11 +129,20 @@ class ScaleEkf:
             return False
         self.rejected_in_row = 0
         K = self.P @ H.T @ np.linalg.inv(S)
+        known = self.scale_std <= self.params.free_scale_std
+        before = float(lam)
         self.x = self.x + K @ y
         I_KH = np.eye(10) - K @ H
         self.P = I_KH @ self.P @ I_KH.T + K @ (np.eye(3) * sigma ** 2) @ K.T
-        self.x[L] = max(self.x[L], 1e-3)
+        self.x[L] = self._bounded_scale(before, float(self.x[L])) if known else max(self.x[L], 1e-3)
         return True
+
+    def _bounded_scale(self, before: float, after: float) -> float:
+        """A known scale's update, limited per update and by the budget (which it spends)."""
+        limit = min(self.params.max_scale_step, self.scale_budget) * before
+        change = min(max(after - before, -limit), limit)
+        self.scale_budget -= abs(change) / before
+        return before + change
 
     def reset_motion(self, p_I: np.ndarray, v_I: np.ndarray) -> None:
         """Re-seat position and velocity (after a relocalisation or many rejections), keep scale and bias."""
