@@ -17,6 +17,7 @@ from estimators.base import CapabilityMissing, Estimator, EstimatorSnapshot, Map
 from estimators.base import RealignResult, TrackingQuality
 from hal.sim.backend import SimBackend, SimParams
 from hal.types import AttitudeCommand, LinkHealth, SensorBatch
+from hal.world import World
 
 TICK_S = 0.05
 
@@ -25,8 +26,9 @@ class SimPilot:
     """Flies the sim with its own state; records (estimate, truth at capture) for the estimator under test."""
 
     def __init__(self, make_estimator: Callable[[SimBackend], Estimator], seed: int = 3,
-                 sim_params: SimParams | None = None, prepare: Callable[[SimBackend], None] | None = None) -> None:
-        self.sim = SimBackend(sim_params or SimParams(), seed=seed)
+                 sim_params: SimParams | None = None, prepare: Callable[[SimBackend], None] | None = None,
+                 world: World | None = None) -> None:
+        self.sim = SimBackend(sim_params or SimParams(), seed=seed, world=world)
         if prepare is not None:
             prepare(self.sim)
         self.estimator = make_estimator(self.sim)

@@ -34,6 +34,7 @@ from hal.sim.backend import SimBackend
 from hal.sim.camera import CameraRenderer, Exposure
 from hal.simparams import R_HC_DOWN, FaultSpec, SimParams
 from hal.types import AttitudeCommand
+from hal.world import GroundSpec, World
 from tests.estimator_contract import MapBuildingContract, SimPilot
 from tests.store_kills import (Killed, assert_holds, die_in_a_subprocess, save, steps_of_a_save, steps_of_replacing,
                                synthetic_map, tree)
@@ -46,13 +47,13 @@ class Flight(SimPilot):
     """The PTAM estimator under the contract's pilot (blind takeoff, then PD legs on the simulator's state)."""
 
     def __init__(self, seed: int = 3, faults: tuple = (), params: PtamParams | None = None,
-                 sim_params: SimParams | None = None, scramble_truth: bool = False) -> None:
+                 sim_params: SimParams | None = None, scramble_truth: bool = False, world: World | None = None) -> None:
         def make(sim: SimBackend) -> PtamEstimator:
             context = EstimatorContext(vehicle=sim.vehicle, seed=seed, calibration=sim.camera_calibration())
             return PtamEstimator(params or PtamParams(), context)
 
         super().__init__(make, seed, sim_params or SimParams(faults=faults),
-                         prepare=_scramble_evaluation_channel if scramble_truth else None)
+                         prepare=_scramble_evaluation_channel if scramble_truth else None, world=world)
 
 
 class TestPtamContract(MapBuildingContract):
@@ -415,6 +416,92 @@ def test_a_two_second_blackout_is_lost_then_relocalised():
     assert after[-1].quality is TrackingQuality.GOOD
     assert after[-1].keyframes >= during[0].keyframes  # the map survived
     assert flight.errors().max() < 0.04  # never a confident wrong pose
+
+
+def _yaw_error_deg(pose, truth) -> float:
+    yaw = math.atan2(pose.R_IH[1, 0], pose.R_IH[0, 0])
+    return abs(math.degrees((yaw - truth.euler_rad[2] + math.pi) % (2 * math.pi) - math.pi))
+
+
+@pytest.mark.parametrize("gain, duration_s", [(0.5, math.inf), (2.0, math.inf), (0.3, 1.0), (3.0, 1.5)])
+def test_an_exposure_step_is_tracked_through_and_never_wrong(gain, duration_s):
+    """An exposure step (x0.3 to x3, short or lasting) is divided out before tracking: no frame is lost
+    to it, tracking is GOOD again at once, and every GOOD pose stays within centimetres of the truth."""
+    step = FaultSpec(kind="brightness", start_s=7.0, duration_s=duration_s, gain=gain)
+    flight = Flight(seed=4, faults=(step,))
+    flight.takeoff()
+    flight.legs([((0.0, 0.0, -1.0), 4.0), ((0.4, 0.2, -1.0), 2.5)])
+    flight.close()
+    during = [p for p in flight.poses if 7.0 <= p.t_capture_s < min(7.0 + duration_s, 9.0)]
+    assert during and all(p.quality is not TrackingQuality.LOST for p in during)
+    assert all(p.quality is TrackingQuality.GOOD for p in flight.poses if p.t_capture_s >= 7.5)
+    assert flight.errors().max() < 0.05
+
+
+def _ground_with_turned_copies(path: Path) -> World:
+    """A ground made of one 3 m tile and its copies turned by 90, 180 and 270 degrees (the vehicle starts in
+    the middle of the original): a relocaliser can verify a pose on a copy with many inliers, 90 deg off."""
+    from hal.sim.ground import ground_texture
+
+    tile = ground_texture(GroundSpec(x_min_m=-1.5, y_min_m=-1.5, size_m=3.0)).levels[0]
+    cv2.imwrite(str(path), np.vstack((np.hstack((tile, np.rot90(tile))),
+                                      np.hstack((np.rot90(tile, 3), np.rot90(tile, 2))))))
+    return World(ground=GroundSpec(texture=str(path), x_min_m=-1.5, y_min_m=-1.5, size_m=6.0))
+
+
+def test_a_relocalisation_on_a_turned_copy_of_the_map_is_not_trusted(tmp_path):
+    """A 3 s blackout while the vehicle flies 3 m onto a copy of the mapped ground turned by 90 deg: the
+    relocaliser finds the copy, the IMU says the pose is 90 deg and 3 m off, so it stays LOST there. Back
+    over the map it relocalises; no pose on probation makes a keyframe and no GOOD pose is wrong."""
+    flight = Flight(seed=4, faults=(FaultSpec(kind="camera_blackout", start_s=7.0, duration_s=3.0),),
+                    world=_ground_with_turned_copies(tmp_path / "turned.png"))
+    flight.takeoff()
+    flight.legs([((0.0, 0.0, -1.0), 3.5), ((3.0, 0.0, -1.0), 5.0), ((0.0, 0.0, -1.0), 5.0)])
+    flight.close()
+    on_copy = [p for p, t in zip(flight.poses, flight.truth) if t.r_I[0] > 2.5 and p.t_capture_s > 10.0]
+    assert on_copy and all(p.quality is TrackingQuality.LOST for p in on_copy)
+    good = [(p, t) for p, t in zip(flight.poses, flight.truth) if p.quality is TrackingQuality.GOOD]
+    assert max(np.linalg.norm(p.r_I - t.r_I) for p, t in good) < 0.10
+    assert max(_yaw_error_deg(p, t) for p, t in good) < 5.0
+    recovered = next(i for i, p in enumerate(flight.poses) if "relocalised" in p.flags and p.t_capture_s > 10.0)
+    first_good = next(i for i in range(recovered, len(flight.poses))
+                      if flight.poses[i].quality is TrackingQuality.GOOD)
+    assert first_good - recovered >= QualityParams().probation_frames - 1
+    assert not any("keyframe" in p.flags for p in flight.poses[recovered:first_good])
+    assert flight.poses[-1].quality is TrackingQuality.GOOD
+
+
+def test_a_recovery_must_agree_with_the_inertial_state_within_bounds_that_grow_with_the_time_lost():
+    from estimators.ptam.plausibility import Disagreement, RecoveryBounds, implausible
+
+    bounds, level = RecoveryBounds(), np.eye(3)
+    here = np.array([1.0, 0.0, -1.0])
+
+    def reason(R_visual, r_visual, lost_s, inliers=80):
+        return implausible(Disagreement.between(r_visual, R_visual, here, level), lost_s, inliers, bounds)
+
+    assert reason(level, here + 0.05, 0.5) is None
+    assert "yaw" in reason(euler_to_R(0.0, 0.0, -math.pi / 2), here, 3.0)  # the issue's -90 deg, any time
+    assert "tilt" in reason(euler_to_R(0.3, 0.0, 0.0), here, 3.0)
+    assert "m from" in reason(level, here + [1.6, 0.0, 0.0], 1.0)
+    assert reason(level, here + [1.6, 0.0, 0.0], 3.0) is None  # 3 s of open-loop inertial drift allows it
+    assert "inliers" in reason(level, here, 0.5, inliers=12)
+    assert "yaw" in reason(euler_to_R(0.0, 0.0, math.radians(15.0)), here, 0.5)
+    assert reason(euler_to_R(0.0, 0.0, math.radians(15.0)), here, 3.0) is None  # gyro drift grows
+
+
+def test_an_accelerometer_bias_step_is_taken_by_the_bias_not_the_scale():
+    """A 0.3 m/s^2 accelerometer bias step in a hover looks like a scale change to the scale EKF; bounded,
+    the scale stays within 2 % and the GOOD poses within centimetres while the bias state takes it up."""
+    flight = Flight(seed=4, faults=(FaultSpec(kind="imu_bias_step", start_s=7.0, accel_bias_m_s2=(0.0, 0.0, 0.3)),))
+    flight.takeoff()
+    flight.legs([((0.0, 0.0, -1.0), 4.0), ((0.8, 0.4, -1.2), 5.0), ((0.0, 0.0, -0.8), 5.0)])
+    flight.close()
+    before = [p.scale for p in flight.poses if p.has_pose and 6.0 <= p.t_capture_s < 7.0]
+    after = np.array([p.scale for p in flight.poses if p.has_pose and p.t_capture_s >= 7.0])
+    assert np.abs(after / np.mean(before) - 1.0).max() < 0.02
+    assert flight.errors().max() < 0.05
+    assert flight.estimator.inertial.ekf.x[8] == pytest.approx(0.3, abs=0.1)
 
 
 @pytest.mark.parametrize("kind", ["textureless_region", "checker_region"])

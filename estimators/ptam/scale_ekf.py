@@ -39,8 +39,9 @@ class ScaleEkfParams:
     initial_bias_std_m_s2: float = 0.05
     free_scale_std: float = 0.021  # above this std (a metric bootstrap's is 0.02) the scale converges freely
     max_scale_step: float = 0.0005  # relative change of a known scale in one update
-    scale_rate_per_s: float = 0.001  # ... and sustained, the budget's refill rate
-    max_scale_budget: float = 0.005  # ... and at most in one go
+    scale_rate_per_s: float = 0.005  # ... and sustained, the budget's refill rate (a growing map drifts ~0.5 %/s)
+    max_scale_budget: float = 0.01  # ... and at most in one go
+    bias_step_std_m_s2: float = 0.1  # the bias's std after a clipped scale update (a bias step is likelier)
 
 
 class ScaleEkf:
@@ -137,11 +138,23 @@ class ScaleEkf:
         self.x[L] = self._bounded_scale(before, float(self.x[L])) if known else max(self.x[L], 1e-3)
         return True
 
+    def _open_bias(self) -> None:
+        """A clipped scale update: the innovation the scale may not take is most likely a bias step, so the
+        bias's uncertainty is raised to a step's (its correlations kept) and the next updates estimate it."""
+        floor = self.params.bias_step_std_m_s2 ** 2
+        for i in range(6, 9):
+            if self.P[i, i] < floor:
+                factor = math.sqrt(floor / self.P[i, i])
+                self.P[i, :] *= factor
+                self.P[:, i] *= factor
+
     def _bounded_scale(self, before: float, after: float) -> float:
         """A known scale's update, limited per update and by the budget (which it spends)."""
         limit = min(self.params.max_scale_step, self.scale_budget) * before
         change = min(max(after - before, -limit), limit)
         self.scale_budget -= abs(change) / before
+        if change != after - before:
+            self._open_bias()
         return before + change
 
     def reset_motion(self, p_I: np.ndarray, v_I: np.ndarray) -> None:
