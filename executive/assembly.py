@@ -13,6 +13,7 @@ from estimators.base import Estimator, EstimatorContext
 from executive import plugins
 from executive.controller import PositionController
 from executive.estimator_faults import FaultyEstimator
+from executive.mission.geometry import vehicle_radius_m
 from executive.mission.model import Mission
 from executive.params import ExecutiveParams, WaypointTarget
 from hal.backend import NotSupported, VehicleBackend
@@ -69,7 +70,8 @@ def executive_params(mission: Mission) -> ExecutiveParams:
                            hover=mission.hover, realign=mission.realign, land=mission.land,
                            safe_thrust=mission.safe_thrust, failsafe=mission.failsafe,
                            geofence=mission.geofence, land_at_end=mission.mission.land,
-                           cruise_speed_m_s=mission.mission.cruise_speed_m_s)
+                           cruise_speed_m_s=mission.mission.cruise_speed_m_s, world=mission.world,
+                           vehicle_radius_m=vehicle_radius_m(mission))
 
 
 def waypoint_targets(mission: Mission) -> list[WaypointTarget]:

@@ -130,7 +130,18 @@ class MissionContext:
         st = self.params.safe_thrust
         yaw = self.poses.good.yaw_rad if self.poses.good is not None else 0.0
         self.coast = InertialCoast(self.poses.velocity_I(self.now_s), self.thrust.trim_rad(), yaw, self.vehicle,
-                                   st.brake_time_constant_s, st.brake_max_tilt_rad)
+                                   st.brake_time_constant_s, st.brake_max_tilt_rad, self.clear_of_walls)
+
+    def clear_of_walls(self, x: float, y: float) -> tuple[float, float]:
+        """The nearest (x, y) inside the geofence where the vehicle's sphere, with the landing's margin, keeps clear
+        of every wall all the way down (a hold or a landing beside a wall drifts or descends into it; one that
+        the wind took out of the fence comes back in first)."""
+        margin = self.params.vehicle_radius_m + self.params.land.wall_margin_m
+        fence = self.params.geofence
+        for lo, hi, value, axis in ((*fence.x_m, x, 0), (*fence.y_m, y, 1)):
+            inside = min(max(value, lo + margin), hi - margin) if hi - lo > 2 * margin else 0.5 * (lo + hi)
+            x, y = (inside, y) if axis == 0 else (x, inside)
+        return self.params.world.landing_xy(x, y, margin)
 
     def blind_attitude(self, thrust_n: float) -> AttitudeCommand:
         """The attitude of the blind phases: coasting (brake, trim; a slow hold on poses that still come but too
@@ -148,11 +159,14 @@ class MissionContext:
         return pose.r_I, self.poses.velocity_I(self.now_s), pose.t_capture_s
 
     def hold_height_thrust(self) -> float:
-        """Thrust that holds the height on the vertical filter, never above the hover estimate (Eq. 7)."""
+        """Thrust that holds the height on the vertical filter: never above the hover estimate (Eq. 7) on an
+        integrated speed; with a barometer up to `baro_hold_max_ratio` of it, as a hover estimate 1 % low sank
+        the vehicle 0.5 m in 3 s (into a window's rim, or out of the geofence on the way down)."""
         hover = self.thrust.mean_n()
         st = self.params.safe_thrust
         ratio = 1.0 + st.descent_gain * self.vertical.v_down_m_s
-        return hover * min(1.0, max(st.floor_thrust_ratio, ratio))
+        ceiling = st.baro_hold_max_ratio if self.vertical.has_baro else 1.0  # a measured speed, not an integral
+        return hover * min(ceiling, max(st.floor_thrust_ratio, ratio))
 
     def blind_descent(self, rate_m_s: float) -> AttitudeCommand | None:
         """Level (coasting) descent on the vertical filter that cannot climb, until the ground proves touchdown."""

@@ -79,6 +79,7 @@ TRANSITIONS: tuple[Row, ...] = (
     Row(T.FS_LAND, G.TRACKED, S.LAND, effects=(r.note_degraded,)),
     Row(T.LOST, S.LAND, S.BLINDLAND, effects=(r.note_degraded,)),
     Row(T.RECOVERED, S.BLINDLAND, S.LAND, guard=r.map_metric, effects=(r.engage_controller,)),
+    Row(T.FS_LAND, S.BLINDLAND, S.LAND, guard=r.metric_pose_above_blind_height, effects=(r.engage_controller,)),
     Row(T.FS_BLINDLAND, (G.TRACKED, S.SAFETHRUST, S.LAND), S.BLINDLAND, effects=(r.note_degraded,)),
     Row(T.FS_DISARM, (G.AIRBORNE, S.PREFLIGHT), S.EMERGENCY, effects=(r.emergency_stop,)),
     # operator commands (a ground station: abort lands now, pause holds position until resume)

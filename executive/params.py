@@ -11,6 +11,7 @@ import numpy as np
 
 from executive.health import Geofence, HealthParams
 from hal.ranges import Interval, above, between, check_ranges, closed
+from hal.world import World
 
 
 @dataclass(frozen=True)
@@ -71,9 +72,11 @@ class LandParams:
     touchdown_window_s: float = 0.5  # of fresh IMU data with low thrust, no motion and no acceleration
     touchdown_accel_tol_g: float = 0.05  # |downward acceleration| below this fraction of g
     touchdown_thrust_ratio: float = 0.88  # thrust at most this share of hover (in the air: >= 0.12 g down)
+    wall_margin_m: float = 0.15  # a landing on the pose first moves this far beyond the vehicle's radius off walls
 
     def validate(self) -> None:
         check_ranges(self, {"descent_rate_m_s": above(0.0, 5.0), "blind_below_m": above(0.0, 10.0),
+                            "wall_margin_m": closed(0.0, 5.0),
                             "touchdown_window_s": above(0.0, 10.0), "touchdown_accel_tol_g": above(0.0, 0.5),
                             "touchdown_thrust_ratio": between(0.5, 0.95)})
         if not self.touchdown_accel_tol_g < 1.0 - self.touchdown_thrust_ratio:
@@ -83,8 +86,8 @@ class LandParams:
 
 @dataclass(frozen=True)
 class SafeThrustParams:
-    """Safe thrust, Eq. (7): the mean hover thrust (never more) with the attitude of the last hover, the
-    velocity known at the loss braked; a blind landing after `timeout_s`."""
+    """Safe thrust, Eq. (7): the mean hover thrust (never more without a barometer) with the attitude of the last
+    hover, the velocity known at the loss braked; a blind landing after `timeout_s`."""
 
     timeout_s: float = 3.0
     blind_descent_rate_m_s: float = 0.3
@@ -93,9 +96,11 @@ class SafeThrustParams:
     brake_max_tilt_rad: float = 0.14  # about 8 deg
     ceiling_drop_per_s: float = 0.05  # blind descent: thrust ceiling fall while not descending
     floor_thrust_ratio: float = 0.7
+    baro_hold_max_ratio: float = 1.05  # with a barometer the height hold may push this far over hover to stop a sink
 
     def validate(self) -> None:
         check_ranges(self, {"timeout_s": above(0.0, 600.0), "blind_descent_rate_m_s": above(0.0, 5.0),
+                            "baro_hold_max_ratio": closed(1.0, 1.2),
                             "descent_gain": above(0.0, 10.0), "brake_time_constant_s": above(0.0, 10.0),
                             "brake_max_tilt_rad": above(0.0, 0.5), "ceiling_drop_per_s": above(0.0, 1.0),
                             "floor_thrust_ratio": Interval(0.5, 0.95, hi_open=True)})
@@ -131,6 +136,8 @@ class ExecutiveParams:
     geofence: Geofence
     land_at_end: bool = True
     cruise_speed_m_s: float = 0.5  # setpoint speed along a leg; 0 jumps to the waypoint (paper's steps)
+    world: World = field(default_factory=World)  # walls a landing keeps clear of
+    vehicle_radius_m: float = 0.30  # the vehicle's sphere against walls
 
 
 @dataclass(frozen=True)

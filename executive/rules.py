@@ -39,6 +39,11 @@ def map_metric(ctx: MissionContext) -> bool:
     return ctx.map_metric()
 
 
+def metric_pose_above_blind_height(ctx: MissionContext) -> bool:
+    """A metric pose where the camera still sees the map: a landing can be flown on it."""
+    return ctx.map_metric() and ctx.estimated_height_m() > ctx.params.land.blind_below_m
+
+
 def acquire_retry_left(ctx: MissionContext) -> bool:
     return ctx.progress.acquire_attempts < ctx.params.takeoff.acquire_retries
 

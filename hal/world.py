@@ -173,6 +173,23 @@ class World:
                 return index
         return None
 
+    def landing_xy(self, x: float, y: float, clearance_m: float) -> tuple[float, float]:
+        """The nearest (x, y) from which a vertical descent to the ground keeps `clearance_m` from every wall (a
+        wall is solid below its openings): pushed out along each close wall's normal, on the side it is on."""
+        for _ in range(4):  # a corner pushes out of one wall into the next: a few rounds settle it
+            moved = False
+            for wall in self.walls:
+                along, normal, _ = wall.local((x, y, 0.0))
+                keep = wall.thickness_m / 2.0 + clearance_m
+                if -clearance_m < along < wall.length_m + clearance_m and abs(normal) < keep:
+                    ux = (wall.end_m[0] - wall.start_m[0]) / wall.length_m
+                    uy = (wall.end_m[1] - wall.start_m[1]) / wall.length_m
+                    push = math.copysign(keep, normal if normal != 0.0 else 1.0) - normal
+                    x, y, moved = x - uy * push, y + ux * push, True
+            if not moved:
+                break
+        return x, y
+
     def sweep(self, r0_I: list[float], r1_I: list[float], radius_m: float) -> tuple[int | None, list[tuple[int, int]]]:
         """A sphere moved from r0 to r1 (one simulation step): the wall it touches at r1, or None and the
         (wall, opening) pairs it passed through."""

@@ -6,6 +6,7 @@ the state, the command and the side effects.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 
@@ -14,7 +15,7 @@ import pytest
 
 from estimators.base import TrackingQuality
 from executive.failsafe import FLAG_ACTIONS, Action, FailsafePolicy, required_action
-from executive.health import HealthFlags
+from executive.health import Geofence, HealthFlags
 from executive.machine import TRANSITIONS, Row, live_transitions, mermaid
 from executive.phases import SHIPPED, Phase, groups_of
 from executive.vocabulary import State
@@ -552,9 +553,9 @@ def test_without_the_toy_phase_a_converged_hover_with_nothing_left_stays():
 MG = 1.2 * 9.81
 
 
-def airborne(height_m: float = 1.0, **world) -> Harness:
+def airborne(height_m: float = 1.0, params: dict | None = None, **world) -> Harness:
     """A harness over a vertical world, hovering at height_m on the hover thrust."""
-    h = Harness(world=VerticalWorld(height_m=height_m, thrust_n=MG, **world))
+    h = Harness(world=VerticalWorld(height_m=height_m, thrust_n=MG, **world), **(params or {}))
     h.ctx.thrust.hover_samples.extend([MG] * 40)
     h.ctx.vertical.x[0] = -height_m
     return h
@@ -582,6 +583,27 @@ def test_a_link_drop_in_the_blind_landing_never_passes_for_a_touchdown():
     h.backend.connected = True
     fly_until_landed(h, 20.0)
     assert h.backend.world.max_impact_m_s < 1.0
+
+
+def test_a_landing_the_failsafe_asks_for_flies_on_a_pose_that_is_back_during_the_blind_landing():
+    """Campaign (issue 12, rect_loop): the pose came back 0.6 m up in the blind landing, but outside the geofence:
+    the policy asked for a landing (not all clear), so the blind descent went on drifting with the wind."""
+    far = Geofence(x_m=(-1.0, 1.0), y_m=(-1.0, 1.0), max_height_m=3.0)
+    h = airborne(0.8, {"geofence": far})
+    h.put("blindland")
+    h.lose()
+    h.tick(5)
+    h.track((0.5, -1.2, -0.8))  # back, beyond the fence
+    record = h.tick()
+    assert "geofence_breach" in record.flags and record.action == "LAND"
+    assert h.state == "land"
+    low = airborne(0.2, {"geofence": far})  # guard false: below blind_below_m the blind descent goes on
+    low.put("blindland")
+    low.lose()
+    low.tick(5)
+    low.track((0.5, -1.2, -0.2))
+    low.tick(2)
+    assert low.state in ("blindland", "landed")
 
 
 def test_a_blind_descent_cannot_climb_on_an_accelerometer_bias_or_a_high_hover_estimate():
@@ -656,6 +678,37 @@ def test_the_trim_is_learnt_while_holding_a_setpoint_even_when_gusts_keep_the_ho
     assert h.state == "safethrust"
     held = h.backend.writes[-1]
     assert (held.roll_rad, held.pitch_rad) == pytest.approx((-0.012, 0.009), abs=1e-3)
+
+
+def test_a_landing_beside_a_wall_moves_off_it_before_it_descends():
+    """Campaign (issue 12, EMAV): safe thrust stopped the vehicle 0.15-0.35 m from the window's wall, and the landing
+    on the pose came straight down into the solid wall below the window."""
+    from hal.world import Opening, Wall, World
+
+    from executive.phases.land import Land
+
+    wall = Wall((3.0, -2.0), (3.0, 2.0), openings=(Opening(2.0, 1.0, 1.0),))
+    h = Harness()
+    h.ctx.params = dataclasses.replace(h.ctx.params, world=World(walls=(wall,)))
+    h.ctx.setpoint.cruise_speed_m_s = 0.5
+    h.put("flight_hover", setpoint=(2.8, 0.0, -1.0))
+    h.track((2.8, 0.0, -1.0))
+    h.tick()
+    h.put("land", setpoint=(2.8, 0.0, -1.0))
+    Land().enter(h.ctx)
+    h.tick()
+    clear_x = 3.0 - wall.thickness_m / 2 - h.ctx.params.vehicle_radius_m - h.ctx.params.land.wall_margin_m
+    assert h.ctx.setpoint.target_r_I == pytest.approx([clear_x, 0.0, -1.0])
+    for _ in range(60):  # the setpoint goes out at cruise speed first, at the same height
+        h.track((2.8, 0.0, -1.0))
+        h.tick()
+        if h.ctx.setpoint.target_r_I is None:
+            break
+        assert h.ctx.setpoint.r_I[2] == pytest.approx(-1.0)
+    assert h.ctx.setpoint.r_I[0] == pytest.approx(clear_x)
+    h.track((clear_x, 0.0, -1.0))
+    h.tick(4)
+    assert h.ctx.setpoint.r_I[2] > -1.0 and h.ctx.setpoint.r_I[0] == pytest.approx(clear_x)  # now it descends
 
 
 def test_a_hold_on_a_poor_pose_lands_on_it_after_the_hold_timeout():

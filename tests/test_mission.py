@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import copy
+import math
 import types
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -269,6 +271,24 @@ def test_no_waypoints_is_a_takeoff_hover_land_mission_only_when_it_lands(tmp_pat
     assert mission.mission.land and mission.mission.waypoints == ()
     err = error_of(tmp_path, "name: x\nmission:\n  waypoints: []\n  land: false\n")
     assert (err.key_path, err.line) == ("mission.waypoints", 3) and "needs at least one waypoint" in err.reason
+
+
+def test_a_landing_point_is_pushed_out_until_a_vertical_descent_clears_every_wall():
+    """World.landing_xy against the simulator's collision test: from points beside, behind and in the corner of
+    walls (one with a window), the descent line from 1.5 m to the ground touches no wall with the vehicle's sphere."""
+    from hal.world import Opening, Wall, World
+
+    world = World(walls=(Wall((3.0, -2.0), (3.0, 2.0), openings=(Opening(2.0, 1.0, 1.0),)),
+                         Wall((3.0, 2.0), (7.0, 2.0))))
+    radius = 0.3
+    for x, y in [(2.8, 0.0), (3.2, 0.1), (3.0, 1.95), (3.1, 1.9), (2.0, 0.0), (6.9, 2.2)]:
+        lx, ly = world.landing_xy(x, y, radius + 0.01)
+        for h in np.linspace(0.0, 1.5, 31):
+            assert world.collision(np.array([lx, ly, -h]), radius) is None, (x, y, lx, ly, h)
+        moved = math.hypot(lx - x, ly - y)
+        assert moved <= 0.5  # the nearest such point, not anywhere
+    assert world.landing_xy(2.0, 0.0, 0.31) == (2.0, 0.0)  # clear already: unchanged
+    assert world.landing_xy(2.8, 0.0, 0.31) == pytest.approx((3.0 - 0.05 - 0.31, 0.0))
 
 
 def test_wall_clearance_is_the_simulators_collision_test():

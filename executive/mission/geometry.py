@@ -37,6 +37,11 @@ def sim_params(params: Any, depth: int = 3) -> SimParams | None:
     return None
 
 
+def vehicle_radius_m(mission: Any) -> float:
+    """The vehicle's sphere against walls: the simulator's collision sphere (its default on other backends)."""
+    return (sim_params(mission.backend.params) or SimParams()).physics.collision_radius_m
+
+
 def check_geometry(mission: Any) -> None:
     """Raise ValueError("key.path: reason") for the first point or leg of the mission the vehicle cannot fly."""
     plan, world = mission.mission, mission.world
@@ -47,7 +52,7 @@ def check_geometry(mission: Any) -> None:
     if len(world.walls) > MAX_WALLS:
         raise ValueError(f"world.walls: at most {MAX_WALLS} walls, got {len(world.walls)}")
     sim = sim_params(mission.backend.params) or SimParams()
-    radius = sim.physics.collision_radius_m
+    radius = vehicle_radius_m(mission)
     ground = np.array([sim.start_xy_m[0], sim.start_xy_m[1], 0.0])
     takeoff = np.array([sim.start_xy_m[0], sim.start_xy_m[1], -plan.takeoff_height_m])
     points = [("mission.takeoff_height_m", "the takeoff point", takeoff)]
