@@ -1091,7 +1091,8 @@ def _manoeuvre(rows: np.ndarray) -> np.ndarray:
 @pytest.mark.sitl
 def test_a_lateral_step_at_30_deg_on_a_boosting_ardupilot_flies_as_without_boost(monkeypatch):
     """ATC_ANGLE_BOOST 1 with the backend's compensation flies the step the way an ArduPilot without boost does:
-    truth height within 5 cm of it all the way through; a backend unaware of the boost (today's) climbs."""
+    truth height within 5 cm of it all the way through, and within 5 cm of the hover height (the thrust follows
+    the tilt the vehicle has, not the one commanded: it climbed 39 cm); a backend unaware of the boost climbs."""
     reference = _lateral_step_flight(VehicleSimParams(angle_boost=0))["rows"]
     boosted = _lateral_step_flight(VehicleSimParams(angle_boost=1))["rows"]
     monkeypatch.setattr(MavlinkBackend, "_ensure_angle_boost", lambda self: setattr(self, "autopilot_boosts", False))
@@ -1100,6 +1101,8 @@ def test_a_lateral_step_at_30_deg_on_a_boosting_ardupilot_flies_as_without_boost
     assert math.degrees(step[:, 3].max()) > 27.0  # the manoeuvre tilts the vehicle about 30 deg
     n = min(len(step), len(ref))
     assert np.max(np.abs(step[:n, 1] - ref[:n, 1])) < 0.05
+    hover = np.median(boosted[(boosted[:, 0] > step[0, 0] - 3.0) & (boosted[:, 0] < step[0, 0] - 0.5), 1])
+    assert np.max(np.abs(step[:, 1] - hover)) < 0.05
     today = _manoeuvre(unaware)
     n = min(len(today), len(ref))
     assert np.max(today[:n, 1] - ref[:n, 1]) > 0.15  # the double tilt compensation climbs

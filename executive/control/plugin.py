@@ -91,12 +91,23 @@ class LqgController(PositionController):
         x.commit(float(applied[0]))
         y.commit(float(applied[1]))
         z.commit(float(applied[2]))
+        thrust = self._thrust_at_actual_tilt(float(applied[2]), thrust)
         yaw_rate = yaw_rate_command(yaw_ref - self.yaw_estimate_rad, self.yaw_rate_rad_s, self.yaw_threshold_rad)
         self.yaw_estimate_rad = wrap_angle(self.yaw_estimate_rad + yaw_rate * self.dt_s)
         self.last_forces_I = demand
         self.last_forces_applied_I = applied
         self.last_yaw_rate_rad_s = yaw_rate
         return AttitudeCommand(roll_rad=roll, pitch_rad=pitch, yaw_rate_rad_s=yaw_rate, thrust_n=thrust)
+
+    def _thrust_at_actual_tilt(self, fz_n: float, thrust_n: float) -> float:
+        """Eq. (6) divides by the commanded tilt, but the attitude loop lags it: tilting up, the real tilt is
+        smaller and the vehicle climbs (20 cm in a 30 deg step). The vertical force comes out right with the
+        tilt the observers' force states say the vehicle has over this period."""
+        fx, fy = self.axes[0].actual_force(), self.axes[1].actual_force()
+        if fx is None or fy is None:
+            return thrust_n
+        vertical = self.vehicle.mass_kg * self.vehicle.g_m_s2 - fz_n
+        return min(math.hypot(vertical, fx, fy), self.vehicle.max_thrust_n)
 
     def resync(self, r_I: np.ndarray, yaw_rad: float) -> None:
         """Observers and references at the measured pose, integrators kept (after a link drop)."""

@@ -134,6 +134,13 @@ class AxisController:
         if g.K_ref is not None:
             self._advance_reference()
 
+    def actual_force(self) -> float | None:
+        """The model's actual force over the period just committed (mean of its start and end), on an axis whose
+        plant has the attitude loop's force states (x, y); None on the others (z)."""
+        if self.g.n_plant < 4:
+            return None
+        return 0.5 * (float(self._x_bar[2]) + float(self.x_hat[2]))
+
     def _advance_reference(self) -> None:
         """Reference model: x_ref[k+1] = F x_ref + G u_ref, u_ref[k+1] = u_ref + dt w, w = -K_ref e (clipped)."""
         g = self.g
