@@ -1,7 +1,7 @@
 """Flight figures from the step records: per-phase RMS error to the setpoint, outcome, trajectories.
 
 Keys of summary.json (stable; other tools read them):
-  outcome: landed | safe_landed | crashed | aborted
+  outcome: landed | safe_landed | crashed | aborted | left_geofence (a pose outside the geofence was seen)
   window_passed: true | false | null (no window in the world, or no ground truth)
   states: [[time_s, state], ...] every state entered, in order
   transitions: [[time_s, source, dest, trigger, reason], ...]
@@ -12,7 +12,7 @@ Keys of summary.json (stable; other tools read them):
 Keys judged from ground truth (executive/truth_figures.py; all null without an evaluation channel):
   truth_outcome: landed | crashed | airborne_at_end | flyaway | timeout | error (executive/truth_outcome.py)
   misreported: true when `outcome` claims what the truth contradicts (landed/safe_landed/aborted claim
-    "at rest on the ground", crashed claims "vehicle lost")
+    "at rest on the ground", crashed claims "vehicle lost", left_geofence "out of the fence")
   good_pose_max_error_m: largest |estimate - truth| over the poses reported GOOD (null: none reported)
   confident_wrong_pose: good_pose_max_error_m > 0.10
   tracking_rms_m: RMS of |truth - setpoint| over the controlled states (acquire, flight_*, land)
@@ -100,9 +100,12 @@ def estimate_error(recorder: FlightRecorder) -> dict:
     return error_stats(errors)
 
 
-def outcome(final_state: str, degraded: bool, crashed: bool | None) -> str:
+def outcome(final_state: str, degraded: bool, crashed: bool | None, fence_breached: bool = False) -> str:
+    """What the executive says of the flight; a geofence breach it saw is said, however the flight ended."""
     if crashed or final_state == State.EMERGENCY:
         return "crashed"
+    if fence_breached:
+        return "left_geofence"
     if final_state == State.ABORT:
         return "aborted"
     if final_state == State.LANDED:
@@ -141,7 +144,8 @@ def flight_summary(mission, executive, recorder: FlightRecorder, truth, names: t
     phases = phase_errors(recorder, use_truth=False)
     return {
         "mission": mission.name,
-        "outcome": outcome(executive.state, executive.ctx.progress.degraded, crashed),
+        "outcome": outcome(executive.state, executive.ctx.progress.degraded, crashed,
+                           any("geofence_breach" in rec.flags for rec in recorder.records)),
         "window_passed": window_passed,
         "final_state": executive.state,
         "states": [[0.0, str(State.PREFLIGHT)]] + [[round(t.t_s, 3), t.dest] for t in transitions],

@@ -15,7 +15,8 @@ thrust sampled once per executive step, plus one sample after the run). Outcomes
 
 The executive's own `outcome` claims something about the vehicle; it is **misreported** when the
 claim and the truth disagree: landed / safe_landed / aborted claim "at rest on the ground" (truth
-landed or timeout); crashed claims "vehicle lost" (truth crashed, flyaway or airborne_at_end).
+landed or timeout); crashed claims "vehicle lost" (truth crashed, flyaway or airborne_at_end);
+left_geofence claims the fence was left (truth flyaway).
 """
 
 from __future__ import annotations
@@ -30,7 +31,8 @@ TRUTH_OUTCOMES = ("landed", "crashed", "airborne_at_end", "flyaway", "timeout", 
 MOTORS_OFF_N = 0.1  # thrust below this is motors off (the sim applies exactly 0 when disarmed)
 _ON_THE_GROUND = ("landed", "timeout")
 _LOST = ("crashed", "flyaway", "airborne_at_end")
-_CLAIMS = {"landed": _ON_THE_GROUND, "safe_landed": _ON_THE_GROUND, "aborted": _ON_THE_GROUND, "crashed": _LOST}
+_CLAIMS = {"landed": _ON_THE_GROUND, "safe_landed": _ON_THE_GROUND, "aborted": _ON_THE_GROUND, "crashed": _LOST,
+           "left_geofence": ("flyaway",)}
 
 
 @dataclass

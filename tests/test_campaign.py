@@ -83,7 +83,8 @@ def test_no_trace_is_an_error():
 @pytest.mark.parametrize("executive, truth, expected", [
     ("landed", "landed", False), ("safe_landed", "timeout", False), ("aborted", "landed", False),
     ("safe_landed", "airborne_at_end", True), ("landed", "crashed", True), ("aborted", "flyaway", True),
-    ("crashed", "airborne_at_end", False), ("crashed", "landed", True), (None, "error", False)])
+    ("crashed", "airborne_at_end", False), ("crashed", "landed", True), (None, "error", False),
+    ("left_geofence", "flyaway", False), ("left_geofence", "landed", True), ("safe_landed", "flyaway", True)])
 def test_misreported_when_the_executive_claims_what_the_truth_contradicts(executive, truth, expected):
     assert misreported(executive, truth) is expected
 

@@ -711,6 +711,19 @@ def test_a_landing_beside_a_wall_moves_off_it_before_it_descends():
     assert h.ctx.setpoint.r_I[2] > -1.0 and h.ctx.setpoint.r_I[0] == pytest.approx(clear_x)  # now it descends
 
 
+def test_a_landing_place_is_inside_the_geofence_and_a_seen_breach_is_said_in_the_outcome():
+    """Campaign case 797: the wind took the blind vehicle 5 cm out of the fence; it landed there and said
+    safe_landed. Now the landing comes back in first, and the outcome says the fence was left."""
+    from executive.summary import outcome
+
+    h = Harness(geofence=Geofence(x_m=(-1.0, 4.5), y_m=(-1.0, 3.0), max_height_m=2.5))
+    margin = h.ctx.params.vehicle_radius_m + h.ctx.params.land.wall_margin_m
+    assert h.ctx.clear_of_walls(0.4, -1.05) == pytest.approx((0.4, -1.0 + margin))
+    assert h.ctx.clear_of_walls(2.0, 1.0) == (2.0, 1.0)
+    assert outcome("landed", True, False, fence_breached=True) == "left_geofence"
+    assert outcome("landed", True, False) == "safe_landed" and outcome("landed", True, True, True) == "crashed"
+
+
 def test_a_hold_on_a_poor_pose_lands_on_it_after_the_hold_timeout():
     """Class 8: a POOR pose held the vehicle for 220 s until the mission time limit started a blind landing."""
     h = Harness(wps=waypoints((1.0, 0.0, -1.0)))
