@@ -28,7 +28,7 @@ class InertialCoast:
 
     def __init__(self, v_I: np.ndarray, trim_rad: tuple[float, float], yaw_rad: float, vehicle: VehicleParams,
                  time_constant_s: float, max_tilt_rad: float,
-                 clear_of_walls: Callable[[float, float], tuple[float, float]] | None = None) -> None:
+                 safe_place_xy: Callable[[float, float], tuple[float, float]] | None = None) -> None:
         self.v_xy = np.array([float(v_I[0]), float(v_I[1])])
         self.trim_rad = trim_rad
         self.yaw_rad = yaw_rad
@@ -37,7 +37,7 @@ class InertialCoast:
         self.max_accel_m_s2 = vehicle.g_m_s2 * math.tan(max_tilt_rad)
         self._last_t: float | None = None
         self.hold_r_I: np.ndarray | None = None  # where the late poses are held to (the first one's place)
-        self.clear_of_walls = clear_of_walls  # (x, y) -> the nearest place a hold keeps clear of the walls
+        self.safe_place_xy = safe_place_xy  # (x, y) -> the nearest place inside the fence and clear of the walls
         self._commanded: deque[tuple[float, np.ndarray]] = deque(maxlen=64)  # (t, horizontal accel) sent
 
     HOLD_KP_PER_S2 = 1.0  # the hold on late poses: natural frequency 1 rad/s...
@@ -59,7 +59,7 @@ class InertialCoast:
             r_xy, v_xy = self._carried_forward(late_pose, now_s)
             if self.hold_r_I is None:
                 x, y = float(late_pose[0][0]), float(late_pose[0][1])
-                self.hold_r_I = np.array(self.clear_of_walls(x, y) if self.clear_of_walls else (x, y))
+                self.hold_r_I = np.array(self.safe_place_xy(x, y) if self.safe_place_xy else (x, y))
             accel = -self.HOLD_KP_PER_S2 * (r_xy - self.hold_r_I) - self.HOLD_KV_PER_S * v_xy
             self.v_xy = v_xy  # the poses know the speed better than the model
             norm = float(np.linalg.norm(accel))

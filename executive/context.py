@@ -130,9 +130,9 @@ class MissionContext:
         st = self.params.safe_thrust
         yaw = self.poses.good.yaw_rad if self.poses.good is not None else 0.0
         self.coast = InertialCoast(self.poses.velocity_I(self.now_s), self.thrust.trim_rad(), yaw, self.vehicle,
-                                   st.brake_time_constant_s, st.brake_max_tilt_rad, self.clear_of_walls)
+                                   st.brake_time_constant_s, st.brake_max_tilt_rad, self.safe_place_xy)
 
-    def clear_of_walls(self, x: float, y: float) -> tuple[float, float]:
+    def safe_place_xy(self, x: float, y: float) -> tuple[float, float]:
         """The nearest (x, y) inside the geofence where the vehicle's sphere, with the landing's margin, keeps clear
         of every wall all the way down (a hold or a landing beside a wall drifts or descends into it; one that
         the wind took out of the fence comes back in first)."""

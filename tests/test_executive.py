@@ -718,8 +718,8 @@ def test_a_landing_place_is_inside_the_geofence_and_a_seen_breach_is_said_in_the
 
     h = Harness(geofence=Geofence(x_m=(-1.0, 4.5), y_m=(-1.0, 3.0), max_height_m=2.5))
     margin = h.ctx.params.vehicle_radius_m + h.ctx.params.land.wall_margin_m
-    assert h.ctx.clear_of_walls(0.4, -1.05) == pytest.approx((0.4, -1.0 + margin))
-    assert h.ctx.clear_of_walls(2.0, 1.0) == (2.0, 1.0)
+    assert h.ctx.safe_place_xy(0.4, -1.05) == pytest.approx((0.4, -1.0 + margin))
+    assert h.ctx.safe_place_xy(2.0, 1.0) == (2.0, 1.0)
     assert outcome("landed", True, False, fence_breached=True) == "left_geofence"
     assert outcome("landed", True, False) == "safe_landed" and outcome("landed", True, True, True) == "crashed"
 

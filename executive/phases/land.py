@@ -53,7 +53,7 @@ class Land(Phase):
         """A setpoint from which the descent would touch a wall (where the landing began, or where a link drop
         left the vehicle) first moves out at its height to the nearest place clear of the walls."""
         r = ctx.setpoint.r_I
-        x, y = ctx.clear_of_walls(float(r[0]), float(r[1]))
+        x, y = ctx.safe_place_xy(float(r[0]), float(r[1]))
         if np.hypot(x - r[0], y - r[1]) > 0.01:
             ctx.setpoint.target_r_I = np.array([x, y, float(r[2])])
             log.info("t=%.2f landing: first %.2f m off the wall, to (%.2f, %.2f)", ctx.now_s,
