@@ -53,13 +53,18 @@ class BlindDescent:
         self._start_t: float | None = None
         self._last_t: float | None = None
 
-    def update(self, now_s: float, v_down_m_s: float) -> float:
-        """The thrust to command (N) for the vertical speed now."""
+    def update(self, now_s: float, v_down_m_s: float, fresh: bool = True) -> float:
+        """The thrust to command (N) for the vertical speed now; without `fresh` sensor data (a link drop)
+        the speed is stale and says nothing: the ceiling and the descent's clock wait for data (a ceiling
+        that fell through a drop could not brake the descent the autopilot began meanwhile)."""
         lim = self.limits
         if self._start_t is None:
             self._start_t = now_s
         dt = 0.0 if self._last_t is None else max(0.0, now_s - self._last_t)
         self._last_t = now_s
+        if not fresh:
+            self._start_t += dt
+            dt = 0.0
         overdue = now_s - self._start_t > self.expected_s
         if v_down_m_s < 0.5 * self.rate_m_s or overdue:
             drop = lim.ceiling_drop_per_s * (2.0 if overdue else 1.0)

@@ -620,6 +620,22 @@ def test_a_blind_descent_cannot_climb_on_an_accelerometer_bias_or_a_high_hover_e
     assert max(thrust_ratios) < 1.0  # never the hover estimate or more
 
 
+def test_a_blind_descent_keeps_its_ceiling_through_a_data_gap_so_it_can_brake_after_it():
+    """Campaign cases 1030, 1072, 1200 (ptam, link drops of 2.0-2.5 s): while the link was down the filter's
+    speed read 0, the ceiling fell to 0.9 of hover, and the descent the autopilot began meanwhile hit the
+    ground at 1.03 m/s. A stale speed says nothing: the ceiling waits for fresh data."""
+    from executive.descent import BlindDescent, DescentLimits
+    d = BlindDescent(MG, 0.3, 1.0, DescentLimits(), height_m=1.0)
+    for k in range(200):  # 2 s without fresh data, the speed stuck at 0
+        d.update(0.01 * k, 0.0, fresh=False)
+    assert d.ceiling_ratio == DescentLimits().ceiling_ratio
+    thrust = d.update(2.01, 0.6)  # data again: descending at twice the rate
+    assert thrust == pytest.approx(DescentLimits().ceiling_ratio * MG)
+    for k in range(100):  # and a fresh speed that does not descend still lowers the ceiling
+        d.update(2.02 + 0.01 * k, 0.0)
+    assert d.ceiling_ratio < DescentLimits().ceiling_ratio - 0.04
+
+
 def test_a_blind_landing_takes_a_metric_pose_that_comes_back():
     """Class 2: the blind descent ignored a good pose that was available."""
     h = airborne(1.0)

@@ -961,3 +961,50 @@ def test_a_surveyed_map_lets_the_emav_mission_take_off_without_bootstrap(tmp_pat
     poses = [p for rec in result.recorder.records for p in rec.poses]
     assert not any("bootstrap_done" in p.flags for p in poses)
     assert "relocalised" in next(p for p in poses if p.has_pose).flags
+
+
+def _hover_with_gyro_bias(bias_H: np.ndarray, seconds: float, visual_every_s: float | None,
+                          realign_every_s: float | None) -> tuple[float, np.ndarray]:
+    """Hover level (true attitude identity) with a gyro bias: (final attitude error deg, learnt bias)."""
+    from estimators.ptam.attitude import AttitudeFilter, AttitudeGains
+    f = AttitudeFilter(np.eye(3), 0.0, AttitudeGains())
+    dt, t, next_visual, next_realign = 0.005, 0.0, visual_every_s, realign_every_s
+    while t < seconds:
+        t += dt
+        f.propagate(t, bias_H)  # the true rate is zero: the gyro reads its bias
+        if next_visual is not None and t >= next_visual:
+            f.correct(np.eye(3), frames=9, t_s=t)  # vision: the true attitude
+            next_visual += visual_every_s
+        if next_realign is not None and t >= next_realign:
+            R = f.R_IH
+            gravity_I = R @ np.array([0.0, 0.0, -1.0])  # where the filter would put the accelerometer's -g
+            from hal.frames import rotation_between
+            f.rotate(rotation_between(-gravity_I, np.array([0.0, 0.0, 1.0])), t)
+            next_realign += realign_every_s
+    return math.degrees(float(np.linalg.norm(so3_log(f.R_IH)))), f.bias_H
+
+
+def test_the_attitude_filter_learns_a_gyro_bias_step_from_vision_and_from_the_realigns():
+    """Campaign cases 1113, 1155, 1071 (ptam, gyro bias steps of 0.02-0.035 rad/s): the held tilt drifted
+    1 deg/s, keyframes froze it into the map, a realign over 4 deg was refused, GOOD poses were 0.5-2 m off
+    and the vehicle left the geofence. The bias is a state now: learnt from vision's corrections and,
+    independently of the map, from the tilt each realign removes over the time since the last."""
+    bias = np.array([0.0063, 0.01514, 0.01264])  # case 1113's step
+    error_deg, learnt = _hover_with_gyro_bias(bias, 20.0, visual_every_s=0.3, realign_every_s=None)
+    assert np.linalg.norm(learnt - bias) < 0.1 * np.linalg.norm(bias)
+    assert error_deg < 1.5  # the tilt error left decays at the slow tilt gain: the next realign removes it
+    error_deg, learnt = _hover_with_gyro_bias(bias, 31.0, visual_every_s=None, realign_every_s=7.5)
+    assert np.linalg.norm(learnt[:2] - bias[:2]) < 0.05 * np.linalg.norm(bias[:2])  # gravity sees the tilt axes
+    assert error_deg < 1.0 + math.degrees(abs(bias[2])) * 31.0  # ...never yaw
+    error_deg, learnt = _hover_with_gyro_bias(bias, 31.0, visual_every_s=0.3, realign_every_s=7.5)
+    assert error_deg < 0.5 and np.linalg.norm(learnt - bias) < 0.1 * np.linalg.norm(bias)
+    unbiased_deg, unbiased = _hover_with_gyro_bias(np.zeros(3), 20.0, visual_every_s=0.3, realign_every_s=7.5)
+    assert unbiased_deg < 1e-6 and np.linalg.norm(unbiased) < 1e-9
+
+
+def test_a_realign_of_a_tilt_a_gyro_bias_can_have_built_up_is_applied():
+    """The 4 deg bound of a realign grows with the drift a bounded gyro bias can cause since the last one."""
+    from estimators.ptam.attitude import AttitudeFilter, AttitudeGains
+    f = AttitudeFilter(np.eye(3), 0.0, AttitudeGains())
+    assert f.max_tilt_drift_rad(0.0) == 0.0
+    assert math.degrees(f.max_tilt_drift_rad(2.0)) == pytest.approx(math.degrees(2.0 * 0.1))

@@ -5,6 +5,12 @@ visual pose confuses a tilt with a sideways shift; that error would be frozen in
 keyframe and map point. The gyro does not make it: so tilt comes from the gyro (levelled from
 gravity at rest, realigned to gravity while hovering) with only a slow pull towards vision,
 while yaw, which vision observes well, follows vision quickly.
+
+A gyro bias (a step in flight, or the turn-on bias) would turn the held tilt into a drift that
+new keyframes then freeze into the map, so vision alone cannot undo it. The filter therefore
+estimates the bias (Mahony's integral term) from vision's corrections and, independently of the
+map, from each realign: the tilt a realign removes, over the time since the tilt was last known,
+is the tilt-axis bias.
 """
 
 from __future__ import annotations
@@ -24,6 +30,10 @@ class AttitudeGains:
 
     yaw: float = 0.1
     tilt: float = 0.002
+    bias_yaw: float = 1.0  # integral gains of the gyro bias on vision's error, 1/s^2
+    bias_tilt: float = 0.3
+    bias_realign: float = 0.8  # fraction of a realign's implied bias rate taken into the bias
+    max_bias_rad_s: float = 0.1  # no MEMS gyro of a MAV drifts faster (bias steps of 0.05 rad/s are extreme)
 
 
 class AttitudeFilter:
@@ -35,32 +45,57 @@ class AttitudeFilter:
         self.R_IH = orthonormalize(np.asarray(R_IH, float))
         self.t_s = t_s
         self.gains = gains
+        self.bias_H = np.zeros(3)
+        self.tilt_known_t_s = t_s  # when the tilt was last set from gravity (levelling, realign)
+        self._corrected_t_s = t_s
         self._steps = 0
 
     def propagate(self, t_s: float, gyro_H: np.ndarray) -> None:
         dt = t_s - self.t_s
         if dt > 0:
-            self.R_IH = self.R_IH @ so3_exp(np.asarray(gyro_H, float) * dt)
+            self.R_IH = self.R_IH @ so3_exp((np.asarray(gyro_H, float) - self.bias_H) * dt)
             self._steps += 1
             if self._steps % self.ORTHONORMALIZE_EVERY == 0:
                 self.R_IH = orthonormalize(self.R_IH)
         self.t_s = max(self.t_s, t_s)
 
-    def correct(self, R_IH_visual: np.ndarray, frames: int = 1) -> None:
+    def correct(self, R_IH_visual: np.ndarray, frames: int = 1, t_s: float | None = None) -> None:
         """Pull towards a visual attitude: yaw with the yaw gain, tilt with the tilt gain, compounded over
-        the `frames` since the last correction (the same time constant at a lower correction rate)."""
+        the `frames` since the last correction (the same time constant at a lower correction rate);
+        the bias integrates the error over the time since the last correction."""
         delta = so3_log(R_IH_visual @ self.R_IH.T)
         yaw = float(delta @ E_Z) * E_Z
         tilt = delta - yaw
         n = max(1, int(frames))
         k_yaw, k_tilt = 1.0 - (1.0 - self.gains.yaw) ** n, 1.0 - (1.0 - self.gains.tilt) ** n
+        if t_s is not None:
+            dt = min(max(t_s - self._corrected_t_s, 0.0), 1.0)
+            self._corrected_t_s = t_s
+            g = self.gains
+            self._learn(-dt * (self.R_IH.T @ (g.bias_yaw * yaw + g.bias_tilt * tilt)))
         self.R_IH = orthonormalize(so3_exp(k_yaw * yaw + k_tilt * tilt) @ self.R_IH)
+
+    def _learn(self, step_H: np.ndarray) -> None:
+        self.bias_H = self.bias_H + step_H
+        norm = float(np.linalg.norm(self.bias_H))
+        if norm > self.gains.max_bias_rad_s:
+            self.bias_H *= self.gains.max_bias_rad_s / norm
+
+    def max_tilt_drift_rad(self, t_s: float) -> float:
+        """The tilt a bias within the bound can have built up since the tilt was last known."""
+        return self.gains.max_bias_rad_s * max(t_s - self.tilt_known_t_s, 0.0)
 
     def snap_yaw(self, R_IH_visual: np.ndarray) -> None:
         """Take the visual yaw now, keep the inertial tilt (after a relocalisation)."""
         delta = so3_log(R_IH_visual @ self.R_IH.T)
         self.R_IH = orthonormalize(so3_exp(float(delta @ E_Z) * E_Z) @ self.R_IH)
 
-    def rotate(self, R_corr: np.ndarray) -> None:
-        """Apply a realign's rotation of the inertial frame estimate."""
+    def rotate(self, R_corr: np.ndarray, t_s: float | None = None) -> None:
+        """Apply a realign's rotation of the inertial frame estimate; at t_s it sets the tilt from gravity,
+        and the tilt it removes over the time since the tilt was last known is bias the gyro has."""
+        if t_s is not None:
+            elapsed = t_s - self.tilt_known_t_s
+            if elapsed > 1.0:
+                self._learn(-self.gains.bias_realign * (self.R_IH.T @ so3_log(R_corr)) / elapsed)
+            self.tilt_known_t_s = t_s
         self.R_IH = orthonormalize(R_corr @ self.R_IH)

@@ -26,6 +26,9 @@ from hal.frames import rotation_angle
 from hal.types import ImuSample
 
 
+MAX_REALIGN_DRIFT_DEG = 30.0  # over this a realign is a wrong gravity (motion in the window), whatever the bias
+
+
 class Inertial:
     """IMU propagation, the map's place in I and the motion model of the tracked camera."""
 
@@ -165,7 +168,7 @@ class Inertial:
         self.frames_since_visual_rotation += 1
         if self.attitude is not None and visual_R_CM is not None:
             self.attitude.correct(self.alignment.R_IM @ visual_R_CM.T @ self.mount.R_HC.T,
-                                  self.frames_since_visual_rotation)
+                                  self.frames_since_visual_rotation, t_s)
             self.frames_since_visual_rotation = 0
         if self.ekf.initialized:
             z = self.alignment.R_IM @ pose.center
@@ -209,7 +212,10 @@ class Inertial:
         accel = np.array([s[1] for s in window])
         attitudes = np.array([s[2] for s in window])
         correction = gravity_correction(accel, attitudes, self._velocity_at(t0), self._velocity_at(t1), t1 - t0)
-        if math.degrees(correction.angle_rad) > self.params.max_realign_deg:
+        limit_deg = self.params.max_realign_deg
+        if self.attitude is not None:  # a gyro bias tilts the held attitude at up to its bound since the last realign
+            limit_deg = min(limit_deg + math.degrees(self.attitude.max_tilt_drift_rad(t1)), MAX_REALIGN_DRIFT_DEG)
+        if math.degrees(correction.angle_rad) > limit_deg:
             return RealignResult(False, correction.angle_rad, np.zeros(3),
                                  f"implausible tilt {math.degrees(correction.angle_rad):.1f} deg")
         pivot = r_I.copy()
@@ -217,7 +223,7 @@ class Inertial:
         if self.ekf.initialized:
             self.ekf.rotate_about(correction.R_corr, pivot)
         if self.attitude is not None:
-            self.attitude.rotate(correction.R_corr)
+            self.attitude.rotate(correction.R_corr, t1)
         self._realign_samples.clear()
         self._velocities.clear()
         r_after, _ = self.body_in_I(self.last_pose_M)
