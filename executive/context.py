@@ -20,6 +20,7 @@ from executive.descent import BlindDescent, DescentLimits, TouchdownDetector
 from executive.failsafe import Action
 from executive.health import HealthFlags
 from executive.hover_thrust import HoverThrust
+from executive.liftoff_tilt import LiftoffTilt
 from executive.params import ExecutiveParams, WaypointTarget
 from executive.poses import PoseFeed
 from executive.setpoint import ErrorWindow, Setpoint
@@ -42,6 +43,7 @@ class Progress:
     realign_count: int = 0
     acquire_attempts: int = 0
     realign_attempts: int = 0  # realigns timed out since the last one that was done
+    leg_losses: int = 0  # tracking losses (safe thrust) since the last waypoint was reached
     degraded: bool = False  # a failsafe or a timeout changed the plan
     paused: bool = False  # the operator asked to hold position
     refusal: str = ""  # why the vehicle may not take off, if it may not
@@ -71,6 +73,7 @@ class MissionContext:
         self.progress = Progress()
         self.g_cal = vehicle.g_m_s2  # resting accelerometer magnitude, from preflight
         self.vertical = VerticalEstimator(vehicle.g_m_s2)
+        self.liftoff_tilt = LiftoffTilt()  # what "level" flies at, until a hover has taught the trim
         self.coast: InertialCoast | None = None  # attitude of the blind phases (brake, then trim)
         self.link_down = False  # the HAL link is lost: commands do not reach the vehicle
         self.preflight_imu: list[tuple[float, float, float]] = []
@@ -126,13 +129,25 @@ class MissionContext:
     def level(thrust_n: float) -> AttitudeCommand:
         return AttitudeCommand(0.0, 0.0, 0.0, thrust_n)
 
+    def blind_level(self, thrust_n: float) -> AttitudeCommand:
+        """Level in truth as far as it is known: the trim a hover taught, else the tilt seen since lift-off."""
+        roll, pitch = self.blind_trim_rad()
+        return AttitudeCommand(roll, pitch, 0.0, thrust_n)
+
+    def blind_trim_rad(self) -> tuple[float, float]:
+        """(roll, pitch) to command for no acceleration without a pose."""
+        if self.thrust.has_trim:
+            return self.thrust.trim_rad()
+        tilt = self.liftoff_tilt.tilt_rad(self.now_s)
+        return (0.0, 0.0) if tilt is None else (-tilt[0], -tilt[1])
+
     def start_coasting(self) -> None:
         """At a pose loss: brake the velocity of the last poses over the attitude of the last hover."""
         if self.coast is not None:
             return
         st = self.params.safe_thrust
         yaw = self.poses.good.yaw_rad if self.poses.good is not None else 0.0
-        self.coast = InertialCoast(self.poses.velocity_I(self.now_s), self.thrust.trim_rad(), yaw, self.vehicle,
+        self.coast = InertialCoast(self.poses.velocity_I(self.now_s), self.blind_trim_rad(), yaw, self.vehicle,
                                    st.brake_time_constant_s, st.brake_max_tilt_rad, self.safe_place_xy)
 
     def safe_place_xy(self, x: float, y: float) -> tuple[float, float]:
@@ -150,7 +165,7 @@ class MissionContext:
         """The attitude of the blind phases: coasting (brake, trim; a slow hold on poses that still come but too
         late for the controller) when it was started, else level."""
         if self.coast is None:
-            return self.level(thrust_n)
+            return self.blind_level(thrust_n)
         return self.coast.command(self.now_s, thrust_n, self._late_pose())
 
     def _late_pose(self) -> tuple[np.ndarray, np.ndarray, float] | None:

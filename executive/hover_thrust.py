@@ -46,6 +46,11 @@ class HoverThrust:
             return float(np.mean(self.recent))
         return self.model_hover_n
 
+    @property
+    def has_trim(self) -> bool:
+        """A trim has been learnt (1 s of holding)."""
+        return len(self._attitudes) >= TRIM_SAMPLES
+
     def trim_rad(self) -> tuple[float, float]:
         """(roll, pitch) that held the reached setpoints, on average; level before 1 s of holding."""
         if len(self._attitudes) < TRIM_SAMPLES:

@@ -74,6 +74,8 @@ TRANSITIONS: tuple[Row, ...] = (
     # failsafe actions (the policy fires these; the most severe wins)
     Row(T.FS_HOLD, S.WAYPOINT, S.HOVER, effects=(r.hold_here,)),
     Row(T.FS_SAFETHRUST, G.TRACKED, S.SAFETHRUST),
+    Row(T.RECOVERED, S.SAFETHRUST, S.LAND, guard=r.pose_good_on_a_leg_lost_too_often,
+        effects=(r.engage_controller, r.note_degraded)),
     Row(T.RECOVERED, S.SAFETHRUST, S.HOVER, guard=r.pose_good, effects=(r.engage_controller,)),
     Row(T.TIMEOUT, S.SAFETHRUST, S.BLINDLAND, effects=(r.note_degraded,)),
     Row(T.FS_LAND, G.TRACKED, S.LAND, effects=(r.note_degraded,)),

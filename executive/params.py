@@ -97,9 +97,11 @@ class SafeThrustParams:
     ceiling_drop_per_s: float = 0.05  # blind descent: thrust ceiling fall while not descending
     floor_thrust_ratio: float = 0.7
     baro_hold_max_ratio: float = 1.05  # with a barometer the height hold may push this far over hover to stop a sink
+    max_losses_per_leg: int = 2  # tracking lost this often on one leg: the leg cannot be flown, land on recovery
 
     def validate(self) -> None:
         check_ranges(self, {"timeout_s": above(0.0, 600.0), "blind_descent_rate_m_s": above(0.0, 5.0),
+                            "max_losses_per_leg": closed(1, 100),
                             "baro_hold_max_ratio": closed(1.0, 1.2),
                             "descent_gain": above(0.0, 10.0), "brake_time_constant_s": above(0.0, 10.0),
                             "brake_max_tilt_rad": above(0.0, 0.5), "ceiling_drop_per_s": above(0.0, 1.0),

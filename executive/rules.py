@@ -115,6 +115,14 @@ def realign_failed(ctx: MissionContext) -> None:
 
 def waypoint_done(ctx: MissionContext) -> None:
     ctx.progress.waypoint_index += 1
+    ctx.progress.leg_losses = 0
+
+
+def pose_good_on_a_leg_lost_too_often(ctx: MissionContext) -> bool:
+    """Tracking is back, but it was lost `max_losses_per_leg` times on this leg (a texture-less stretch, a hole in
+    the map): retried again, the vehicle flies into the same loss, each a blind coast nearer a wall (campaign case
+    1012 crashed after the fourth)."""
+    return ctx.pose_good() and ctx.progress.leg_losses >= ctx.params.safe_thrust.max_losses_per_leg
 
 
 def hold_here(ctx: MissionContext) -> None:

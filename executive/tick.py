@@ -193,6 +193,9 @@ class Executive:
                 vertical.update_height(float(pose.r_I[2]))
         if self.state == State.PREFLIGHT and batch.imu:
             vertical.update_at_rest()
+            self.ctx.liftoff_tilt.at_rest(batch)
+        else:
+            self.ctx.liftoff_tilt.update(batch)
 
     def _phase_step(self, batch: SensorBatch) -> AttitudeCommand | None:
         """The active phase's command; a phase that raises fails the executive over to the blind landing."""

@@ -275,6 +275,30 @@ def test_safe_thrust_recovers_to_hover_when_tracking_returns():
     assert np.allclose(h.ctx.setpoint.r_I, (0.4, 0.1, -1.1))
 
 
+def test_tracking_lost_twice_on_one_leg_lands_on_the_recovery_instead_of_flying_into_the_loss_again():
+    """Campaign case 1012 (ptam, a texture-less stretch past EMAV's window): lost, recovered, retried the leg,
+    lost again there, four times, each a blind coast nearer the wall, until the fourth hit it. Guard: the
+    losses since the last waypoint was reached; the first recovery still resumes the mission."""
+    h = Harness(wps=waypoints((3.0, 0.0, -1.0)))
+    h.track((0.0, 0.0, -1.0))
+    h.put("flight_waypoint")
+    h.tick()
+    for loss in (1, 2):
+        h.lose()
+        h.run_for(0.5)
+        assert h.state == "safethrust" and h.ctx.progress.leg_losses == loss
+        h.track((0.2 * loss, 0.0, -1.0))
+        h.run_for(0.7)
+        if loss == 1:
+            assert h.state != "land" and not h.ctx.progress.degraded  # guard false: one loss is retried
+    assert h.state == "land" and h.ctx.progress.degraded
+    assert np.allclose(h.controller.resets[-1][0], (0.4, 0.0, -1.0))  # on the pose of the recovery
+    h.ctx.progress.waypoint_index = 0
+    from executive import rules
+    rules.waypoint_done(h.ctx)
+    assert h.ctx.progress.leg_losses == 0  # a reached waypoint starts a new leg
+
+
 def test_long_tracking_loss_ends_in_a_blind_landing():
     h = Harness()
     h.put("safethrust")
@@ -910,3 +934,49 @@ def test_a_step_of_the_barometers_zero_is_not_read_as_a_climb():
     h.backend.world.baro_offset_m += 10.0
     h.run_for(1.0)
     assert abs(h.ctx.vertical.height_m - h.backend.world.height_m) < 0.2
+
+
+def test_the_liftoff_tilt_is_the_gyro_from_the_pad_minus_the_onboard_attitude():
+    """On the pad level (the onboard attitude off by its trim); in the air the gyro sees the body tilt to it."""
+    from executive.liftoff_tilt import LiftoffTilt
+    from hal.types import AttitudeEstimate, ImuSample, LinkHealth, SensorBatch
+    trim = (0.010, -0.008)
+
+    def batch(t, gyro, body):
+        imu = tuple(ImuSample(t - 0.05 + 0.005 * k, (0.0, 0.0, -9.81), gyro) for k in range(1, 11))
+        return SensorBatch(t, imu, (), AttitudeEstimate(t, body[0] - trim[0], body[1] - trim[1], 0.0), None,
+                           LinkHealth(True, t), True)
+
+    tilt = LiftoffTilt()
+    for k in range(10):
+        tilt.at_rest(batch(0.05 * (k + 1), (0.001, 0.0, 0.0), (0.0, 0.0)))  # a gyro bias of 1 mrad/s
+    assert tilt.tilt_rad(0.5) is None  # no flight data yet
+    t, body = 0.5, np.zeros(2)
+    for k in range(40):  # lift-off: the body rolls and pitches to the trim in 0.5 s, then holds it for 1.5 s
+        rate = np.array(trim) / 0.5 if k < 10 else np.zeros(2)
+        t += 0.05
+        body = body + rate * 0.05
+        tilt.update(batch(t, (rate[0] + 0.001, rate[1], 0.0), body))
+    assert tilt.tilt_rad(t) == pytest.approx(trim, abs=5e-4)
+    assert tilt.tilt_rad(t + 60.0) is None  # the gyro is not trusted for ever
+
+
+def test_a_blind_takeoff_that_never_tracks_commands_the_liftoff_tilt_away_and_does_not_drift():
+    """Nominal campaign cases 5 and 76, fault case 1239: "level" flew at the onboard trim error (0.75 deg),
+    the vehicle drifted 2-4 m in the 10 s blind, off the patch the bootstrap had to map and out of the fence.
+    In still air, seeds 0-2: 2.32-2.36 m uncorrected, 0.24-0.67 m now (the rest is the accelerometer's bias in
+    the pad's level and the gyro's drift)."""
+    from executive.tick import Executive
+    from hal.sim.backend import SimBackend
+    from hal.simparams import SimParams, WindParams
+    from tests.doubles import ScriptedEstimator, default_params
+    for seed in range(3):
+        sim = SimBackend(SimParams(wind=WindParams(gust_std_m_s=0.0)), seed=seed)
+        ex = Executive(sim, ScriptedEstimator(), RecordingController(), VehicleParams(), default_params(), [])
+        visited = []
+        while ex.now_s < 20.0 and ex.state != "landed":
+            visited.extend(t.dest for t in ex.tick().transitions)
+        end = sim.evaluation_channel().latest()
+        assert "blindland" in visited and ex.state == "landed"
+        assert end.on_ground and not end.crashed
+        assert float(np.hypot(end.r_I[0], end.r_I[1])) < 0.8

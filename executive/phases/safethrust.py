@@ -21,6 +21,7 @@ class SafeThrust(Phase):
 
     def enter(self, ctx: MissionContext) -> None:
         ctx.start_coasting()
+        ctx.progress.leg_losses += 1
         log.warning("t=%.2f safe thrust at %.2f N, braking %.2f m/s", ctx.now_s, ctx.thrust.mean_n(),
                     float(np.linalg.norm(ctx.coast.v_xy)))
 
