@@ -7,7 +7,6 @@ phase steps; phases and the table's guards and effects (`executive.rules`) read 
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -198,7 +197,8 @@ class MissionContext:
             self.touchdown = TouchdownDetector(land.touchdown_window_s, land.touchdown_accel_tol_g,
                                                land.touchdown_thrust_ratio, self.g_cal,
                                                floor_ratio=st.floor_thrust_ratio)
-        fresh = bool(batch.imu) and self.now_s - (self.vertical.last_sample_t or -math.inf) <= FRESH_IMU_S
+        last = self.vertical.last_sample_t
+        fresh = last is not None and self.now_s - last <= FRESH_IMU_S
         thrust = self.descent.update(self.now_s, self.vertical.v_down_m_s, fresh)
         accels = [(s.t_s, self.vertical.vertical_accel(s, batch.attitude)) for s in batch.imu]
         if self.touchdown.update(self.now_s, accels, thrust / self.descent.hover_thrust_n,

@@ -18,11 +18,13 @@ from hal.frames import R_IH as rotation_from_euler
 from hal.frames import orthonormalize, so3_exp
 from hal.types import SensorBatch
 
+MAX_GAP_S = 0.1  # a longer silence of the IMU (a link drop) ends the estimate
+
 
 class LiftoffTilt:
     """(roll, pitch) of the body minus the onboard attitude's, from the rest on the pad on."""
 
-    def __init__(self, max_age_s: float = 30.0, max_tilt_rad: float = 0.06, time_constant_s: float = 0.5) -> None:
+    def __init__(self, max_age_s: float = 30.0, max_tilt_rad: float = 0.025, time_constant_s: float = 0.5) -> None:
         self.max_age_s = max_age_s
         self.max_tilt_rad = max_tilt_rad
         self.time_constant_s = time_constant_s
@@ -58,7 +60,10 @@ class LiftoffTilt:
         for s in batch.imu:
             if not all(math.isfinite(v) for v in s.gyro_H):
                 continue
-            if self._last_t is not None and 0.0 < s.t_s - self._last_t < 0.1:
+            if self._last_t is not None and s.t_s - self._last_t > MAX_GAP_S:
+                self._R_IH = self._tilt = None  # the rotation over the gap is unknown: no longer trusted
+                return
+            if self._last_t is not None and s.t_s > self._last_t:
                 self._R_IH = self._R_IH @ so3_exp((np.asarray(s.gyro_H) - bias) * (s.t_s - self._last_t))
             self._last_t = s.t_s
         self._R_IH = orthonormalize(self._R_IH)
@@ -76,8 +81,10 @@ class LiftoffTilt:
         self._tilt_t = batch.t_s
 
     def tilt_rad(self, now_s: float) -> tuple[float, float] | None:
-        """The tilt a level command flies at, None before lift-off data or once too old to trust."""
+        """The tilt a level command flies at; None before lift-off data, once too old to trust, or when it is
+        larger than an autopilot's trim error can be (a gyro fault, not a trim: level is then the safer guess)."""
         if self._tilt is None or self._rest_t is None or now_s - self._rest_t > self.max_age_s:
             return None
-        roll, pitch = (float(np.clip(v, -self.max_tilt_rad, self.max_tilt_rad)) for v in self._tilt)
-        return roll, pitch
+        if float(np.linalg.norm(self._tilt)) > self.max_tilt_rad:
+            return None
+        return float(self._tilt[0]), float(self._tilt[1])

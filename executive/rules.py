@@ -97,6 +97,7 @@ def hover_at_takeoff(ctx: MissionContext) -> None:
     """Climb (at the cruise speed) to the takeoff height above where tracking began."""
     pose = ctx.poses.good
     ctx.setpoint.target_r_I = np.array([pose.r_I[0], pose.r_I[1], -ctx.params.takeoff_height_m])
+    ctx.progress.leg_losses = 0  # losses while acquiring the map are not the first leg's
 
 
 def retry_acquire(ctx: MissionContext) -> None:
@@ -122,7 +123,8 @@ def pose_good_on_a_leg_lost_too_often(ctx: MissionContext) -> bool:
     """Tracking is back, but it was lost `max_losses_per_leg` times on this leg (a texture-less stretch, a hole in
     the map): retried again, the vehicle flies into the same loss, each a blind coast nearer a wall (campaign case
     1012 crashed after the fourth)."""
-    return ctx.pose_good() and ctx.progress.leg_losses >= ctx.params.safe_thrust.max_losses_per_leg
+    return (ctx.pose_good() and ctx.map_metric()
+            and ctx.progress.leg_losses >= ctx.params.safe_thrust.max_losses_per_leg)
 
 
 def hold_here(ctx: MissionContext) -> None:

@@ -293,10 +293,12 @@ def test_tracking_lost_twice_on_one_leg_lands_on_the_recovery_instead_of_flying_
             assert h.state != "land" and not h.ctx.progress.degraded  # guard false: one loss is retried
     assert h.state == "land" and h.ctx.progress.degraded
     assert np.allclose(h.controller.resets[-1][0], (0.4, 0.0, -1.0))  # on the pose of the recovery
-    h.ctx.progress.waypoint_index = 0
     from executive import rules
     rules.waypoint_done(h.ctx)
     assert h.ctx.progress.leg_losses == 0  # a reached waypoint starts a new leg
+    h.ctx.progress.leg_losses = 1
+    rules.hover_at_takeoff(h.ctx)
+    assert h.ctx.progress.leg_losses == 0  # ...and a loss while acquiring the map is not the first leg's
 
 
 def test_long_tracking_loss_ends_in_a_blind_landing():
@@ -959,6 +961,16 @@ def test_the_liftoff_tilt_is_the_gyro_from_the_pad_minus_the_onboard_attitude():
         tilt.update(batch(t, (rate[0] + 0.001, rate[1], 0.0), body))
     assert tilt.tilt_rad(t) == pytest.approx(trim, abs=5e-4)
     assert tilt.tilt_rad(t + 60.0) is None  # the gyro is not trusted for ever
+    gap = batch(t + 0.5, (0.0, 0.0, 0.0), trim)  # a link drop: the rotation over it is unknown
+    tilt.update(gap)
+    assert tilt.tilt_rad(t + 0.5) is None
+    faulty = LiftoffTilt()  # a gyro bias step in the blind takeoff: a tilt no trim can be is not commanded
+    faulty.at_rest(batch(0.05, (0.0, 0.0, 0.0), (0.0, 0.0)))
+    t = 0.05
+    for k in range(40):
+        t += 0.05
+        faulty.update(batch(t, (0.03, 0.0, 0.0), (0.0, 0.0)))
+    assert faulty.tilt_rad(t) is None
 
 
 def test_a_blind_takeoff_that_never_tracks_commands_the_liftoff_tilt_away_and_does_not_drift():

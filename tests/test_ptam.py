@@ -964,22 +964,24 @@ def test_a_surveyed_map_lets_the_emav_mission_take_off_without_bootstrap(tmp_pat
 
 
 def _hover_with_gyro_bias(bias_H: np.ndarray, seconds: float, visual_every_s: float | None,
-                          realign_every_s: float | None) -> tuple[float, np.ndarray]:
-    """Hover level (true attitude identity) with a gyro bias: (final attitude error deg, learnt bias)."""
+                          realign_every_s: float | None, visual_tilt_rad: float = 0.0) -> tuple[float, np.ndarray]:
+    """Hover level (true attitude identity) with a gyro bias: (final attitude error deg, learnt bias). Vision
+    sees the true attitude, or one tilted by `visual_tilt_rad` about x (the tilt-shift confusion); a realign sees
+    gravity."""
     from estimators.ptam.attitude import AttitudeFilter, AttitudeGains
+    from hal.frames import rotation_between
     f = AttitudeFilter(np.eye(3), 0.0, AttitudeGains())
+    visual = so3_exp(np.array([visual_tilt_rad, 0.0, 0.0]))
     dt, t, next_visual, next_realign = 0.005, 0.0, visual_every_s, realign_every_s
     while t < seconds:
         t += dt
         f.propagate(t, bias_H)  # the true rate is zero: the gyro reads its bias
         if next_visual is not None and t >= next_visual:
-            f.correct(np.eye(3), frames=9, t_s=t)  # vision: the true attitude
+            f.correct(visual, frames=9, t_s=t)
             next_visual += visual_every_s
         if next_realign is not None and t >= next_realign:
-            R = f.R_IH
-            gravity_I = R @ np.array([0.0, 0.0, -1.0])  # where the filter would put the accelerometer's -g
-            from hal.frames import rotation_between
-            f.rotate(rotation_between(-gravity_I, np.array([0.0, 0.0, 1.0])), t)
+            down_I = f.R_IH @ np.array([0.0, 0.0, 1.0])  # where the filter puts gravity (true: +z_I)
+            f.rotate(rotation_between(down_I, np.array([0.0, 0.0, 1.0])), t)
             next_realign += realign_every_s
     return math.degrees(float(np.linalg.norm(so3_log(f.R_IH)))), f.bias_H
 
@@ -987,19 +989,31 @@ def _hover_with_gyro_bias(bias_H: np.ndarray, seconds: float, visual_every_s: fl
 def test_the_attitude_filter_learns_a_gyro_bias_step_from_vision_and_from_the_realigns():
     """Campaign cases 1113, 1155, 1071 (ptam, gyro bias steps of 0.02-0.035 rad/s): the held tilt drifted
     1 deg/s, keyframes froze it into the map, a realign over 4 deg was refused, GOOD poses were 0.5-2 m off
-    and the vehicle left the geofence. The bias is a state now: learnt from vision's corrections and,
-    independently of the map, from the tilt each realign removes over the time since the last."""
+    and the vehicle left the geofence. The bias is a state now: its yaw part learnt from vision's yaw, its tilt
+    part from vision's rotation rate against the gyro's and from the tilt each realign removes over the time since
+    the last (gravity: the map cannot fake it)."""
     bias = np.array([0.0063, 0.01514, 0.01264])  # case 1113's step
     error_deg, learnt = _hover_with_gyro_bias(bias, 20.0, visual_every_s=0.3, realign_every_s=None)
-    assert np.linalg.norm(learnt - bias) < 0.1 * np.linalg.norm(bias)
-    assert error_deg < 1.5  # the tilt error left decays at the slow tilt gain: the next realign removes it
+    assert np.linalg.norm(learnt - bias) < 0.05 * np.linalg.norm(bias)  # from vision's rotation rate
+    assert error_deg < 1.5  # the tilt built up while learning decays at the slow tilt gain: a realign removes it
     error_deg, learnt = _hover_with_gyro_bias(bias, 31.0, visual_every_s=None, realign_every_s=7.5)
-    assert np.linalg.norm(learnt[:2] - bias[:2]) < 0.05 * np.linalg.norm(bias[:2])  # gravity sees the tilt axes
-    assert error_deg < 1.0 + math.degrees(abs(bias[2])) * 31.0  # ...never yaw
+    assert np.linalg.norm(learnt[:2] - bias[:2]) < 0.05 * np.linalg.norm(bias[:2])  # tilt from gravity
+    assert error_deg < 1.0 + math.degrees(abs(bias[2])) * 31.0  # without vision yaw drifts (bounded by the bias)
     error_deg, learnt = _hover_with_gyro_bias(bias, 31.0, visual_every_s=0.3, realign_every_s=7.5)
-    assert error_deg < 0.5 and np.linalg.norm(learnt - bias) < 0.1 * np.linalg.norm(bias)
+    assert error_deg < 0.5 and np.linalg.norm(learnt - bias) < 0.05 * np.linalg.norm(bias)
     unbiased_deg, unbiased = _hover_with_gyro_bias(np.zeros(3), 20.0, visual_every_s=0.3, realign_every_s=7.5)
     assert unbiased_deg < 1e-6 and np.linalg.norm(unbiased) < 1e-9
+
+
+def test_a_visual_tilt_that_is_wrong_does_not_ring_the_gyro_bias():
+    """Vision's tilt is the part it confuses with a shift over planar ground: the tilt bias is learnt from the
+    rotation rate, in which a constant visual error cancels, so a visual tilt 2 deg off for 30 s neither swings
+    the bias nor the tilt (an integral of 0.3 /s^2 on the visual tilt itself swung the tilt 0.6-3.6 deg with an
+    11 s period and the bias +-0.017 rad/s)."""
+    error_deg, learnt = _hover_with_gyro_bias(np.zeros(3), 30.0, visual_every_s=0.3, realign_every_s=None,
+                                              visual_tilt_rad=math.radians(2.0))
+    assert np.linalg.norm(learnt) < 0.002
+    assert error_deg < 2.0  # at most pulled to vision's tilt, never beyond it
 
 
 def test_a_realign_of_a_tilt_a_gyro_bias_can_have_built_up_is_applied():
@@ -1007,4 +1021,4 @@ def test_a_realign_of_a_tilt_a_gyro_bias_can_have_built_up_is_applied():
     from estimators.ptam.attitude import AttitudeFilter, AttitudeGains
     f = AttitudeFilter(np.eye(3), 0.0, AttitudeGains())
     assert f.max_tilt_drift_rad(0.0) == 0.0
-    assert math.degrees(f.max_tilt_drift_rad(2.0)) == pytest.approx(math.degrees(2.0 * 0.1))
+    assert math.degrees(f.max_tilt_drift_rad(2.0)) == pytest.approx(math.degrees(2.0 * 0.05))

@@ -93,6 +93,8 @@ class Strapdown:
         self.r_I = self.start_r_I.copy()
         self.t_s: float | None = None
         self.rest = RestDetector()
+        self.gyro_bias_H = np.zeros(3)  # what the attitude filter learnt before a restart handed back to the INS
+        self.tilt_known_t_s: float | None = None  # the last sample levelled from gravity at rest
 
     def add(self, sample: ImuSample) -> None:
         """Propagate with one sample; while at rest, hold the start pose and level from gravity.
@@ -108,7 +110,7 @@ class Strapdown:
             self.R_IH = attitude_from_gravity(mean, self.start_yaw_rad)
             self.v_I = np.zeros(3)
             self.r_I = self.start_r_I.copy()
-            self.t_s = sample.t_s
+            self.t_s = self.tilt_known_t_s = sample.t_s
             return
         if not was_moving:
             window = [s for s in self.rest.window if s.t_s < sample.t_s]
@@ -126,7 +128,7 @@ class Strapdown:
         self.t_s = sample.t_s
         if dt <= 0:
             return
-        w = np.asarray(sample.gyro_H)
+        w = np.asarray(sample.gyro_H) - self.gyro_bias_H
         R_mid = self.R_IH @ so3_exp(w * dt / 2.0)
         a_I = R_mid @ np.asarray(sample.accel_H) + self.g * E_Z
         self.R_IH = orthonormalize(self.R_IH @ so3_exp(w * dt))

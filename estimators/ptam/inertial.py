@@ -26,7 +26,7 @@ from hal.frames import rotation_angle
 from hal.types import ImuSample
 
 
-MAX_REALIGN_DRIFT_DEG = 30.0  # over this a realign is a wrong gravity (motion in the window), whatever the bias
+MAX_REALIGN_DRIFT_DEG = 15.0  # over this a realign is a wrong gravity (motion in the window), whatever the bias
 
 
 class Inertial:
@@ -129,6 +129,10 @@ class Inertial:
                 self.attitude.snap_yaw(R_IH)
             else:
                 self.attitude = AttitudeFilter(R_IH, t_s, AttitudeGains())
+            if self.strapdown is not None:  # the INS's bias and the time its tilt was last levelled carry over
+                self.attitude.bias_H = self.strapdown.gyro_bias_H.copy()
+                if self.strapdown.tilt_known_t_s is not None:
+                    self.attitude.tilt_known_t_s = min(t_s, self.strapdown.tilt_known_t_s)
         self.last_pose_M, self.last_t_s = pose_M, t_s
         self.velocity_M = np.zeros(3)
         self.frames_since_visual_rotation = 0
@@ -197,6 +201,8 @@ class Inertial:
         if self.strapdown is not None and self.ekf.initialized and self.attitude is not None:
             self.strapdown.r_I, self.strapdown.v_I = self.ekf.position, self.ekf.velocity
             self.strapdown.R_IH = self.attitude.R_IH
+            self.strapdown.gyro_bias_H = self.attitude.bias_H.copy()
+            self.strapdown.tilt_known_t_s = self.attitude.tilt_known_t_s
         self.attitude = None
         self.ekf.initialized = False
         self.alignment = MapAlignment.identity()
