@@ -19,6 +19,7 @@ from collections.abc import Callable
 import numpy as np
 
 from executive.input_transform import forces_to_attitude
+from executive.ins import HorizontalIns
 from hal.types import AttitudeCommand
 from hal.vehicle import VehicleParams
 
@@ -28,7 +29,9 @@ class InertialCoast:
 
     def __init__(self, v_I: np.ndarray, trim_rad: tuple[float, float], yaw_rad: float, vehicle: VehicleParams,
                  time_constant_s: float, max_tilt_rad: float,
-                 safe_place_xy: Callable[[float, float], tuple[float, float]] | None = None) -> None:
+                 safe_place_xy: Callable[[float, float], tuple[float, float]] | None = None,
+                 ins: HorizontalIns | None = None) -> None:
+        self.ins = ins  # dead reckoning on the accelerometer, when it has learnt enough while tracked
         self.v_xy = np.array([float(v_I[0]), float(v_I[1])])
         self.trim_rad = trim_rad
         self.yaw_rad = yaw_rad
@@ -65,6 +68,8 @@ class InertialCoast:
             norm = float(np.linalg.norm(accel))
             if norm > self.max_accel_m_s2:
                 accel *= self.max_accel_m_s2 / norm
+        elif self.ins is not None and self.ins.dead_reckoning:
+            accel = self._hold_on_ins()
         elif self.braking:
             accel = -self.v_xy / self.time_constant_s
             norm = float(np.linalg.norm(accel))
@@ -76,6 +81,21 @@ class InertialCoast:
         force = np.array([m * accel[0], m * accel[1], m * g - thrust_n])
         roll, pitch, thrust = forces_to_attitude(force, self.yaw_rad, self.vehicle, limit=False)
         return AttitudeCommand(self.trim_rad[0] + roll, self.trim_rad[1] + pitch, 0.0, thrust)
+
+    def _hold_on_ins(self) -> np.ndarray:
+        """Brake and hold the place of the loss (moved clear of the walls) on the dead-reckoned state: the
+        velocity decays at the brake's time constant, the place is held at a tenth of the late-pose hold's
+        stiffness (an accelerometer error of 0.05 m/s^2 then offsets the hold by 0.5 m, not an ever faster drift)."""
+        r_xy, v_xy = self.ins.r_xy, self.ins.v_xy
+        if self.hold_r_I is None:
+            x, y = float(r_xy[0]), float(r_xy[1])
+            self.hold_r_I = np.array(self.safe_place_xy(x, y) if self.safe_place_xy else (x, y))
+        accel = -0.1 * self.HOLD_KP_PER_S2 * (r_xy - self.hold_r_I) - v_xy / self.time_constant_s
+        self.v_xy = v_xy.copy()
+        norm = float(np.linalg.norm(accel))
+        if norm > self.max_accel_m_s2:
+            accel *= self.max_accel_m_s2 / norm
+        return accel
 
     def _carried_forward(self, late_pose: tuple[np.ndarray, np.ndarray, float], now_s: float
                          ) -> tuple[np.ndarray, np.ndarray]:

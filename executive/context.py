@@ -20,6 +20,7 @@ from executive.descent import BlindDescent, DescentLimits, TouchdownDetector
 from executive.failsafe import Action
 from executive.health import HealthFlags
 from executive.hover_thrust import HoverThrust
+from executive.ins import HorizontalIns
 from executive.liftoff_tilt import LiftoffTilt
 from executive.params import ExecutiveParams, WaypointTarget
 from executive.poses import PoseFeed
@@ -74,6 +75,7 @@ class MissionContext:
         self.g_cal = vehicle.g_m_s2  # resting accelerometer magnitude, from preflight
         self.vertical = VerticalEstimator(vehicle.g_m_s2)
         self.liftoff_tilt = LiftoffTilt()  # what "level" flies at, until a hover has taught the trim
+        self.ins = HorizontalIns(vehicle.g_m_s2)  # horizontal dead reckoning for the blind phases
         self.coast: InertialCoast | None = None  # attitude of the blind phases (brake, then trim)
         self.link_down = False  # the HAL link is lost: commands do not reach the vehicle
         self.preflight_imu: list[tuple[float, float, float]] = []
@@ -147,8 +149,14 @@ class MissionContext:
             return
         st = self.params.safe_thrust
         yaw = self.poses.good.yaw_rad if self.poses.good is not None else 0.0
-        self.coast = InertialCoast(self.poses.velocity_I(self.now_s), self.blind_trim_rad(), yaw, self.vehicle,
-                                   st.brake_time_constant_s, st.brake_max_tilt_rad, self.safe_place_xy)
+        v_I = self.poses.velocity_I(self.now_s)
+        ins = None
+        if self.ins.ready and self.poses.good is not None:
+            good = self.poses.good
+            self.ins.start(good.r_I[:2] + v_I[:2] * max(0.0, self.now_s - good.t_capture_s), v_I[:2], self.now_s)
+            ins = self.ins
+        self.coast = InertialCoast(v_I, self.blind_trim_rad(), yaw, self.vehicle, st.brake_time_constant_s,
+                                   st.brake_max_tilt_rad, self.safe_place_xy, ins)
 
     def safe_place_xy(self, x: float, y: float) -> tuple[float, float]:
         """The nearest (x, y) inside the geofence where the vehicle's sphere, with the landing's margin, keeps clear

@@ -43,6 +43,14 @@ class PoseFeed:
         """Height of the newest pose above the ground (0 before any pose)."""
         return -float(self.good.r_I[2]) if self.good is not None else 0.0
 
+    def velocity_sample(self, now_s: float) -> tuple[float, np.ndarray] | None:
+        """(mid time, velocity) of the poses of the last 0.6 s, None without two of them 0.2 s apart."""
+        recent = [(t, r) for t, r in self._recent if t >= now_s - 0.6]
+        if len(recent) < 2 or recent[-1][0] - recent[0][0] < 0.2:
+            return None
+        (t0, r0), (t1, r1) = recent[0], recent[-1]
+        return 0.5 * (t0 + t1), (r1 - r0) / (t1 - t0)
+
     def velocity_I(self, now_s: float) -> np.ndarray:
         """Velocity from the poses of the last 0.6 s (zero without two of them 0.2 s apart)."""
         recent = [(t, r) for t, r in self._recent if t >= now_s - 0.6]

@@ -196,6 +196,25 @@ class Executive:
             self.ctx.liftoff_tilt.at_rest(batch)
         else:
             self.ctx.liftoff_tilt.update(batch)
+        self._update_ins(batch, poses)
+
+    def _update_ins(self, batch: SensorBatch, poses: list[PoseEstimate]) -> None:
+        """Horizontal dead reckoning: learnt while good poses come, integrated while coasting on it."""
+        ctx = self.ctx
+        ins = ctx.ins
+        samples = ins.samples(batch)
+        good = [p for p in poses if p.has_pose and p.quality is TrackingQuality.GOOD and p.R_IH is not None]
+        if ins.dead_reckoning and not good:
+            ins.propagate(samples, self.now_s)
+            return
+        ins.stop()
+        attitude = velocity = None
+        if good:
+            R = good[-1].R_IH
+            attitude = (math.atan2(R[2, 1], R[2, 2]), -math.asin(max(-1.0, min(1.0, float(R[2, 0])))),
+                        math.atan2(R[1, 0], R[0, 0]))
+            velocity = ctx.poses.velocity_sample(self.now_s)
+        ins.learn(batch, samples, attitude, velocity)
 
     def _phase_step(self, batch: SensorBatch) -> AttitudeCommand | None:
         """The active phase's command; a phase that raises fails the executive over to the blind landing."""

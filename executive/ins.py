@@ -1,0 +1,155 @@
+"""Horizontal dead reckoning for the blind phases: the accelerometer in I, its errors learnt against the poses.
+
+A brake on the commanded accelerations (a model) knows nothing of the air: in gusts of 0.3 m/s a 6 s blind
+period carried the vehicle 1.1 m, out of the geofence or back into the wall it had just passed (campaign cases
+1002, 1012, 797). The drag that carries it is a force, so the accelerometer feels it. Rotated into I with the
+body's attitude (the onboard attitude plus the tilt offset learnt against the estimator's attitudes: the
+onboard trim error alone would read as 0.1 m/s^2) and with its horizontal bias learnt while poses come (the
+mean acceleration over a window against the velocity change of the poses), it dead-reckons the seconds
+until tracking is back or the vehicle is down. Never across a data gap, and only for a bounded time.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from hal.frames import R_IH as rotation_from_euler
+from hal.frames import wrap_angle
+from hal.types import SensorBatch
+
+MAX_SAMPLE_GAP_S = 0.05  # a longer silence ends dead reckoning: the motion over it is unknown
+
+
+class HorizontalIns:
+    """Learns while tracked (`learn`), dead-reckons from a start (`start`, then `propagate` every step)."""
+
+    def __init__(self, g_m_s2: float, window_s: float = 3.0, time_constant_s: float = 5.0,
+                 max_offset_rad: float = 0.06, max_bias_m_s2: float = 0.5, max_blind_s: float = 10.0) -> None:
+        self.g = g_m_s2
+        self.window_s = window_s
+        self.time_constant_s = time_constant_s
+        self.max_offset_rad = max_offset_rad
+        self.max_bias_m_s2 = max_bias_m_s2
+        self.max_blind_s = max_blind_s
+        self.offset_rad = np.zeros(2)  # body (roll, pitch) minus the onboard attitude's
+        self.yaw_offset_rad = 0.0  # the estimator's yaw (frame I) minus the onboard yaw (its own reference)
+        self.offsets_seen = 0
+        self.bias_I = np.zeros(2)  # horizontal accelerometer error in I
+        self.biases_seen = 0
+        self._accels: deque[tuple[float, float, float]] = deque()  # (t, ax, ay) in I, uncorrected for bias
+        self._velocities: deque[tuple[float, float, float]] = deque()  # (t, vx, vy) of the poses
+        self._last_sample_t: float | None = None
+        self._last_learn_t: float | None = None
+        self.r_xy: np.ndarray | None = None  # dead-reckoned state, None when not dead-reckoning
+        self.v_xy = np.zeros(2)
+        self._start_t = 0.0
+
+    @property
+    def ready(self) -> bool:
+        """Enough learnt to be trusted: an attitude offset and a bias from a full window."""
+        return self.offsets_seen >= 20 and self.biases_seen >= 5
+
+    @property
+    def dead_reckoning(self) -> bool:
+        return self.r_xy is not None
+
+    def accel_I(self, accel_H: tuple[float, float, float], roll: float, pitch: float, yaw: float) -> np.ndarray:
+        """Horizontal kinematic acceleration of one sample, the learnt tilt offset applied (bias not removed)."""
+        R = rotation_from_euler(roll + self.offset_rad[0], pitch + self.offset_rad[1], yaw + self.yaw_offset_rad)
+        a = R @ np.asarray(accel_H, float)
+        return a[:2]  # + g e_z has no horizontal part
+
+    def samples(self, batch: SensorBatch) -> list[tuple[float, np.ndarray]]:
+        """(t, horizontal acceleration in I) of the batch's IMU samples; a gap ends dead reckoning."""
+        att = batch.attitude
+        out = []
+        if att is None or not all(math.isfinite(v) for v in (att.roll_rad, att.pitch_rad, att.yaw_rad)):
+            return out
+        for s in batch.imu:
+            if not all(math.isfinite(v) for v in s.accel_H):
+                continue
+            if self._last_sample_t is not None and s.t_s - self._last_sample_t > MAX_SAMPLE_GAP_S:
+                self.stop()
+                self._accels.clear()
+                self._velocities.clear()
+            if self._last_sample_t is None or s.t_s > self._last_sample_t:
+                out.append((s.t_s, self.accel_I(s.accel_H, att.roll_rad, att.pitch_rad, att.yaw_rad)))
+                self._last_sample_t = s.t_s
+        return out
+
+    def learn(self, batch: SensorBatch, samples: list[tuple[float, np.ndarray]],
+              pose_attitude: tuple[float, float, float] | None, pose_velocity: tuple[float, np.ndarray] | None) -> None:
+        """While tracked: the attitude offsets from a good pose's (roll, pitch, yaw), the bias from the poses'
+        velocity (time, v_I) against the accelerations over the window."""
+        dt = 0.0 if self._last_learn_t is None else max(0.0, batch.t_s - self._last_learn_t)
+        self._last_learn_t = batch.t_s
+        k = min(1.0, dt / self.time_constant_s) if self.offsets_seen else 1.0
+        att = batch.attitude
+        if pose_attitude is not None and att is not None and math.isfinite(att.roll_rad + att.pitch_rad):
+            measured = np.array(pose_attitude[:2]) - np.array([att.roll_rad, att.pitch_rad])
+            self.offset_rad = np.clip(self.offset_rad + k * (measured - self.offset_rad), -self.max_offset_rad,
+                                      self.max_offset_rad)
+            yaw_error = wrap_angle(pose_attitude[2] - att.yaw_rad - self.yaw_offset_rad)
+            self.yaw_offset_rad = wrap_angle(self.yaw_offset_rad + (k if self.offsets_seen else 1.0) * yaw_error)
+            self.offsets_seen += 1
+        for t, a in samples:
+            self._accels.append((t, float(a[0]), float(a[1])))
+        if pose_velocity is not None:
+            t_v, v = pose_velocity
+            self._velocities.append((t_v, float(v[0]), float(v[1])))
+        horizon = batch.t_s - 2.0 * self.window_s
+        while self._accels and self._accels[0][0] < horizon:
+            self._accels.popleft()
+        while self._velocities and self._velocities[0][0] < horizon:
+            self._velocities.popleft()
+        measured_bias = self._window_bias()
+        if measured_bias is not None:
+            kb = min(1.0, dt / self.time_constant_s) if self.biases_seen else 1.0
+            bias = self.bias_I + kb * (measured_bias - self.bias_I)
+            norm = float(np.linalg.norm(bias))
+            self.bias_I = bias * (self.max_bias_m_s2 / norm) if norm > self.max_bias_m_s2 else bias
+            self.biases_seen += 1
+
+    def _window_bias(self) -> np.ndarray | None:
+        """Mean acceleration over [t0, t1] minus the poses' velocity change over it, or None without a window."""
+        if len(self._velocities) < 2:
+            return None
+        t1, vx1, vy1 = self._velocities[-1]
+        older = [v for v in self._velocities if v[0] <= t1 - self.window_s]
+        if not older:
+            return None
+        t0, vx0, vy0 = older[-1]
+        inside = [(ax, ay) for t, ax, ay in self._accels if t0 < t <= t1]
+        if len(inside) < 0.5 * (t1 - t0) * 100:  # fewer than half the samples of a 100 Hz IMU: a hole
+            return None
+        mean = np.mean(np.array(inside), axis=0)
+        return mean - np.array([vx1 - vx0, vy1 - vy0]) / (t1 - t0)
+
+    def start(self, r_xy: np.ndarray, v_xy: np.ndarray, t_s: float) -> None:
+        """Dead-reckon from a known horizontal place and velocity (the last poses)."""
+        self.r_xy = np.array(r_xy[:2], float)
+        self.v_xy = np.array(v_xy[:2], float)
+        self._start_t = t_s
+        self._dr_t = t_s
+
+    def propagate(self, samples: list[tuple[float, np.ndarray]], now_s: float) -> None:
+        """Integrate the samples since the last step; ends after `max_blind_s`."""
+        if self.r_xy is None:
+            return
+        if now_s - self._start_t > self.max_blind_s:
+            self.stop()
+            return
+        for t, a in samples:
+            if t <= self._dr_t:
+                continue
+            step = t - self._dr_t
+            acc = a - self.bias_I
+            self.r_xy = self.r_xy + self.v_xy * step + 0.5 * acc * step * step
+            self.v_xy = self.v_xy + acc * step
+            self._dr_t = t
+
+    def stop(self) -> None:
+        self.r_xy = None
