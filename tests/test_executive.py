@@ -992,3 +992,41 @@ def test_a_blind_takeoff_that_never_tracks_commands_the_liftoff_tilt_away_and_do
         assert "blindland" in visited and ex.state == "landed"
         assert end.on_ground and not end.crashed
         assert float(np.hypot(end.r_I[0], end.r_I[1])) < 0.8
+
+
+def test_horizontal_dead_reckoning_learns_the_attitude_offset_and_bias_and_follows_a_drift():
+    """Campaign cases 1002 and 797: blind for 6 s in gusts, the vehicle drifted 1.1 m out of the fence while the
+    brake's model said it held still. The drag that carries it is a force the accelerometer feels: rotated with
+    the onboard attitude plus the offset learnt against the poses (trim 0.75 deg, yaw reference 0.1 rad off),
+    its bias (0.05 m/s^2) learnt against the poses' velocity, it follows a 0.1 m/s^2 drift over 5 s."""
+    from executive.ins import HorizontalIns
+    from hal.frames import R_IH as euler_to_R
+    from hal.types import AttitudeEstimate, ImuSample, LinkHealth, SensorBatch
+    g, trim, yaw = 9.81, (0.010, -0.008), 0.3
+    R_true = euler_to_R(trim[0], trim[1], yaw)
+    bias_H = np.array([0.05, 0.0, 0.0])
+    body = (trim[0], trim[1], yaw)
+
+    def batch(t, a_I):
+        f_H = R_true.T @ (np.asarray(a_I, float) - np.array([0.0, 0.0, g])) + bias_H
+        imu = tuple(ImuSample(t - 0.05 + 0.005 * k, tuple(f_H), (0.0, 0.0, 0.0)) for k in range(1, 11))
+        return SensorBatch(t, imu, (), AttitudeEstimate(t, 0.0, 0.0, yaw - 0.1), None, LinkHealth(True, t), True)
+
+    ins = HorizontalIns(g)
+    t = 0.0
+    for _ in range(160):  # 8 s of hover with good poses
+        t += 0.05
+        b = batch(t, (0.0, 0.0, 0.0))
+        ins.learn(b, ins.samples(b), body, (t - 0.3, np.zeros(3)))
+    assert ins.ready
+    assert np.allclose(ins.offset_rad, trim, atol=1e-4) and ins.yaw_offset_rad == pytest.approx(0.1, abs=1e-4)
+    assert np.allclose(ins.bias_I, (R_true @ bias_H)[:2], atol=0.005)
+    ins.start(np.zeros(2), np.zeros(2), t)
+    t0 = t
+    for _ in range(100):  # 5 s drifting at 0.1 m/s^2 along x
+        t += 0.05
+        ins.propagate(ins.samples(batch(t, (0.1, 0.0, 0.0))), t)
+    assert ins.v_xy == pytest.approx((0.1 * (t - t0), 0.0), abs=0.03)
+    assert ins.r_xy == pytest.approx((0.05 * (t - t0) ** 2, 0.0), abs=0.1)
+    ins.samples(batch(t + 0.5, (0.0, 0.0, 0.0)))  # a data gap: the motion over it is unknown
+    assert not ins.dead_reckoning

@@ -32,7 +32,7 @@ class AttitudeGains:
     yaw: float = 0.1
     tilt: float = 0.002
     bias_yaw: float = 1.0  # integral gain of the gyro bias on vision's yaw error, 1/s^2 (damping 1 with the yaw gain)
-    bias_tilt_time_constant_s: float = 0.6  # the tilt bias follows the gyro-vs-vision rotation rate this fast
+    bias_tilt: float = 0.3  # ...on its tilt error; underdamped at the slow tilt gain (see AttitudeFilter.correct)
     bias_realign: float = 0.8  # fraction of a realign's implied bias rate taken into the bias
     max_bias_rad_s: float = 0.1  # no MEMS gyro of a MAV drifts faster (bias steps of 0.05 rad/s are extreme)
     drift_rad_s: float = 0.05  # the tilt drift a realign may remove per second since the last (the bias to handle)
@@ -50,7 +50,6 @@ class AttitudeFilter:
         self.bias_H = np.zeros(3)
         self.tilt_known_t_s = t_s  # when the tilt was last set from gravity (levelling, realign)
         self._corrected_t_s = t_s
-        self._pair: tuple[float, np.ndarray, np.ndarray] | None = None  # (t, vision's, ours after) at the last correction
         self._steps = 0
 
     def propagate(self, t_s: float, gyro_H: np.ndarray) -> None:
@@ -65,7 +64,12 @@ class AttitudeFilter:
     def correct(self, R_IH_visual: np.ndarray, frames: int = 1, t_s: float | None = None) -> None:
         """Pull towards a visual attitude: yaw with the yaw gain, tilt with the tilt gain, compounded over
         the `frames` since the last correction (the same time constant at a lower correction rate);
-        the bias integrates the error over the time since the last correction."""
+        the bias integrates the error over the time since the last correction. The tilt integral is
+        underdamped at the slow tilt gain (a visual tilt held 2 deg wrong swings the tilt 0.6-3.6 deg,
+        period 11 s, until a realign); it is kept because the alternatives measured worse: learning the
+        tilt bias from vision's rotation rate against the gyro's took nominal GOOD-pose errors from 4 to
+        29 cm (the visual rotations are noisy frame to frame), and from the realigns alone the gyro-bias
+        cases crashed (the tilt builds up for seconds between realigns)."""
         delta = so3_log(R_IH_visual @ self.R_IH.T)
         yaw = float(delta @ E_Z) * E_Z
         tilt = delta - yaw
@@ -74,25 +78,9 @@ class AttitudeFilter:
         if t_s is not None:
             dt = min(max(t_s - self._corrected_t_s, 0.0), MAX_CORRECTION_GAP_S)
             self._corrected_t_s = t_s
-            self._learn(-dt * self.gains.bias_yaw * (self.R_IH.T @ yaw))
-            self._learn_tilt_rate(R_IH_visual, t_s)
+            g = self.gains
+            self._learn(-dt * (self.R_IH.T @ (g.bias_yaw * yaw + g.bias_tilt * tilt)))
         self.R_IH = orthonormalize(so3_exp(k_yaw * yaw + k_tilt * tilt) @ self.R_IH)
-        self._pair = None if t_s is None else (t_s, np.asarray(R_IH_visual, float).copy(), self.R_IH.copy())
-
-    def _learn_tilt_rate(self, R_IH_visual: np.ndarray, t_s: float) -> None:
-        """Tilt bias from the rotation since the last correction, gyro against vision: a visual tilt that is
-        wrong by a constant (the tilt-shift confusion over planar ground) cancels in the difference, a gyro
-        bias does not (an integral on the visual tilt itself rang: damping 0.05 at the slow tilt gain)."""
-        if self._pair is None:
-            return
-        t0, R_vis0, R_post0 = self._pair
-        dt = t_s - t0
-        if not 0.0 < dt <= MAX_CORRECTION_GAP_S:
-            return
-        drift_H = so3_log((R_vis0.T @ R_IH_visual).T @ (R_post0.T @ self.R_IH))  # (b - b_hat) dt, body frame
-        drift_I = self.R_IH @ drift_H
-        tilt_I = drift_I - float(drift_I @ E_Z) * E_Z
-        self._learn((self.R_IH.T @ tilt_I) / max(self.gains.bias_tilt_time_constant_s, dt))
 
     def _learn(self, step_H: np.ndarray) -> None:
         self.bias_H = self.bias_H + step_H
@@ -108,7 +96,6 @@ class AttitudeFilter:
         """Take the visual yaw now, keep the inertial tilt (after a relocalisation)."""
         delta = so3_log(R_IH_visual @ self.R_IH.T)
         self.R_IH = orthonormalize(so3_exp(float(delta @ E_Z) * E_Z) @ self.R_IH)
-        self._pair = None
 
     def rotate(self, R_corr: np.ndarray, t_s: float | None = None) -> None:
         """Apply a realign's rotation of the inertial frame estimate; at t_s it sets the tilt from gravity,
@@ -119,4 +106,3 @@ class AttitudeFilter:
                 self._learn(-self.gains.bias_realign * (self.R_IH.T @ so3_log(R_corr)) / elapsed)
             self.tilt_known_t_s = t_s
         self.R_IH = orthonormalize(R_corr @ self.R_IH)
-        self._pair = None
