@@ -128,6 +128,23 @@ class HorizontalIns:
         mean = np.mean(np.array(inside), axis=0)
         return mean - np.array([vx1 - vx0, vy1 - vy0]) / (t1 - t0)
 
+    def step(self, batch: SensorBatch, pose_R_IH: np.ndarray | None, pose_velocity: tuple[float, np.ndarray] | None,
+             now_s: float) -> None:
+        """One executive step: dead-reckon while started and no good pose came, else learn (from the newest good
+        pose's attitude and the poses' velocity, when there is a good pose this step)."""
+        samples = self.samples(batch)
+        if self.dead_reckoning and pose_R_IH is None:
+            self.propagate(samples, now_s)
+            return
+        self.stop()
+        attitude = velocity = None
+        if pose_R_IH is not None:
+            R = pose_R_IH
+            attitude = (math.atan2(R[2, 1], R[2, 2]), -math.asin(max(-1.0, min(1.0, float(R[2, 0])))),
+                        math.atan2(R[1, 0], R[0, 0]))
+            velocity = pose_velocity
+        self.learn(batch, samples, attitude, velocity)
+
     def start(self, r_xy: np.ndarray, v_xy: np.ndarray, t_s: float) -> None:
         """Dead-reckon from a known horizontal place and velocity (the last poses)."""
         self.r_xy = np.array(r_xy[:2], float)

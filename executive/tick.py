@@ -11,7 +11,7 @@ import logging
 import math
 from typing import Iterable
 
-from estimators.base import Estimator, PoseEstimate, TrackingQuality
+from estimators.base import Estimator, PoseEstimate
 from executive.context import MissionContext
 from executive.controller import PositionController
 from executive.failsafe import Action, FailsafePolicy
@@ -21,6 +21,7 @@ from executive.operator import OperatorInbox
 from executive.params import ExecutiveParams, WaypointTarget
 from executive.phases import SHIPPED, Phase, groups_of
 from executive.records import Observer, StepRecord, Transition
+from executive.sensing import update_sensing
 from executive.vocabulary import FINAL_STATES, OperatorCommand, State, Trigger
 from hal.backend import HalError, VehicleBackend
 from hal.types import AttitudeCommand, LinkHealth, SensorBatch
@@ -131,7 +132,7 @@ class Executive:
         self.now_s = ctx.now_s = self.clock.now()
         batch = ctx.batch = self._read()
         poses = self._update_estimator(batch)
-        self._update_vertical(batch, poses)
+        update_sensing(ctx, batch, poses, at_rest=self.state == State.PREFLIGHT)
         ctx.flags = check_health(self.now_s, batch, ctx.poses.latest, ctx.poses.good, ctx.poses.failed,
                                  self.phase.expects_tracking(ctx), self.params.failsafe.health,
                                  self.params.geofence, battery_v=self.battery.update(self.now_s, batch.battery_v),
@@ -182,39 +183,6 @@ class Executive:
             return SensorBatch(self.now_s, (), (), None, None,
                                LinkHealth(False, last.link.last_rx_s if last is not None else 0.0),
                                last.armed if last is not None else False)
-
-    def _update_vertical(self, batch: SensorBatch, poses: list[PoseEstimate]) -> None:
-        """The vertical filter: IMU, barometer, the good poses; at rest on the ground before takeoff."""
-        vertical = self.ctx.vertical
-        vertical.predict(batch.imu, batch.attitude)
-        vertical.update_baro(batch.baro)
-        for pose in poses:
-            if pose.has_pose and pose.quality is TrackingQuality.GOOD:
-                vertical.update_height(float(pose.r_I[2]))
-        if self.state == State.PREFLIGHT and batch.imu:
-            vertical.update_at_rest()
-            self.ctx.liftoff_tilt.at_rest(batch)
-        else:
-            self.ctx.liftoff_tilt.update(batch)
-        self._update_ins(batch, poses)
-
-    def _update_ins(self, batch: SensorBatch, poses: list[PoseEstimate]) -> None:
-        """Horizontal dead reckoning: learnt while good poses come, integrated while coasting on it."""
-        ctx = self.ctx
-        ins = ctx.ins
-        samples = ins.samples(batch)
-        good = [p for p in poses if p.has_pose and p.quality is TrackingQuality.GOOD and p.R_IH is not None]
-        if ins.dead_reckoning and not good:
-            ins.propagate(samples, self.now_s)
-            return
-        ins.stop()
-        attitude = velocity = None
-        if good:
-            R = good[-1].R_IH
-            attitude = (math.atan2(R[2, 1], R[2, 2]), -math.asin(max(-1.0, min(1.0, float(R[2, 0])))),
-                        math.atan2(R[1, 0], R[0, 0]))
-            velocity = ctx.poses.velocity_sample(self.now_s)
-        ins.learn(batch, samples, attitude, velocity)
 
     def _phase_step(self, batch: SensorBatch) -> AttitudeCommand | None:
         """The active phase's command; a phase that raises fails the executive over to the blind landing."""
