@@ -24,12 +24,15 @@ from hal.types import AttitudeCommand
 from hal.vehicle import VehicleParams
 
 
+BLIND_MARGIN_M = 0.3  # more room to the walls for a hold on dead reckoning: its drift is 0.1-0.2 m in 5 s (case 1012)
+
+
 class InertialCoast:
     """Brake a horizontal velocity v_I (m/s) over the hover trim (roll, pitch), at the yaw of the last pose."""
 
     def __init__(self, v_I: np.ndarray, trim_rad: tuple[float, float], yaw_rad: float, vehicle: VehicleParams,
                  time_constant_s: float, max_tilt_rad: float,
-                 safe_place_xy: Callable[[float, float], tuple[float, float]] | None = None,
+                 safe_place_xy: Callable[..., tuple[float, float]] | None = None,
                  ins: HorizontalIns | None = None) -> None:
         self.ins = ins  # dead reckoning on the accelerometer, when it has learnt enough while tracked
         self.v_xy = np.array([float(v_I[0]), float(v_I[1])])
@@ -80,17 +83,23 @@ class InertialCoast:
         m, g = self.vehicle.mass_kg, self.vehicle.g_m_s2
         force = np.array([m * accel[0], m * accel[1], m * g - thrust_n])
         roll, pitch, thrust = forces_to_attitude(force, self.yaw_rad, self.vehicle, limit=False)
-        return AttitudeCommand(self.trim_rad[0] + roll, self.trim_rad[1] + pitch, 0.0, thrust)
+        trim = self.trim_rad
+        if late_pose is None and self.ins is not None and self.ins.dead_reckoning:
+            # Level in truth is known here (the onboard attitude's offset); the wind is what the loop holds against.
+            trim = (-float(self.ins.offset_rad[0]), -float(self.ins.offset_rad[1]))
+        return AttitudeCommand(trim[0] + roll, trim[1] + pitch, 0.0, thrust)
 
     def _hold_on_ins(self) -> np.ndarray:
-        """Brake and hold the place of the loss (moved clear of the walls) on the dead-reckoned state: the
-        velocity decays at the brake's time constant, the place is held at a tenth of the late-pose hold's
-        stiffness (an accelerometer error of 0.05 m/s^2 then offsets the hold by 0.5 m, not an ever faster drift)."""
+        """Brake and hold on the dead-reckoned state, with the late-pose hold's loop, at the place of the loss
+        moved clear of the walls by `BLIND_MARGIN_M` more (campaign case 1126: braked 1 cm short of the window's
+        wall and held there softly, the blind landing then came down beside the wall below the window). How far
+        the dead reckoning is off does not depend on the stiffness: the drift is its error, held or not. The
+        trim is level in truth (the onboard attitude's learnt offset); the wind is what the loop holds against."""
         r_xy, v_xy = self.ins.r_xy, self.ins.v_xy
         if self.hold_r_I is None:
             x, y = float(r_xy[0]), float(r_xy[1])
-            self.hold_r_I = np.array(self.safe_place_xy(x, y) if self.safe_place_xy else (x, y))
-        accel = -0.1 * self.HOLD_KP_PER_S2 * (r_xy - self.hold_r_I) - v_xy / self.time_constant_s
+            self.hold_r_I = np.array(self.safe_place_xy(x, y, BLIND_MARGIN_M) if self.safe_place_xy else (x, y))
+        accel = -self.HOLD_KP_PER_S2 * (r_xy - self.hold_r_I) - self.HOLD_KV_PER_S * v_xy
         self.v_xy = v_xy.copy()
         norm = float(np.linalg.norm(accel))
         if norm > self.max_accel_m_s2:

@@ -157,11 +157,11 @@ class MissionContext:
         self.coast = InertialCoast(v_I, self.blind_trim_rad(), yaw, self.vehicle, st.brake_time_constant_s,
                                    st.brake_max_tilt_rad, self.safe_place_xy, ins)
 
-    def safe_place_xy(self, x: float, y: float) -> tuple[float, float]:
-        """The nearest (x, y) inside the geofence where the vehicle's sphere, with the landing's margin, keeps clear
-        of every wall all the way down (a hold or a landing beside a wall drifts or descends into it; one that
-        the wind took out of the fence comes back in first)."""
-        margin = self.params.vehicle_radius_m + self.params.land.wall_margin_m
+    def safe_place_xy(self, x: float, y: float, extra_m: float = 0.0) -> tuple[float, float]:
+        """The nearest (x, y) inside the geofence where the vehicle's sphere, with the landing's margin (and
+        `extra_m`), keeps clear of every wall all the way down (a hold or a landing beside a wall drifts or
+        descends into it; one that the wind took out of the fence comes back in first)."""
+        margin = self.params.vehicle_radius_m + self.params.land.wall_margin_m + extra_m
         fence = self.params.geofence
         for lo, hi, value, axis in ((*fence.x_m, x, 0), (*fence.y_m, y, 1)):
             inside = min(max(value, lo + margin), hi - margin) if hi - lo > 2 * margin else 0.5 * (lo + hi)
