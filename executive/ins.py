@@ -21,13 +21,15 @@ from hal.frames import wrap_angle
 from hal.types import SensorBatch
 
 MAX_SAMPLE_GAP_S = 0.05  # a longer silence ends dead reckoning: the motion over it is unknown
+OFFSET_HISTORY_S = 5.0
+MAX_OFFSET_CHANGE_RAD = 0.004  # the learnt offset moved more than this over OFFSET_HISTORY_S: not trusted
 
 
 class HorizontalIns:
     """Learns while tracked (`learn`), dead-reckons from a start (`start`, then `propagate` every step)."""
 
     def __init__(self, g_m_s2: float, window_s: float = 3.0, time_constant_s: float = 5.0,
-                 max_offset_rad: float = 0.06, max_bias_m_s2: float = 0.5, max_blind_s: float = 10.0) -> None:
+                 max_offset_rad: float = 0.025, max_bias_m_s2: float = 0.5, max_blind_s: float = 10.0) -> None:
         self.g = g_m_s2
         self.window_s = window_s
         self.time_constant_s = time_constant_s
@@ -37,6 +39,7 @@ class HorizontalIns:
         self.offset_rad = np.zeros(2)  # body (roll, pitch) minus the onboard attitude's
         self.yaw_offset_rad = 0.0  # the estimator's yaw (frame I) minus the onboard yaw (its own reference)
         self.offsets_seen = 0
+        self._offsets: deque[tuple[float, np.ndarray]] = deque()  # (t, offset) of the last OFFSET_HISTORY_S
         self.bias_I = np.zeros(2)  # horizontal accelerometer error in I
         self.biases_seen = 0
         self._accels: deque[tuple[float, float, float]] = deque()  # (t, ax, ay) in I, uncorrected for bias
@@ -49,8 +52,15 @@ class HorizontalIns:
 
     @property
     def ready(self) -> bool:
-        """Enough learnt to be trusted: an attitude offset and a bias from a full window."""
-        return self.offsets_seen >= 20 and self.biases_seen >= 5
+        """Enough learnt to be trusted: a bias from a full window and an attitude offset that a trim can be
+        and that has held still (the offset is the autopilot's calibration: constant; one that moves is learnt
+        from wrong attitudes. Case 1097: GOOD poses 0.23 m off over a texture-less pad taught 0.034 rad in 1.5 s,
+        and the hold flew 4 deg of tilt blind, 3.9 m into a wall)."""
+        if self.offsets_seen < 20 or self.biases_seen < 5 or len(self._offsets) < 2:
+            return False
+        history = np.array([o for _, o in self._offsets])
+        steady = float(np.max(np.abs(history - self.offset_rad))) <= MAX_OFFSET_CHANGE_RAD
+        return steady and float(np.max(np.abs(self.offset_rad))) <= self.max_offset_rad
 
     @property
     def dead_reckoning(self) -> bool:
@@ -90,8 +100,10 @@ class HorizontalIns:
         att = batch.attitude
         if pose_attitude is not None and att is not None and math.isfinite(att.roll_rad + att.pitch_rad):
             measured = np.array(pose_attitude[:2]) - np.array([att.roll_rad, att.pitch_rad])
-            self.offset_rad = np.clip(self.offset_rad + k * (measured - self.offset_rad), -self.max_offset_rad,
-                                      self.max_offset_rad)
+            self.offset_rad = np.clip(self.offset_rad + k * (measured - self.offset_rad), -0.2, 0.2)
+            self._offsets.append((batch.t_s, self.offset_rad.copy()))
+            while self._offsets and self._offsets[0][0] < batch.t_s - OFFSET_HISTORY_S:
+                self._offsets.popleft()
             yaw_error = wrap_angle(pose_attitude[2] - att.yaw_rad - self.yaw_offset_rad)
             self.yaw_offset_rad = wrap_angle(self.yaw_offset_rad + (k if self.offsets_seen else 1.0) * yaw_error)
             self.offsets_seen += 1

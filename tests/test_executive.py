@@ -1030,3 +1030,13 @@ def test_horizontal_dead_reckoning_learns_the_attitude_offset_and_bias_and_follo
     assert ins.r_xy == pytest.approx((0.05 * (t - t0) ** 2, 0.0), abs=0.1)
     ins.samples(batch(t + 0.5, (0.0, 0.0, 0.0)))  # a data gap: the motion over it is unknown
     assert not ins.dead_reckoning
+    moving = HorizontalIns(g)  # case 1097: wrong GOOD attitudes over a texture-less pad taught a moving offset
+    t = 0.0
+    for k in range(160):
+        t += 0.05
+        b = batch(t, (0.0, 0.0, 0.0))
+        wrong = (trim[0] + (0.1 * (k - 130) / 30 if k > 130 else 0.0), trim[1], yaw)
+        moving.learn(b, moving.samples(b), wrong, (t - 0.3, np.zeros(3)))
+        if k == 130:
+            assert moving.ready
+    assert not moving.ready  # the offset moved 4 mrad and more within 5 s: the hold stays on the brake's model
