@@ -22,6 +22,9 @@ from hal.types import SensorBatch
 
 MAX_SAMPLE_GAP_S = 0.05  # a longer silence ends dead reckoning: the motion over it is unknown
 OFFSET_HISTORY_S = 5.0
+BIAS_GATE_M_S2 = 0.05  # a window's bias this far off the estimate is an outlier...
+BIAS_STEP_PERSIST_S = 3.0  # ...until it has persisted this long (a bias step)
+MAX_POSE_GAP_S = 0.3
 MAX_OFFSET_CHANGE_RAD = 0.004  # the learnt offset moved more than this over OFFSET_HISTORY_S: not trusted
 
 
@@ -42,6 +45,7 @@ class HorizontalIns:
         self._offsets: deque[tuple[float, np.ndarray]] = deque()  # (t, offset) of the last OFFSET_HISTORY_S
         self.bias_I = np.zeros(2)  # horizontal accelerometer error in I
         self.biases_seen = 0
+        self._outlier_since: float | None = None
         self._accels: deque[tuple[float, float, float]] = deque()  # (t, ax, ay) in I, uncorrected for bias
         self._velocities: deque[tuple[float, float, float]] = deque()  # (t, vx, vy) of the poses
         self._last_sample_t: float | None = None
@@ -111,6 +115,8 @@ class HorizontalIns:
             self._accels.append((t, float(a[0]), float(a[1])))
         if pose_velocity is not None:
             t_v, v = pose_velocity
+            if self._velocities and t_v - self._velocities[-1][0] > MAX_POSE_GAP_S:
+                self._velocities.clear()  # tracking was lost in between: the window starts again
             self._velocities.append((t_v, float(v[0]), float(v[1])))
         horizon = batch.t_s - 2.0 * self.window_s
         while self._accels and self._accels[0][0] < horizon:
@@ -118,6 +124,15 @@ class HorizontalIns:
         while self._velocities and self._velocities[0][0] < horizon:
             self._velocities.popleft()
         measured_bias = self._window_bias()
+        if measured_bias is not None and self.biases_seen:
+            # A pose that jumped (a relocalisation, a realign) fakes a velocity change: a measurement far off the
+            # bias is taken only once it has persisted (a real bias step does; case 1138 learnt 0.12 m/s^2 from one)
+            if float(np.linalg.norm(measured_bias - self.bias_I)) > BIAS_GATE_M_S2:
+                self._outlier_since = batch.t_s if self._outlier_since is None else self._outlier_since
+                if batch.t_s - self._outlier_since < BIAS_STEP_PERSIST_S:
+                    measured_bias = None
+            else:
+                self._outlier_since = None
         if measured_bias is not None:
             kb = min(1.0, dt / self.time_constant_s) if self.biases_seen else 1.0
             bias = self.bias_I + kb * (measured_bias - self.bias_I)

@@ -1040,3 +1040,11 @@ def test_horizontal_dead_reckoning_learns_the_attitude_offset_and_bias_and_follo
         if k == 130:
             assert moving.ready
     assert not moving.ready  # the offset moved 4 mrad and more within 5 s: the hold stays on the brake's model
+    jumped = HorizontalIns(g)  # case 1138: a pose that jumped at a recovery faked a velocity change
+    t = 0.0
+    for k in range(200):
+        t += 0.05
+        b = batch(t, (0.0, 0.0, 0.0))
+        v = np.array([0.3, 0.0, 0.0]) if 150 <= k < 156 else np.zeros(3)  # 0.3 s of a wrong velocity
+        jumped.learn(b, jumped.samples(b), body, (t - 0.3, v))
+    assert np.allclose(jumped.bias_I, (R_true @ bias_H)[:2], atol=0.005)
