@@ -1045,6 +1045,6 @@ def test_horizontal_dead_reckoning_learns_the_attitude_offset_and_bias_and_follo
     for k in range(200):
         t += 0.05
         b = batch(t, (0.0, 0.0, 0.0))
-        v = np.array([0.3, 0.0, 0.0]) if 150 <= k < 156 else np.zeros(3)  # 0.3 s of a wrong velocity
+        v = np.array([1.0, 0.0, 0.0]) if k >= 190 else np.zeros(3)  # the last 0.5 s: a velocity the poses faked
         jumped.learn(b, jumped.samples(b), body, (t - 0.3, v))
     assert np.allclose(jumped.bias_I, (R_true @ bias_H)[:2], atol=0.005)
