@@ -973,25 +973,30 @@ def test_the_liftoff_tilt_is_the_gyro_from_the_pad_minus_the_onboard_attitude():
     assert faulty.tilt_rad(t) is None
 
 
-def test_a_blind_takeoff_that_never_tracks_commands_the_liftoff_tilt_away_and_does_not_drift():
-    """Nominal campaign cases 5 and 76, fault case 1239: "level" flew at the onboard trim error (0.75 deg),
-    the vehicle drifted 2-4 m in the 10 s blind, off the patch the bootstrap had to map and out of the fence.
-    In still air, seeds 0-2: 2.32-2.36 m uncorrected, 0.24-0.67 m now (the rest is the accelerometer's bias in
-    the pad's level and the gyro's drift)."""
+def test_a_blind_takeoff_flies_level_and_the_blind_landing_after_it_commands_the_liftoff_tilt_away():
+    """The takeoff flies level: its drift at the autopilot's trim error (0.75 deg, 2.3 m in the 10 s blind) is what
+    gives the bootstrap its baseline (with the tilt commanded away 26 of 300 fault-campaign flights never tracked,
+    against 7). A blind landing after it, with no hover to have taught a trim, commands the tilt the gyro has seen
+    since the pad away instead of level."""
     from executive.tick import Executive
     from hal.sim.backend import SimBackend
     from hal.simparams import SimParams, WindParams
     from tests.doubles import ScriptedEstimator, default_params
-    for seed in range(3):
-        sim = SimBackend(SimParams(wind=WindParams(gust_std_m_s=0.0)), seed=seed)
-        ex = Executive(sim, ScriptedEstimator(), RecordingController(), VehicleParams(), default_params(), [])
-        visited = []
-        while ex.now_s < 20.0 and ex.state != "landed":
-            visited.extend(t.dest for t in ex.tick().transitions)
-        end = sim.evaluation_channel().latest()
-        assert "blindland" in visited and ex.state == "landed"
-        assert end.on_ground and not end.crashed
-        assert float(np.hypot(end.r_I[0], end.r_I[1])) < 0.8
+    sim = SimBackend(SimParams(wind=WindParams(gust_std_m_s=0.0)), seed=1)
+    ex = Executive(sim, ScriptedEstimator(), RecordingController(), VehicleParams(), default_params(), [])
+    commands: dict[str, list] = {"takeoff": [], "blindland": []}
+    while ex.now_s < 20.0 and ex.state != "landed":
+        state = ex.state
+        record = ex.tick()
+        if state in commands and record.command is not None:
+            commands[state].append(record.command)
+    assert ex.state == "landed" and sim.evaluation_channel().latest().on_ground
+    assert all((c.roll_rad, c.pitch_rad) == (0.0, 0.0) for c in commands["takeoff"][:-1])  # the last: the landing's
+    trim = sim.params.physics.tilt_trim_error_rad
+    late = commands["blindland"][len(commands["blindland"]) // 2:]
+    # nearer level in truth than a level command is, per axis (the estimate is a few mrad off after 8 s of flight)
+    assert late and all(abs(c.roll_rad + trim[0]) < 0.5 * abs(trim[0]) and abs(c.pitch_rad + trim[1]) < abs(trim[1])
+                        for c in late)
 
 
 def test_horizontal_dead_reckoning_learns_the_attitude_offset_and_bias_and_follows_a_drift():

@@ -27,4 +27,4 @@ class Acquire(Phase):
                 return ctx.blind_descent(ctx.params.safe_thrust.blind_descent_rate_m_s)
         if ctx.pose_good():
             return ctx.control()
-        return ctx.blind_level(ctx.thrust.mean_n())
+        return ctx.level(ctx.thrust.mean_n())

@@ -34,12 +34,12 @@ class Takeoff(Phase):
             ratio = min(p.max_thrust_ratio, p.start_thrust_ratio + p.ramp_ratio_per_s * elapsed_s)
             thrust = ratio * ctx.vehicle.hover_thrust_n
             if climbed < p.liftoff_height_m or -ctx.vertical.v_down_m_s < 0.5 * p.climb_rate_m_s:
-                return ctx.blind_level(thrust)
+                return ctx.level(thrust)
             # Lifted off: the ramp is above the hover thrust by now; the loop's integral finds it.
             hover = ctx.vehicle.hover_thrust_n
             self.climb = VerticalSpeedLoop(min(thrust, hover), ctx.params.safe_thrust.descent_gain, 0.5,
                                            0.8 * hover, p.max_thrust_ratio * hover)
-        return ctx.blind_level(self._climb_thrust(ctx, climbed))
+        return ctx.level(self._climb_thrust(ctx, climbed))
 
     def _climb_thrust(self, ctx: MissionContext, climbed_m: float) -> float:
         """Climb at the set rate to the blind hover height (or the geofence ceiling, if lower), then hold it."""
