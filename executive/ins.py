@@ -17,7 +17,7 @@ from collections import deque
 import numpy as np
 
 from hal.frames import R_IH as rotation_from_euler
-from hal.frames import wrap_angle
+from hal.frames import euler_from_matrix, wrap_angle
 from hal.types import SensorBatch
 
 MAX_SAMPLE_GAP_S = 0.05  # a longer silence ends dead reckoning: the motion over it is unknown
@@ -109,7 +109,7 @@ class HorizontalIns:
             while self._offsets and self._offsets[0][0] < batch.t_s - OFFSET_HISTORY_S:
                 self._offsets.popleft()
             yaw_error = wrap_angle(pose_attitude[2] - att.yaw_rad - self.yaw_offset_rad)
-            self.yaw_offset_rad = wrap_angle(self.yaw_offset_rad + (k if self.offsets_seen else 1.0) * yaw_error)
+            self.yaw_offset_rad = wrap_angle(self.yaw_offset_rad + k * yaw_error)
             self.offsets_seen += 1
         for t, a in samples:
             self._accels.append((t, float(a[0]), float(a[1])))
@@ -166,9 +166,7 @@ class HorizontalIns:
         self.stop()
         attitude = velocity = None
         if pose_R_IH is not None:
-            R = pose_R_IH
-            attitude = (math.atan2(R[2, 1], R[2, 2]), -math.asin(max(-1.0, min(1.0, float(R[2, 0])))),
-                        math.atan2(R[1, 0], R[0, 0]))
+            attitude = euler_from_matrix(pose_R_IH)
             velocity = pose_velocity
         self.learn(batch, samples, attitude, velocity)
 

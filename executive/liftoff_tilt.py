@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from hal.frames import R_IH as rotation_from_euler
-from hal.frames import orthonormalize, so3_exp
+from hal.frames import euler_from_matrix, orthonormalize, so3_exp
 from hal.types import SensorBatch
 
 MAX_GAP_S = 0.1  # a longer silence of the IMU (a link drop) ends the estimate
@@ -70,8 +70,7 @@ class LiftoffTilt:
         att = batch.attitude
         if att is None or not (math.isfinite(att.roll_rad) and math.isfinite(att.pitch_rad)) or not batch.imu:
             return
-        R = self._R_IH
-        body = np.array([math.atan2(R[2, 1], R[2, 2]), -math.asin(max(-1.0, min(1.0, R[2, 0])))])
+        body = np.array(euler_from_matrix(self._R_IH)[:2])
         tilt = body - np.array([att.roll_rad, att.pitch_rad])
         if self._tilt is None:
             self._tilt = tilt

@@ -31,6 +31,13 @@ def R_IH(roll: float, pitch: float, yaw: float) -> np.ndarray:
     ])
 
 
+def euler_from_matrix(R) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) of a 3x3 rotation R_IH (ZYX Tait-Bryan), the inverse of `R_IH`."""
+    return (math.atan2(float(R[2][1]), float(R[2][2])),
+            math.asin(max(-1.0, min(1.0, -float(R[2][0])))),
+            math.atan2(float(R[1][0]), float(R[0][0])))
+
+
 def R_z(yaw: float) -> np.ndarray:
     """Rotation about the z axis by yaw."""
     c, s = math.cos(yaw), math.sin(yaw)

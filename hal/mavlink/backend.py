@@ -48,7 +48,8 @@ from hal.linkbackend import LinkBackend
 from hal.mavlink import autopilot as ap
 from hal.mavlink.autopilot import AutopilotRules, rules_for
 from hal.mavlink.commands import RESULT_NAMES, AutopilotCommands, AutopilotParameters
-from hal.mavlink.convert import euler_from_matrix, thrust_to_normalised
+from hal.frames import euler_from_matrix
+from hal.mavlink.convert import thrust_to_normalised
 from hal.mavlink.hover import HoverThrustEstimate
 from hal.mavlink.params import MavlinkParams
 from hal.mavlink.telemetry import MavlinkLinkStats, Telemetry

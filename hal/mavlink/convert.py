@@ -44,13 +44,6 @@ def quaternion_norm(q: Sequence[float]) -> float:
     return math.sqrt(sum(float(v) * float(v) for v in q))
 
 
-def euler_from_matrix(R) -> tuple[float, float, float]:
-    """(roll, pitch, yaw) of a 3x3 rotation R_IH (ZYX Tait-Bryan)."""
-    return (math.atan2(float(R[2][1]), float(R[2][2])),
-            math.asin(max(-1.0, min(1.0, -float(R[2][0])))),
-            math.atan2(float(R[1][0]), float(R[0][0])))
-
-
 def thrust_to_normalised(thrust_n: float, hover_thrust_n: float, hover_ratio: float) -> float:
     """Collective thrust in N to SET_ATTITUDE_TARGET.thrust in 0..1, linear through the hover calibration."""
     return min(1.0, max(0.0, hover_ratio * thrust_n / hover_thrust_n))
