@@ -154,28 +154,54 @@ def test_realign_recovers_a_known_tilt_from_the_accelerometer():
     assert abs(so3_log(correction.R_corr)[2]) < 1e-9  # never touches yaw
 
 
+_LISSAJOUS = (np.array([0.7, 0.9, 0.5]), np.array([1.0, 0.8, 0.2]), np.array([2.0, 0.0, -1.0]))
+_LEVER = np.array([0.0, 0.0, 0.05])
+_TILTED = so3_exp(np.array([0.02, -0.01, 0.5]))
+
+
+def _lissajous(t):
+    w, A, offset = _LISSAJOUS
+    return offset + A * np.sin(w * t), A * w * np.cos(w * t), -A * w * w * np.sin(w * t)
+
+
+def _fly_lissajous(ekf, true_scale, t0_s, t1_s, seed=0):
+    """IMU at 200 Hz and visual positions (metric ones divided by the map scale, 2 mm noise) every 7th sample."""
+    rng = np.random.default_rng(seed)
+    R = _TILTED
+    for k in range(int(round(t0_s * 200)) + 1, int(round(t1_s * 200)) + 1):
+        t = k / 200.0
+        p, v, a = _lissajous(t)
+        ekf.predict(t, R.T @ (a - np.array([0.0, 0.0, 9.81])), R)
+        if k % 7 == 0:
+            ekf.update((p + R @ _LEVER) / true_scale + rng.normal(0.0, 0.002, 3), np.zeros(3), R @ _LEVER)
+
+
 @pytest.mark.parametrize("true_scale", [1.0, 1.25])
 def test_the_scale_ekf_converges_on_a_synthetic_trajectory(true_scale):
     """Visual positions are metric ones divided by the map scale; the EKF must find it from the IMU."""
-    w, A, offset = np.array([0.7, 0.9, 0.5]), np.array([1.0, 0.8, 0.2]), np.array([2.0, 0.0, -1.0])
-    lever = np.array([0.0, 0.0, 0.05])
-
-    def state(t):
-        return offset + A * np.sin(w * t), A * w * np.cos(w * t), -A * w * w * np.sin(w * t)
-
     ekf = ScaleEkf(ScaleEkfParams(), 9.81)
-    p, v, _ = state(0.0)
-    ekf.initialize(0.0, (p + lever) / true_scale - lever, v, 1.0, 0.2)
-    rng = np.random.default_rng(0)
-    R = so3_exp(np.array([0.02, -0.01, 0.5]))
-    for k in range(1, 200 * 30 + 1):
-        t = k / 200.0
-        p, v, a = state(t)
-        ekf.predict(t, R.T @ (a - np.array([0.0, 0.0, 9.81])), R)
-        if k % 7 == 0:
-            ekf.update((p + R @ lever) / true_scale + rng.normal(0.0, 0.002, 3), np.zeros(3), R @ lever)
+    p, v, _ = _lissajous(0.0)
+    ekf.initialize(0.0, (p + _LEVER) / true_scale - _LEVER, v, 1.0, 0.2)
+    _fly_lissajous(ekf, true_scale, 0.0, 30.0)
     assert ekf.scale == pytest.approx(true_scale, rel=0.01)
     assert ekf.scale_std < 0.02
+
+
+def test_a_reseated_position_keeps_the_scale_uncertain_and_the_scale_still_converges():
+    """A position re-seated from the map (p = scale z + t_IM) carries the scale's uncertainty: the next visual
+    update must not take the scale as known from it (it did: std 0.036 to 0.007 in one update, and the scale
+    then stayed 4-10 % off for whole flights). A 6 % wrong scale, re-seated at once, still converges."""
+    true_scale = 1.06
+    ekf = ScaleEkf(ScaleEkfParams(), 9.81)
+    p, v, _ = _lissajous(0.0)
+    seated = (p + _TILTED @ _LEVER) / true_scale - _TILTED @ _LEVER  # read off the map at scale 1
+    ekf.initialize(0.0, seated, v, 1.0, 0.05, np.zeros(3), _TILTED @ _LEVER)
+    ekf.reset_motion(seated, v, np.zeros(3), _TILTED @ _LEVER)
+    std_before = ekf.scale_std
+    ekf.update((p + _TILTED @ _LEVER) / true_scale, np.zeros(3), _TILTED @ _LEVER)
+    assert ekf.scale_std > 0.9 * std_before
+    _fly_lissajous(ekf, true_scale, 0.0, 30.0)
+    assert ekf.scale == pytest.approx(true_scale, rel=0.01)
 
 
 def test_the_rest_detector_averages_the_whole_rest_and_latches_on_the_first_motion():
@@ -235,6 +261,31 @@ def test_bootstrap_from_a_rendered_climb_is_metric_and_on_the_ground():
     assert result.metric and len(result.the_map.points) >= 60
     z = np.array([p.xyz[2] for p in result.the_map.points.values()])
     assert abs(np.median(z)) < 0.01 and np.percentile(np.abs(z), 90) < 0.03
+
+
+def _ground_map(z_points):
+    from estimators.ptam.mapdata import Map
+    the_map = Map()
+    rng = np.random.default_rng(3)
+    for z in z_points:
+        the_map.add_point(np.array([*rng.uniform(-0.5, 0.5, 2), z]), {})
+    return the_map
+
+
+def test_the_bootstrap_map_is_scaled_so_its_ground_lies_where_the_vehicle_started():
+    """Points triangulated 12 % too near (ground at -0.06 m under a camera 0.5 m up): the alignment scales the
+    map about the last keyframe's camera so the ground lands on z_I = 0 and that camera stays where the INS
+    has it; points that do not lie on one plane leave the scale alone."""
+    boot = Bootstrapper(CameraModel(100, 80, 100.0, 100.0, 50.0, 40.0), BootstrapParams(), seed=0)
+    ins = CameraInI(np.eye(3), np.array([0.1, -0.2, -0.5]))
+    flat = _ground_map(np.random.default_rng(4).normal(-0.06, 0.004, 80))
+    alignment = boot._ground_scale(flat, ins)
+    z_I = alignment.point_to_I(np.array([pt.xyz for pt in flat.points.values()]))[:, 2]
+    assert alignment.scale == pytest.approx(0.5 / 0.44, rel=0.01)
+    assert abs(np.median(z_I)) < 0.002
+    np.testing.assert_allclose(alignment.point_to_I(ins.p_C), ins.p_C, atol=1e-12)
+    scattered = _ground_map(np.random.default_rng(5).uniform(-0.3, 0.2, 80))
+    assert boot._ground_scale(scattered, ins).scale == 1.0
 
 
 def test_bootstrap_gives_up_after_its_attempts_on_a_blank_ground():

@@ -6,14 +6,16 @@ matrix path fails on planes). With the strapdown INS (IMU since rest at a known 
 two-view result must agree with the INS (rotation, direction of travel); the keyframes then take
 the INS poses, which over this short, mostly forward baseline are better conditioned than the
 visual ones (gyro rotation, metric baseline), and the first bundle adjustment refines the points.
-The ground must come out at the height the vehicle started from. Attempts are bounded; each
+The ground must come out at the height the vehicle started from, and it sets the map's scale: over
+this baseline the triangulated depths carry errors of up to ~13 % that the baseline does not show,
+while the camera's height above the start ground is known to millimetres (see `_ground_scale`). Attempts are bounded; each
 failure restarts from the current frame.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -22,7 +24,7 @@ from estimators.ptam.ba import BaOptions, adjust
 from estimators.ptam.camera import CameraModel
 from estimators.ptam.colmap import two_view
 from estimators.ptam.features import detect_corners
-from estimators.ptam.frames import Pose
+from estimators.ptam.frames import MapAlignment, Pose
 from estimators.ptam.mapdata import NO_POINT, Keyframe, Map
 from estimators.ptam.tracker import plane_homography, apply_homography
 from estimators.ptam.triangulation import TriangulationChecks, triangulate
@@ -48,6 +50,8 @@ class BootstrapParams:
     max_direction_disagreement_deg: float = 20.0
     ground_tolerance: float = 0.3  # |median ground height| within this share of the camera height
     parallax_deg: float = 1.0
+    plane_tolerance: float = 0.1  # a point within this share of the ground distance lies on the ground plane
+    min_on_plane: float = 0.5  # share of points on the plane before the ground may set the scale
 
 
 @dataclass(frozen=True)
@@ -69,6 +73,7 @@ class BootstrapResult:
     point_ids: np.ndarray
     uv_last: np.ndarray
     metric: bool
+    alignment: MapAlignment = field(default_factory=MapAlignment.identity)  # the map in I (scale from the ground)
 
 
 class Bootstrapper:
@@ -204,12 +209,16 @@ class Bootstrapper:
         if len(the_map.points) < p.min_points:
             self.last_failure = f"only {len(the_map.points)} points after bundle adjustment"
             return None
-        if use_ins and self.ground_check and not self._ground_ok(the_map, ref_ins):
-            return None
+        alignment = MapAlignment.identity()
+        if use_ins and self.ground_check:
+            if not self._ground_ok(the_map, ref_ins):
+                return None
+            alignment = self._ground_scale(the_map, ins)
         kf2 = the_map.keyframes[2]
         has = kf2.point_ids >= 0
         return BootstrapResult(the_map, kf2.point_ids[has].copy(), kf2.uv[has].copy(), metric=use_ins or
-                               (self.known_height_m > 0 and geometry.baseline_over_plane_distance is not None))
+                               (self.known_height_m > 0 and geometry.baseline_over_plane_distance is not None),
+                               alignment=alignment)
 
     def _ground_ok(self, the_map: Map, ref_ins: CameraInI) -> bool:
         """The points must lie on the ground z_I = 0 the vehicle started from (metric sanity check)."""
@@ -220,6 +229,26 @@ class Bootstrapper:
             self.last_failure = f"ground at {median:+.3f} m, expected 0 (camera {height:.2f} m up)"
             return False
         return True
+
+
+    def _ground_scale(self, the_map: Map, ins: CameraInI) -> MapAlignment:
+        """The map (in the INS frame) scaled about the last keyframe so its ground lies at z_I = 0.
+
+        The INS baseline is good to a few percent, yet the points triangulated over it (a climb of 10-15 cm,
+        mostly along the optical axis) came out 2-13 % too near or too far in the nominal campaign; the map's
+        scale then stayed that far off for the whole flight (GOOD poses 0.5 m off at 4 m from the start) because
+        the scale EKF takes a bootstrap scale as known. The camera's height over the start ground, integrated from
+        rest at a known height, is good to millimetres, so height over the map's ground distance is the scale
+        (it predicted the flights' true scale within 2 %). Only when most points lie on one plane."""
+        z = np.array([pt.xyz[2] for pt in the_map.points.values()])
+        ground = float(np.median(z))
+        depth = ground - float(ins.p_C[2])
+        height = -float(ins.p_C[2])
+        on_plane = float(np.mean(np.abs(z - ground) <= self.params.plane_tolerance * depth)) if depth > 0 else 0.0
+        if on_plane < self.params.min_on_plane:
+            return MapAlignment.identity()
+        scale = height / depth
+        return MapAlignment(scale, np.eye(3), (1.0 - scale) * np.asarray(ins.p_C, float))
 
 
 def _restore_baseline(the_map: Map, baseline: float) -> None:

@@ -15,7 +15,7 @@ from estimators.base import PoseEstimate, PoseFlag, TrackingQuality
 from estimators.ptam.bootstrap import Bootstrapper, BootstrapParams
 from estimators.ptam.camera import CameraModel
 from estimators.ptam.exposure import ExposureNormaliser
-from estimators.ptam.frames import MapAlignment, Pose
+from estimators.ptam.frames import Pose
 from estimators.ptam.inertial import Inertial
 from estimators.ptam.keyframes import KeyframePolicy
 from estimators.ptam.mapdata import EMPTY_SNAPSHOT, MapSnapshot
@@ -112,7 +112,7 @@ class FrontEnd:
         if result is None:
             return self._estimate(t, t_available, TrackingQuality.LOST, None, flags)
         self.install(self.runner.install(result.the_map), result.metric, False)
-        self.inertial.alignment = MapAlignment.identity()
+        self.inertial.alignment = result.alignment
         self.tracker.reset(frame.image, result.point_ids, result.uv_last)
         self.quality.trust()
         pose = result.the_map.keyframes[max(result.the_map.keyframes)].pose

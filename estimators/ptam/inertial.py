@@ -142,7 +142,7 @@ class Inertial:
                 v = self.strapdown.v_I.copy()
             std = self.params.initial_scale_std if metric else 0.5
             r_I, _ = self.mount.body_from_camera(R_IC, p_C)
-            self.ekf.initialize(t_s, r_I, v, self.alignment.scale, std, self.alignment.t_IM)
+            self.ekf.initialize(t_s, r_I, v, self.alignment.scale, std, self.alignment.t_IM, p_C - r_I)
 
     def predict(self, t_s: float) -> Pose | None:
         """The motion model: IMU rotation and the EKF's position, else constant velocity in M."""
@@ -180,7 +180,8 @@ class Inertial:
             lever_I = R_IH @ self.mount.t_H_cam
             self.ekf.update(z, self.alignment.t_IM, lever_I)
             if self.ekf.rejected_in_row >= 5:
-                self.ekf.reset_motion(self.alignment.scale * z + self.alignment.t_IM - lever_I, self.ekf.velocity)
+                self.ekf.reset_motion(self.alignment.scale * z + self.alignment.t_IM - lever_I, self.ekf.velocity,
+                                      self.alignment.t_IM, lever_I)
             self.alignment = replace(self.alignment, scale=self.ekf.scale)
             self._velocities.append((t_s, self.ekf.velocity))
 
@@ -190,7 +191,8 @@ class Inertial:
             self.start_motion(pose_M, t_s, self.ins_camera(), metric)
             return
         R_IC, p_C = self.alignment.camera_in_I(pose_M)
-        self.ekf.reset_motion(self.mount.body_from_camera(R_IC, p_C)[0], self.ekf.velocity)
+        r_I = self.mount.body_from_camera(R_IC, p_C)[0]
+        self.ekf.reset_motion(r_I, self.ekf.velocity, self.alignment.t_IM, p_C - r_I)
         if self.attitude is not None:
             self.attitude.snap_yaw(R_IC @ self.mount.R_HC.T)
         self.last_pose_M, self.last_t_s = pose_M, t_s

@@ -41,7 +41,7 @@ class PtamParams:
     min_tracking_height_m: float = 0.12  # camera height below which poses are not trusted (IMU-anchored)
     max_prediction_error_m: float = 0.15  # visual pose this far from the inertial prediction: not GOOD
     max_prediction_error_deg: float = 5.0
-    initial_scale_std: float = 0.02  # of the bootstrap's metric scale (INS baseline or stored map)
+    initial_scale_std: float = 0.02  # of the bootstrap's metric scale (the ground under the INS height, or a stored map)
     metric_scale_std: float = 0.05  # "no_metric_scale" while the scale std is above this
     scale_ekf: bool = True
     realign_window_s: float = 1.5

@@ -59,19 +59,29 @@ class ScaleEkf:
         self.scale_budget = 0.0  # relative scale change available to the next updates
 
     def initialize(self, t_s: float, p_I: np.ndarray, v_I: np.ndarray, scale: float, scale_std: float,
-                   t_IM: np.ndarray | None = None) -> None:
-        """Start at a metric body position p_I (~ scale z + t_IM); its uncertainty carries the scale's."""
+                   t_IM: np.ndarray | None = None, lever_I: np.ndarray | None = None) -> None:
+        """Start at a metric body position p_I (camera at p_I + lever_I ~ scale z + t_IM); its uncertainty
+        carries the scale's."""
         pr = self.params
         self.x = np.concatenate((p_I, v_I, np.zeros(3), [scale]))
         self.P = np.diag([pr.vision_noise_m ** 2] * 3 + [pr.initial_velocity_std_m_s ** 2] * 3
                          + [pr.initial_bias_std_m_s2 ** 2] * 3 + [scale_std ** 2])
-        z = (np.asarray(p_I, float) - (np.zeros(3) if t_IM is None else t_IM)) / scale
-        self.P[P, P] += scale_std ** 2 * np.outer(z, z)
-        self.P[P, L] = self.P[L, P] = scale_std ** 2 * z
+        self._seat_position(np.zeros(3) if t_IM is None else t_IM, np.zeros(3) if lever_I is None else lever_I)
         self.t_s = t_s
         self.initialized = True
         self.rejected_in_row = 0
         self.scale_budget = pr.max_scale_budget
+
+    def _seat_position(self, t_IM: np.ndarray, lever_I: np.ndarray) -> None:
+        """Covariance of a position just read off the map, p + lever = scale z + t_IM: vision's noise plus the scale's
+        share, and every correlation the scale has. Without that share the next update took the scale as known
+        from that position (campaign nominal case 56: std 0.036 to 0.007 in one update after a re-seat, and the
+        scale then never moved off a value 4-10 % wrong)."""
+        z = (self.x[P] + np.asarray(lever_I, float) - np.asarray(t_IM, float)) / self.x[L]
+        row = self.P[L, :].copy()
+        self.P[P, :] = np.outer(z, row)
+        self.P[:, P] = self.P[P, :].T
+        self.P[P, P] = np.eye(3) * self.params.vision_noise_m ** 2 + row[L] * np.outer(z, z)
 
     @property
     def scale(self) -> float:
@@ -157,17 +167,15 @@ class ScaleEkf:
             self._open_bias()
         return before + change
 
-    def reset_motion(self, p_I: np.ndarray, v_I: np.ndarray) -> None:
+    def reset_motion(self, p_I: np.ndarray, v_I: np.ndarray, t_IM: np.ndarray, lever_I: np.ndarray) -> None:
         """Re-seat position and velocity (after a relocalisation or many rejections), keep scale and bias."""
         pr = self.params
         self.x[P] = p_I
         self.x[V] = v_I
-        self.P[P, :] = 0.0
-        self.P[:, P] = 0.0
         self.P[V, :] = 0.0
         self.P[:, V] = 0.0
-        self.P[P, P] = np.eye(3) * pr.vision_noise_m ** 2
         self.P[V, V] = np.eye(3) * pr.initial_velocity_std_m_s ** 2
+        self._seat_position(t_IM, lever_I)
         self.rejected_in_row = 0
 
     def rotate_about(self, R_corr: np.ndarray, pivot_I: np.ndarray) -> None:
