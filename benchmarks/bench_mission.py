@@ -106,7 +106,7 @@ def main() -> None:
     cv2.setNumThreads(1)
     results = {}
     for name in args.missions:
-        s = run_mission(load_mission(MISSIONS / name)).summary
+        s = run_mission(load_mission(MISSIONS / name), estimator_name="mocap").summary
         results[name] = {k: s[k] for k in ("sim_time_s", "wall_time_s", "realtime_factor", "outcome")}
         print(f"{name:<20} {s['outcome']:<12} {s['sim_time_s']:7.1f} s sim in {s['wall_time_s']:6.2f} s wall: "
               f"{s['realtime_factor']}x")

@@ -9,8 +9,10 @@ backend:
   params:
     wind: {mean_m_s: [0.0, 0.0, 0.0], gust_std_m_s: 0.3, gust_tau_s: 1.5}
 
+# The product navigates on vision: the PTAM-like estimator from the camera and IMU. Motion capture
+# (`--estimator mocap`) is the reference to compare against.
 estimator:
-  name: mocap
+  name: ptam
 
 controller:
   name: lqg

@@ -21,7 +21,6 @@ import pytest
 
 from executive import plugins
 from executive.flight import run_mission
-from executive.mission.model import load_mission
 from hal.asctec import codec_hl as hl
 from hal.asctec import codec_ll as ll
 from hal.asctec import scaling
@@ -41,6 +40,7 @@ from hal.world import World
 from tests.hal_contract import LinkContract, advance, fly, tilted_flight_against_truth
 from tests.link_flights import (assert_the_failsafe_lands_within_half_a_second, executive_on,
                                 fly_and_kill_the_link_in_hover)
+from tests.shipped import mocap_mission
 
 ROOT = Path(__file__).resolve().parents[1]
 EMAV = ROOT / "missions" / "emav_window.yaml"
@@ -689,7 +689,7 @@ def test_real_port_mode_detects_a_hung_and_a_killed_peer(transport):
 # -- the executive on the AscTec backend ------------------------------------------------------------------------
 def test_killing_the_emulator_mid_flight_is_caught_by_the_failsafe(caplog):
     caplog.set_level(logging.INFO)
-    mission = load_mission(EMAV)
+    mission = mocap_mission(EMAV)
     b = AscTecBackend(AscTecParams(), mission.vehicle, mission.world, mission.seed)
     records, killed_at = fly_and_kill_the_link_in_hover(mission, b)
     assert_the_failsafe_lands_within_half_a_second(records, killed_at)
@@ -704,7 +704,7 @@ def test_emav_window_mission_on_asctec_has_the_sim_outcome():
         plugins.load("backend", "asctec")
     except plugins.PluginError as exc:
         pytest.fail(f"register the backend: executive.backends asctec = hal.asctec.backend:AscTecBackend ({exc})")
-    mission = load_mission(EMAV)
+    mission = mocap_mission(EMAV)
     sim = run_mission(mission).summary
     for transport in TRANSPORTS:
         if transport == "hl":
@@ -722,7 +722,7 @@ def test_emav_window_mission_on_asctec_has_the_sim_outcome():
 @pytest.mark.sitl
 def test_the_hl_backend_flies_and_lands_the_emav_mission_on_38_byte_imu_firmware():
     """`--backend asctec` over HL against the current ETH firmware (HLI_IMU with motors[6]): a normal landing."""
-    mission = load_mission(EMAV)
+    mission = mocap_mission(EMAV)
     params = dataclasses.replace(AscTecBackend.adopt_params(mission.backend.params), transport="hl")
     b = AscTecBackend(dataclasses.replace(params, emulator=dataclasses.replace(params.emulator, hl_imu_bytes=38)),
                       mission.vehicle, mission.world, mission.seed)
@@ -744,7 +744,7 @@ def test_a_mission_written_for_the_sim_keeps_its_world_on_the_asctec_emulator():
     """`--backend asctec` on a sim mission: the emulator flies the mission's wind, camera and faults."""
     from executive.assembly import _params_for
 
-    mission = load_mission(EMAV)
+    mission = mocap_mission(EMAV)
     params = _params_for(mission, "backend", "asctec", AscTecBackend)
     assert params.emulator.sim == mission.backend.params and params.emulator.sim.wind.gust_std_m_s == 0.3
 

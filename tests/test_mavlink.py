@@ -48,6 +48,7 @@ from tests.doubles import RecordingController, ScriptedEstimator, default_params
 from tests.hal_contract import LinkContract, advance, fly, vertical_acceleration_change_in_a_tilt
 from tests.link_flights import (assert_the_failsafe_lands_within_half_a_second, executive_on,
                                 fly_and_kill_the_link_in_hover)
+from tests.shipped import mocap_mission
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "missions"
@@ -542,7 +543,7 @@ def test_a_mission_written_for_the_sim_keeps_its_world_on_the_mavlink_emulator()
     """`--backend mavlink` on a sim mission: the emulator flies the mission's wind, camera and faults."""
     from executive.assembly import _params_for
 
-    mission = load_mission(EMAV)
+    mission = mocap_mission(EMAV)
     params = _params_for(mission, "backend", "mavlink", MavlinkBackend)
     assert params.emulator.sim == mission.backend.params and params.emulator.sim.wind.gust_std_m_s == 0.3
 
@@ -570,7 +571,7 @@ def test_a_mission_file_configures_the_backend():
 @pytest.mark.parametrize("autopilot", AUTOPILOTS)
 def test_killing_the_emulated_vehicles_link_mid_flight_is_caught_by_the_failsafe(autopilot, caplog):
     caplog.set_level(logging.INFO)
-    mission = load_mission(EMAV)
+    mission = mocap_mission(EMAV)
     b = MavlinkBackend(MavlinkParams(autopilot=autopilot), mission.vehicle, mission.world, mission.seed)
     records, killed_at = fly_and_kill_the_link_in_hover(mission, b)
     assert_the_failsafe_lands_within_half_a_second(records, killed_at)
@@ -698,7 +699,7 @@ def reassembled_statustexts(messages) -> list[str]:
 def test_only_correctly_signed_ground_station_commands_reach_the_executive(caplog):
     """Unsigned, wrongly signed, replayed and stale aborts change nothing; a correctly signed one lands."""
     caplog.set_level(logging.INFO)
-    mission = load_mission(EMAV)
+    mission = mocap_mission(EMAV)
     b = make_backend(mission)  # the simulator: the ground-station link works with any backend
     gcs = FakeGroundStation()
     records = []
@@ -1037,7 +1038,7 @@ def test_emav_window_mission_on_mavlink_has_the_sim_outcome(autopilot):
         plugins.load("backend", "mavlink")
     except plugins.PluginError as exc:
         pytest.fail(f"register the backend: executive.backends mavlink = hal.mavlink.backend:MavlinkBackend ({exc})")
-    mission = load_mission(EMAV)
+    mission = mocap_mission(EMAV)
     sim = run_mission(mission).summary
     if autopilot == "px4":
         result = run_mission(mission, backend_name="mavlink").summary
@@ -1058,7 +1059,7 @@ STEP_M = 1.0  # a lateral step the executive flies at about 30 deg of tilt
 def _lateral_step_flight(emulator: VehicleSimParams) -> dict[str, np.ndarray]:
     """`--backend mavlink` on ArduPilot: hover at 1 m, a 1 m lateral step (cruise speed 0: the setpoint
     jumps), hover, land; the truth per executive step (time, height, x, tilt) and the final state."""
-    mission = load_mission(HOVER)
+    mission = mocap_mission(HOVER)
     plan = dataclasses.replace(mission.mission, cruise_speed_m_s=0.0, waypoints=(
         Waypoint((0.0, 0.0), 1.0, dwell_s=4.0), Waypoint((STEP_M, 0.0), 1.0, dwell_s=4.0)))
     mission = dataclasses.replace(mission, mission=plan, max_time_s=60.0)

@@ -25,13 +25,14 @@ from executive.plot import plot_log
 from executive.replay import ReplayClock, ReplayEstimator, replay
 from hal.sim.backend import SimBackend
 from tests.estimator_contract import EstimatorContract, SimPilot
+from tests.shipped import mocap_mission
 
 REPO = Path(__file__).resolve().parents[1]
 MISSIONS = REPO / "missions"
 
 
 def short_hover(dwell_s: float = 8.0):
-    mission = load_mission(MISSIONS / "hover_60s.yaml")
+    mission = mocap_mission(MISSIONS / "hover_60s.yaml")
     wp = dataclasses.replace(mission.mission.waypoints[0], dwell_s=dwell_s)
     return dataclasses.replace(mission, mission=dataclasses.replace(mission.mission, waypoints=(wp,)))
 
@@ -40,7 +41,7 @@ def short_hover(dwell_s: float = 8.0):
 def emav_flight(tmp_path_factory):
     out = tmp_path_factory.mktemp("emav")
     path = MISSIONS / "emav_window.yaml"
-    result = run_mission(load_mission(path), mission_path=path,
+    result = run_mission(mocap_mission(path), mission_path=path,
                          outputs=Outputs(log_path=out / "flight.mcap", rerun_mode="save",
                                          rerun_target=str(out / "flight.rrd")))
     return result, out
@@ -172,7 +173,7 @@ def killed_log(tmp_path_factory) -> Path:
     """The flight log of a run killed (SIGKILL) in the middle of the hover."""
     out = tmp_path_factory.mktemp("killed")
     proc = subprocess.Popen([sys.executable, "-m", "executive.cli", "run", str(MISSIONS / "hover_60s.yaml"),
-                             "--out", str(out), "--no-rerun"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                             "--estimator", "mocap", "--out", str(out), "--no-rerun"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     log = out / "flight.mcap"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and (not log.exists() or log.stat().st_size < 400_000):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from executive.flight import run_mission
-from executive.mission.model import load_mission
+from tests.shipped import mocap_mission
 
 MISSIONS = Path(__file__).resolve().parents[1] / "missions"
 PAPER_HOVER_RMS_M = (0.0289, 0.0302, 0.0186)  # paper Figure 12
@@ -17,7 +17,7 @@ PAPER_LOOP_RMS_M = (0.0995, 0.0748, 0.0423)  # paper Figure 16
 
 
 def fly(name: str, estimator_params: dict | None = None, **plan):
-    mission = load_mission(MISSIONS / name)
+    mission = mocap_mission(MISSIONS / name)
     if estimator_params:
         mission = dataclasses.replace(mission, estimator=dataclasses.replace(
             mission.estimator, params=dataclasses.replace(mission.estimator.params, **estimator_params)))
@@ -52,7 +52,8 @@ def test_hover_60s_holds_the_papers_rms_or_better():
 
 
 def test_rect_loop_completes_within_the_papers_rms():
-    result = fly("rect_loop.yaml")
+    """With a rotational map drift of 0.5 deg/m for the realign stops to remove."""
+    result = fly("rect_loop.yaml", estimator_params={"map_drift_deg_per_m": 0.5})
     s = result.summary
     assert s["outcome"] == "landed", s["transitions"]
     flown = [p for p in ("flight_waypoint", "flight_realign", "flight_hover") if p in s["phases"]]
@@ -94,7 +95,7 @@ def test_a_1_m_step_in_closed_loop_matches_the_design_within_15_percent():
     """
     from executive.control.design import design_all
 
-    mission = load_mission(MISSIONS / "hover_60s.yaml")
+    mission = mocap_mission(MISSIONS / "hover_60s.yaml")
     calm = dataclasses.replace(mission.backend.params, wind=dataclasses.replace(mission.backend.params.wind,
                                                                                  gust_std_m_s=0.0))
     hover = mission.mission.waypoints[0]
