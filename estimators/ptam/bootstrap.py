@@ -230,6 +230,14 @@ class Bootstrapper:
             return False
         return True
 
+    def _on_ground(self, the_map: Map, ins: CameraInI) -> tuple[np.ndarray, float]:
+        """(the points near the median ground height, that height's distance below the camera) in the map."""
+        xyz = np.array([pt.xyz for pt in the_map.points.values()])
+        ground = float(np.median(xyz[:, 2]))
+        depth = ground - float(ins.p_C[2])
+        if depth <= 0:
+            return xyz[:0], depth
+        return xyz[np.abs(xyz[:, 2] - ground) <= self.params.plane_tolerance * depth], depth
 
     def _ground_scale(self, the_map: Map, ins: CameraInI) -> MapAlignment:
         """The map (in the INS frame) scaled about the last keyframe so its ground lies at z_I = 0.
@@ -240,14 +248,10 @@ class Bootstrapper:
         the scale EKF takes a bootstrap scale as known. The camera's height over the start ground, integrated from
         rest at a known height, is good to millimetres, so height over the map's ground distance is the scale
         (it predicted the flights' true scale within 2 %). Only when most points lie on one plane."""
-        z = np.array([pt.xyz[2] for pt in the_map.points.values()])
-        ground = float(np.median(z))
-        depth = ground - float(ins.p_C[2])
-        height = -float(ins.p_C[2])
-        on_plane = float(np.mean(np.abs(z - ground) <= self.params.plane_tolerance * depth)) if depth > 0 else 0.0
-        if on_plane < self.params.min_on_plane:
+        on_plane, depth = self._on_ground(the_map, ins)
+        if len(on_plane) < self.params.min_on_plane * len(the_map.points):
             return MapAlignment.identity()
-        scale = height / depth
+        scale = -float(ins.p_C[2]) / depth
         return MapAlignment(scale, np.eye(3), (1.0 - scale) * np.asarray(ins.p_C, float))
 
 
