@@ -1015,14 +1015,16 @@ def test_a_surveyed_map_lets_the_emav_mission_take_off_without_bootstrap(tmp_pat
 
 
 def _hover_with_gyro_bias(bias_H: np.ndarray, seconds: float, visual_every_s: float | None,
-                          realign_every_s: float | None, visual_tilt_rad: float = 0.0) -> tuple[float, np.ndarray]:
+                          realign_every_s: float | None, visual_tilt_rad: float = 0.0, visual_yaw_rad: float = 0.0,
+                          map_levelled: bool = True) -> tuple[float, np.ndarray]:
     """Hover level (true attitude identity) with a gyro bias: (final attitude error deg, learnt bias). Vision
-    sees the true attitude, or one tilted by `visual_tilt_rad` about x (the tilt-shift confusion); a realign sees
-    gravity."""
+    sees the true attitude, or one tilted by `visual_tilt_rad` about x (the tilt-shift confusion) and turned by
+    `visual_yaw_rad`; a realign sees gravity. `map_levelled`: a realign has already tied the map to gravity."""
     from estimators.ptam.attitude import AttitudeFilter, AttitudeGains
     from hal.frames import rotation_between
     f = AttitudeFilter(np.eye(3), 0.0, AttitudeGains())
-    visual = so3_exp(np.array([visual_tilt_rad, 0.0, 0.0]))
+    f.map_levelled = map_levelled
+    visual = so3_exp(np.array([visual_tilt_rad, 0.0, visual_yaw_rad]))
     dt, t, next_visual, next_realign = 0.005, 0.0, visual_every_s, realign_every_s
     while t < seconds:
         t += dt
@@ -1068,6 +1070,20 @@ def test_a_visual_tilt_that_is_wrong_moves_the_bias_within_a_bound():
         peak_deg, peak_bias = max(peak_deg, error_deg), max(peak_bias, float(np.linalg.norm(learnt)))
     assert peak_deg < 2.7 and peak_bias < 0.012
     assert float(np.linalg.norm(learnt)) < 0.005 and abs(error_deg - 2.0) < 0.7  # settling on vision's tilt
+
+
+def test_before_the_first_realign_vision_teaches_the_gyro_bias_nothing():
+    """Nominal campaign case 86: a map distorted at its bootstrap put vision's attitude 2-3 deg off in roll and
+    1-3 deg in yaw; the integral learnt 10 mrad/s about x and 5 about z from it, the yaw followed, and the map
+    turned 3.5 deg (GOOD poses 0.3 m off). Until a realign has tied the map to gravity vision only pulls the
+    attitude; the first realign turns the learning on."""
+    args = dict(visual_every_s=0.3, visual_tilt_rad=math.radians(2.5), visual_yaw_rad=math.radians(1.0))
+    error_deg, learnt = _hover_with_gyro_bias(np.zeros(3), 20.0, realign_every_s=None, map_levelled=False, **args)
+    assert np.all(learnt == 0.0) and error_deg < 2.7
+    _, learnt = _hover_with_gyro_bias(np.zeros(3), 20.0, realign_every_s=None, map_levelled=True, **args)
+    assert float(np.linalg.norm(learnt)) > 0.002  # what the integral took for a bias
+    _, learnt = _hover_with_gyro_bias(np.zeros(3), 20.0, realign_every_s=15.0, map_levelled=False, **args)
+    assert float(np.linalg.norm(learnt)) > 0.0  # on after the realign at 15 s
 
 
 def test_a_realign_of_a_tilt_a_gyro_bias_can_have_built_up_is_applied():

@@ -10,7 +10,10 @@ A gyro bias (a step in flight, or the turn-on bias) would turn the held tilt int
 new keyframes then freeze into the map, so vision alone cannot undo it. The filter therefore
 estimates the bias (Mahony's integral term) from vision's corrections and, independently of the
 map, from each realign: the tilt a realign removes, over the time since the tilt was last known,
-is the tilt-axis bias.
+is the tilt-axis bias. Vision's corrections teach the bias only once a realign has tied the map's
+attitude to gravity: a map distorted at its bootstrap (depths wrong across the view) is off by degrees
+in tilt and yaw until then, and the integral took that for a bias (nominal campaign case 86: 10 mrad/s
+about x, 5 about z; the vision-following yaw then drifted and the map turned 3.5 deg with it).
 """
 
 from __future__ import annotations
@@ -49,6 +52,7 @@ class AttitudeFilter:
         self.gains = gains
         self.bias_H = np.zeros(3)
         self.tilt_known_t_s = t_s  # when the tilt was last set from gravity (levelling, realign)
+        self.map_levelled = False  # a realign has tied the map's attitude to gravity: vision may teach the bias
         self._corrected_t_s = t_s
         self._steps = 0
 
@@ -79,7 +83,8 @@ class AttitudeFilter:
             dt = min(max(t_s - self._corrected_t_s, 0.0), MAX_CORRECTION_GAP_S)
             self._corrected_t_s = t_s
             g = self.gains
-            self._learn(-dt * (self.R_IH.T @ (g.bias_yaw * yaw + g.bias_tilt * tilt)))
+            if self.map_levelled:
+                self._learn(-dt * (self.R_IH.T @ (g.bias_yaw * yaw + g.bias_tilt * tilt)))
         self.R_IH = orthonormalize(so3_exp(k_yaw * yaw + k_tilt * tilt) @ self.R_IH)
 
     def _learn(self, step_H: np.ndarray) -> None:
@@ -105,4 +110,5 @@ class AttitudeFilter:
             if elapsed > 1.0:
                 self._learn(-self.gains.bias_realign * (self.R_IH.T @ so3_log(R_corr)) / elapsed)
             self.tilt_known_t_s = t_s
+            self.map_levelled = True
         self.R_IH = orthonormalize(R_corr @ self.R_IH)
