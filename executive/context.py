@@ -152,7 +152,8 @@ class MissionContext:
         ins = None
         if self.ins.ready and self.poses.good is not None:
             good = self.poses.good
-            self.ins.start(good.r_I[:2] + v_I[:2] * max(0.0, self.now_s - good.t_capture_s), v_I[:2], self.now_s)
+            sample = self.poses.velocity_sample(self.now_s)
+            self.ins.start(good.r_I[:2], v_I[:2], good.t_capture_s, sample[0] if sample else None, self.now_s)
             ins = self.ins
         self.coast = InertialCoast(v_I, self.blind_trim_rad(), yaw, self.vehicle, st.brake_time_constant_s,
                                    st.brake_max_tilt_rad, self.safe_place_xy, ins)

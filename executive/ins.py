@@ -7,6 +7,10 @@ body's attitude (the onboard attitude plus the tilt offset learnt against the es
 onboard trim error alone would read as 0.1 m/s^2) and with its horizontal bias learnt while poses come (the
 mean acceleration over a window against the velocity change of the poses), it dead-reckons the seconds
 until tracking is back or the vehicle is down. Never across a data gap, and only for a bounded time.
+A batch carries one attitude (its newest) for all its IMU samples: each sample takes the attitude
+interpolated to its own time between the batch's and the previous batch's, or the dead reckoning misses a
+brake: with the newest attitude for a 50 ms batch it missed 0.13 m/s of the pitch-down at the start of a
+coast (campaign case 1012: the hold believed it drifted away from the window's wall and flew into it).
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from hal.frames import euler_from_matrix, wrap_angle
 from hal.types import SensorBatch
 
 MAX_SAMPLE_GAP_S = 0.05  # a longer silence ends dead reckoning: the motion over it is unknown
+MAX_ATTITUDE_GAP_S = 0.25  # attitudes further apart are not interpolated between (the newest is held)
 OFFSET_HISTORY_S = 5.0
 BIAS_GATE_M_S2 = 0.05  # a window's bias this far off the estimate is an outlier...
 BIAS_STEP_PERSIST_S = 3.0  # ...until it has persisted this long (a bias step)
@@ -49,6 +54,7 @@ class HorizontalIns:
         self._accels: deque[tuple[float, float, float]] = deque()  # (t, ax, ay) in I, uncorrected for bias
         self._velocities: deque[tuple[float, float, float]] = deque()  # (t, vx, vy) of the poses
         self._last_sample_t: float | None = None
+        self._last_attitude: tuple[float, np.ndarray] | None = None  # (t, roll pitch yaw) of the previous batch
         self._last_learn_t: float | None = None
         self.r_xy: np.ndarray | None = None  # dead-reckoned state, None when not dead-reckoning
         self.v_xy = np.zeros(2)
@@ -82,6 +88,9 @@ class HorizontalIns:
         out = []
         if att is None or not all(math.isfinite(v) for v in (att.roll_rad, att.pitch_rad, att.yaw_rad)):
             return out
+        newest = np.array([att.roll_rad, att.pitch_rad, att.yaw_rad])
+        previous = self._last_attitude
+        self._last_attitude = (att.t_s, newest)
         for s in batch.imu:
             if not all(math.isfinite(v) for v in s.accel_H):
                 continue
@@ -90,9 +99,20 @@ class HorizontalIns:
                 self._accels.clear()
                 self._velocities.clear()
             if self._last_sample_t is None or s.t_s > self._last_sample_t:
-                out.append((s.t_s, self.accel_I(s.accel_H, att.roll_rad, att.pitch_rad, att.yaw_rad)))
+                out.append((s.t_s, self.accel_I(s.accel_H, *self._attitude_at(s.t_s, previous, att.t_s, newest))))
                 self._last_sample_t = s.t_s
         return out
+
+    @staticmethod
+    def _attitude_at(t_s: float, previous: tuple[float, np.ndarray] | None, t_newest: float,
+                     newest: np.ndarray) -> np.ndarray:
+        """(roll, pitch, yaw) at t_s, linear between the previous batch's attitude and the newest (held outside)."""
+        if previous is None or not (previous[0] < t_s < t_newest) or t_newest - previous[0] > MAX_ATTITUDE_GAP_S:
+            return newest
+        w = (t_s - previous[0]) / (t_newest - previous[0])
+        change = newest - previous[1]
+        change[2] = wrap_angle(change[2])
+        return previous[1] + w * change
 
     def learn(self, batch: SensorBatch, samples: list[tuple[float, np.ndarray]],
               pose_attitude: tuple[float, float, float] | None, pose_velocity: tuple[float, np.ndarray] | None) -> None:
@@ -170,12 +190,34 @@ class HorizontalIns:
             velocity = pose_velocity
         self.learn(batch, samples, attitude, velocity)
 
-    def start(self, r_xy: np.ndarray, v_xy: np.ndarray, t_s: float) -> None:
-        """Dead-reckon from a known horizontal place and velocity (the last poses)."""
-        self.r_xy = np.array(r_xy[:2], float)
+    def start(self, r_xy: np.ndarray, v_xy: np.ndarray, t_s: float, v_t_s: float | None = None,
+              now_s: float | None = None) -> None:
+        """Dead-reckon from a known horizontal place at t_s (the last good pose's capture) and velocity (the poses'
+        at v_t_s; t_s if None), replaying the accelerations recorded since: the brake flown between the last good
+        pose and the loss is in them (case 1012: the coast took the cruise speed of 0.44 m/s from before a hard
+        brake as its start, and flew back into the window's wall holding a place it believed it drifted from)."""
         self.v_xy = np.array(v_xy[:2], float)
-        self._start_t = t_s
+        self.r_xy = np.array(r_xy[:2], float)
+        if v_t_s is not None and v_t_s < t_s:
+            self._replay(v_t_s, t_s, move=False)
         self._dr_t = t_s
+        self._replay(t_s, math.inf, move=True)
+        self._start_t = t_s if now_s is None else now_s
+
+    def _replay(self, t_from: float, t_to: float, move: bool) -> None:
+        """Integrate the recorded accelerations in (t_from, t_to] (bias removed) into the velocity, and the
+        position too when `move`; the dead reckoning's clock ends at the last one taken."""
+        last = t_from
+        for t, ax, ay in self._accels:
+            if not (t_from < t <= t_to):
+                continue
+            step = min(t - last, MAX_SAMPLE_GAP_S)  # the first sample after t_from, or one after a hole
+            acc = np.array([ax, ay]) - self.bias_I
+            if move:
+                self.r_xy = self.r_xy + self.v_xy * step + 0.5 * acc * step * step
+                self._dr_t = t
+            self.v_xy = self.v_xy + acc * step
+            last = t
 
     def propagate(self, samples: list[tuple[float, np.ndarray]], now_s: float) -> None:
         """Integrate the samples since the last step; ends after `max_blind_s`."""

@@ -999,6 +999,73 @@ def test_a_blind_takeoff_flies_level_and_the_blind_landing_after_it_commands_the
                         for c in late)
 
 
+def test_dead_reckoning_takes_each_imu_sample_with_the_attitude_at_its_time():
+    """Campaign case 1012: a coast began in the pitch-down after a hard brake (0.18 to 0.04 rad in 0.5 s); with
+    the newest attitude of each 50 ms batch for all its samples the dead reckoning missed 0.13 m/s of the brake,
+    believed it drifted away from the window's wall and flew into it. Each sample now takes the attitude
+    interpolated to its time: the velocity after the pitch-down is the true one within 1 cm/s."""
+    from executive.ins import HorizontalIns
+    from hal.frames import R_IH as euler_to_R
+    from hal.types import AttitudeEstimate, ImuSample, LinkHealth, SensorBatch
+    g = 9.81
+
+    def pitch(t):  # brake and release: up to 0.18 rad over 0.15 s, back to 0.04 over 0.5 s
+        return 0.18 * min(t / 0.15, 1.0) if t < 0.15 else 0.18 - 0.14 * min((t - 0.15) / 0.5, 1.0)
+
+    def a_x(t):  # level flight: thrust along -z_H holds the height, the tilt accelerates
+        return -g * math.tan(pitch(t))
+
+    def batch(t):
+        imu = []
+        for k in range(1, 11):
+            ts = t - 0.05 + 0.005 * k
+            R = euler_to_R(0.0, pitch(ts), 0.0)
+            imu.append(ImuSample(ts, tuple(R.T @ np.array([a_x(ts), 0.0, -g])), (0.0, 0.0, 0.0)))
+        return SensorBatch(t, tuple(imu), (), AttitudeEstimate(t, 0.0, pitch(t), 0.0), None, LinkHealth(True, t), True)
+
+    ins = HorizontalIns(g)
+    ins.samples(batch(0.15))  # the batch before the coast: its attitude is the interpolation's start
+    ins.start(np.zeros(2), np.zeros(2), 0.15)
+    t = 0.15
+    while t < 0.8 - 1e-9:
+        t += 0.05
+        ins.propagate(ins.samples(batch(t)), t)
+    ts = np.linspace(0.15, 0.8, 6501)
+    v_true = float(np.sum([a_x(x) for x in ts[1:]]) * (ts[1] - ts[0]))
+    assert abs(float(ins.v_xy[0]) - v_true) < 0.01, (ins.v_xy, v_true)
+
+
+def test_a_coast_starts_from_the_last_good_pose_with_the_accelerations_flown_since():
+    """Campaign case 1012: the poses went POOR passing EMAV's window, the hold braked hard for 0.2 s, then tracking
+    was lost; the coast took the poses' cruise speed (0.44 m/s, from before the brake) as its start, believed the
+    vehicle drifted away from the wall behind it and flew into it. The start now replays the accelerations
+    recorded since the last good pose: after a 0.3 s brake of 1.5 m/s^2 from 0.45 m/s it starts at rest."""
+    from executive.ins import HorizontalIns
+    from hal.types import AttitudeEstimate, ImuSample, LinkHealth, SensorBatch
+    g = 9.81
+
+    def batch(t, a_x):
+        imu = tuple(ImuSample(t - 0.05 + 0.005 * k, (a_x, 0.0, -g), (0.0, 0.0, 0.0)) for k in range(1, 11))
+        return SensorBatch(t, imu, (), AttitudeEstimate(t, 0.0, 0.0, 0.0), None, LinkHealth(True, t), True)
+
+    ins, t = HorizontalIns(g), 0.0
+    for _ in range(160):  # cruising at a steady 0.45 m/s with good poses
+        t += 0.05
+        b = batch(t, 0.0)
+        ins.learn(b, ins.samples(b), (0.0, 0.0, 0.0), (t - 0.3, np.array([0.45, 0.0, 0.0])))
+    assert ins.ready and np.allclose(ins.bias_I, 0.0, atol=1e-6)
+    t_good, x_good = t, 2.0
+    for _ in range(6):  # the brake on POOR poses: the accelerations are recorded, no pose teaches anything
+        t += 0.05
+        b = batch(t, -1.5)
+        ins.learn(b, ins.samples(b), None, None)
+    ins.start(np.array([x_good, 0.0]), np.array([0.45, 0.0]), t_good, t_good - 0.3, t)
+    assert ins.v_xy == pytest.approx((0.0, 0.0), abs=1e-6)
+    assert ins.r_xy[0] == pytest.approx(x_good + 0.45 * 0.3 - 0.5 * 1.5 * 0.3 ** 2, abs=1e-3)
+    ins.propagate(ins.samples(batch(t + 0.05, 0.0)), t + 0.05)  # the coast goes on from there, once
+    assert ins.v_xy == pytest.approx((0.0, 0.0), abs=1e-6)
+
+
 def test_horizontal_dead_reckoning_learns_the_attitude_offset_and_bias_and_follows_a_drift():
     """Campaign cases 1002 and 797: blind for 6 s in gusts, the vehicle drifted 1.1 m out of the fence while the
     brake's model said it held still. The drag that carries it is a force the accelerometer feels: rotated with
