@@ -8,9 +8,8 @@ onboard trim error alone would read as 0.1 m/s^2) and with its horizontal bias l
 mean acceleration over a window against the velocity change of the poses), it dead-reckons the seconds
 until tracking is back or the vehicle is down. Never across a data gap, and only for a bounded time.
 A batch carries one attitude (its newest) for all its IMU samples: each sample takes the attitude
-interpolated to its own time between the batch's and the previous batch's, or the dead reckoning misses a
-brake: with the newest attitude for a 50 ms batch it missed 0.13 m/s of the pitch-down at the start of a
-coast (campaign case 1012: the hold believed it drifted away from the window's wall and flew into it).
+interpolated to its own time between the batch's and the previous batch's: with the newest attitude for all
+of a 50 ms batch it read 0.1-0.25 m/s^2 too little of the pitch-down after a hard brake (campaign case 1012).
 """
 
 from __future__ import annotations
