@@ -327,9 +327,12 @@ def test_rerun_serve_keeps_serving_after_the_flight_until_ctrl_c(tmp_path):
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
+    # Ctrl-C as in a terminal: a test run started in the background (`pytest &`) ignores SIGINT, and its children
+    # would inherit that and never see the interrupt.
     proc = subprocess.Popen([sys.executable, "-m", "executive", "run", str(path), "--out", str(tmp_path / "out"),
                              "--rerun", "serve", "--rerun-bind", f"127.0.0.1:{port}", "-q"],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     lines = []
     try:
         for line in proc.stdout:
