@@ -210,13 +210,18 @@ class HorizontalIns:
         for t, ax, ay in self._accels:
             if not (t_from < t <= t_to):
                 continue
-            step = min(t - last, MAX_SAMPLE_GAP_S)  # the first sample after t_from, or one after a hole
-            acc = np.array([ax, ay]) - self.bias_I
+            # the first sample after t_from, or one after a hole, counts for a sample gap at most
+            self._advance(np.array([ax, ay]), min(t - last, MAX_SAMPLE_GAP_S), move)
             if move:
-                self.r_xy = self.r_xy + self.v_xy * step + 0.5 * acc * step * step
                 self._dr_t = t
-            self.v_xy = self.v_xy + acc * step
             last = t
+
+    def _advance(self, accel_xy: np.ndarray, step: float, move: bool) -> None:
+        """One sample's acceleration (bias removed here) over `step` into the velocity, and the position when `move`."""
+        acc = accel_xy - self.bias_I
+        if move:
+            self.r_xy = self.r_xy + self.v_xy * step + 0.5 * acc * step * step
+        self.v_xy = self.v_xy + acc * step
 
     def propagate(self, samples: list[tuple[float, np.ndarray]], now_s: float) -> None:
         """Integrate the samples since the last step; ends after `max_blind_s`."""
@@ -228,10 +233,7 @@ class HorizontalIns:
         for t, a in samples:
             if t <= self._dr_t:
                 continue
-            step = t - self._dr_t
-            acc = a - self.bias_I
-            self.r_xy = self.r_xy + self.v_xy * step + 0.5 * acc * step * step
-            self.v_xy = self.v_xy + acc * step
+            self._advance(a, t - self._dr_t, move=True)
             self._dr_t = t
 
     def stop(self) -> None:
