@@ -148,11 +148,11 @@ class MissionContext:
             return
         st = self.params.safe_thrust
         yaw = self.poses.good.yaw_rad if self.poses.good is not None else 0.0
-        v_I = self.poses.velocity_I(self.now_s)
+        sample = self.poses.velocity_sample(self.now_s)
+        v_I = sample[1] if sample is not None else np.zeros(3)
         ins = None
         if self.ins.ready and self.poses.good is not None:
             good = self.poses.good
-            sample = self.poses.velocity_sample(self.now_s)
             self.ins.start(good.r_I[:2], v_I[:2], good.t_capture_s, sample[0] if sample else None, self.now_s)
             ins = self.ins
         self.coast = InertialCoast(v_I, self.blind_trim_rad(), yaw, self.vehicle, st.brake_time_constant_s,

@@ -53,8 +53,5 @@ class PoseFeed:
 
     def velocity_I(self, now_s: float) -> np.ndarray:
         """Velocity from the poses of the last 0.6 s (zero without two of them 0.2 s apart)."""
-        recent = [(t, r) for t, r in self._recent if t >= now_s - 0.6]
-        if len(recent) < 2 or recent[-1][0] - recent[0][0] < 0.2:
-            return np.zeros(3)
-        (t0, r0), (t1, r1) = recent[0], recent[-1]
-        return (r1 - r0) / (t1 - t0)
+        sample = self.velocity_sample(now_s)
+        return np.zeros(3) if sample is None else sample[1]
