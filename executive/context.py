@@ -32,6 +32,7 @@ from hal.vehicle import VehicleParams
 
 FRESH_IMU_S = 0.1  # an IMU sample younger than this makes the vertical speed a measurement, not a stale value
 
+PAD_RECKONING_AFTER_TIMEOUT_S = 8.0  # the pad's dead reckoning carries a blind landing after the takeoff's timeout
 log = logging.getLogger("executive")
 
 
@@ -82,6 +83,7 @@ class MissionContext:
         self.dwell_since: float | None = None
         self.descent: BlindDescent | None = None
         self.touchdown: TouchdownDetector | None = None
+        self.pad_yaw_rad = 0.0  # the vehicle's yaw in I at takeoff, for the pad's dead reckoning
         self.realign_result: RealignResult | None = None  # the estimator's answer, in the step it realigned
 
     # -- what the guards and phases ask ------------------------------------------------------------
@@ -155,8 +157,32 @@ class MissionContext:
             good = self.poses.good
             self.ins.start(good.r_I[:2], v_I[:2], good.t_capture_s, sample[0] if sample else None, self.now_s)
             ins = self.ins
+        elif self.ins.dead_reckoning and self.poses.good is None:
+            v_I, yaw, ins = self.ins.v_xy, self.pad_yaw_rad, self.ins  # the pad's: no pose since the takeoff
         self.coast = InertialCoast(v_I, self.blind_trim_rad(), yaw, self.vehicle, st.brake_time_constant_s,
                                    st.brake_max_tilt_rad, self.safe_place_xy, ins)
+
+    def start_pad_reckoning(self, at_rest_t_s: float) -> None:
+        """Just before lift-off (at rest on the pad until `at_rest_t_s`): dead-reckon from the pad (its place and
+        yaw from the backend, else the origin of I at the onboard yaw), so a takeoff that does not track yet can
+        hold its place against the wind."""
+        tilt = self.liftoff_tilt
+        offset = tilt.pad_offset_rad()
+        if offset is None or tilt.rest_yaw_rad is None:
+            return
+        pad = self.backend.start_pose()
+        xy, yaw = (np.zeros(2), tilt.rest_yaw_rad) if pad is None else (np.asarray(pad[0], float), pad[1])
+        self.pad_yaw_rad = float(yaw)
+        self.ins.start_at_rest(xy, offset, yaw - tilt.rest_yaw_rad, at_rest_t_s,
+                               self.params.takeoff.timeout_s + PAD_RECKONING_AFTER_TIMEOUT_S)
+
+    def start_pad_hold(self) -> bool:
+        """Hold on the pad's dead reckoning (a coast that started at rest), when it runs; False when it does not."""
+        if self.coast is None and self.ins.dead_reckoning:
+            st = self.params.safe_thrust
+            self.coast = InertialCoast(self.ins.v_xy, self.blind_trim_rad(), self.pad_yaw_rad, self.vehicle,
+                                       st.brake_time_constant_s, st.brake_max_tilt_rad, self.safe_place_xy, self.ins)
+        return self.coast is not None and self.ins.dead_reckoning
 
     def safe_place_xy(self, x: float, y: float, extra_m: float = 0.0) -> tuple[float, float]:
         """The nearest (x, y) inside the geofence where the vehicle's sphere, with the landing's margin (and

@@ -58,6 +58,7 @@ class HorizontalIns:
         self.r_xy: np.ndarray | None = None  # dead-reckoned state, None when not dead-reckoning
         self.v_xy = np.zeros(2)
         self._start_t = 0.0
+        self._limit_s = max_blind_s  # this start's bound on dead reckoning
 
     @property
     def ready(self) -> bool:
@@ -202,6 +203,21 @@ class HorizontalIns:
         self._dr_t = t_s
         self._replay(t_s, math.inf, move=True)
         self._start_t = t_s if now_s is None else now_s
+        self._limit_s = self.max_blind_s
+
+    def start_at_rest(self, r_xy: np.ndarray, offset_rad: np.ndarray, yaw_offset_rad: float, t_s: float,
+                      limit_s: float) -> None:
+        """Dead-reckon from the pad, at rest until t_s: the tilt offset is the pad's (body level on the pad's
+        gravity, so the horizontal accelerometer bias is in it), the yaw offset that of the pad's known yaw; for
+        `limit_s` at most. For the blind takeoff, before any pose has taught the offsets (campaign case 1239:
+        11 s of level flight blind in gusts drifted 4.1 m, out of the fence)."""
+        self.offset_rad = np.array(offset_rad[:2], float)
+        self.yaw_offset_rad = float(yaw_offset_rad)
+        self.r_xy = np.array(r_xy[:2], float)
+        self.v_xy = np.zeros(2)
+        self._dr_t = t_s
+        self._start_t = t_s
+        self._limit_s = limit_s
 
     def _replay(self, t_from: float, t_to: float, move: bool) -> None:
         """Integrate the recorded accelerations in (t_from, t_to] (bias removed) into the velocity, and the
@@ -224,10 +240,10 @@ class HorizontalIns:
         self.v_xy = self.v_xy + acc * step
 
     def propagate(self, samples: list[tuple[float, np.ndarray]], now_s: float) -> None:
-        """Integrate the samples since the last step; ends after `max_blind_s`."""
+        """Integrate the samples since the last step; ends after the start's limit (`max_blind_s` after a loss)."""
         if self.r_xy is None:
             return
-        if now_s - self._start_t > self.max_blind_s:
+        if now_s - self._start_t > self._limit_s:
             self.stop()
             return
         for t, a in samples:

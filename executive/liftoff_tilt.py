@@ -36,6 +36,10 @@ class LiftoffTilt:
         self._last_t: float | None = None
         self._tilt: np.ndarray | None = None
         self._tilt_t = 0.0
+        self.rest_offset_rad: np.ndarray | None = None  # body minus onboard (roll, pitch) on the pad
+        self.rest_yaw_rad: float | None = None  # the onboard yaw on the pad
+        self._onboard_sum = np.zeros(4)  # roll, pitch, cos yaw, sin yaw of the onboard attitudes at rest
+        self._onboard_count = 0
 
     def at_rest(self, batch: SensorBatch) -> None:
         """Resting on the pad: gravity and the gyro's bias from the samples so far; the body level there."""
@@ -51,6 +55,14 @@ class LiftoffTilt:
             self._R_IH = rotation_from_euler(roll, pitch, 0.0)
             self._rest_t = batch.t_s
             self._tilt = None
+            att = batch.attitude
+            if att is not None and all(math.isfinite(v) for v in (att.roll_rad, att.pitch_rad, att.yaw_rad)):
+                # the mean of the rest's onboard attitudes: one is off by its noise (9 mrad in the sim, 0.09 m/s^2)
+                self._onboard_sum += (att.roll_rad, att.pitch_rad, math.cos(att.yaw_rad), math.sin(att.yaw_rad))
+                self._onboard_count += 1
+                mean = self._onboard_sum / self._onboard_count
+                self.rest_offset_rad = np.array([roll - mean[0], pitch - mean[1]])
+                self.rest_yaw_rad = math.atan2(mean[3], mean[2])
 
     def update(self, batch: SensorBatch) -> None:
         """In flight: the body on the gyro, compared with the onboard attitude of this batch."""
@@ -78,6 +90,13 @@ class LiftoffTilt:
             dt = batch.t_s - self._tilt_t
             self._tilt = self._tilt + min(1.0, max(0.0, dt) / self.time_constant_s) * (tilt - self._tilt)
         self._tilt_t = batch.t_s
+
+    def pad_offset_rad(self) -> np.ndarray | None:
+        """Body minus onboard (roll, pitch) on the pad, or None when there is none or it is larger than a trim
+        error can be. Level on the pad's gravity, so a horizontal accelerometer bias reads as no acceleration."""
+        if self.rest_offset_rad is None or float(np.linalg.norm(self.rest_offset_rad)) > self.max_tilt_rad:
+            return None
+        return self.rest_offset_rad.copy()
 
     def tilt_rad(self, now_s: float) -> tuple[float, float] | None:
         """The tilt a level command flies at; None before lift-off data, once too old to trust, or when it is

@@ -973,30 +973,73 @@ def test_the_liftoff_tilt_is_the_gyro_from_the_pad_minus_the_onboard_attitude():
     assert faulty.tilt_rad(t) is None
 
 
-def test_a_blind_takeoff_flies_level_and_the_blind_landing_after_it_commands_the_liftoff_tilt_away():
-    """The takeoff flies level: its drift at the autopilot's trim error (0.75 deg, 2.3 m in the 10 s blind) is what
-    gives the bootstrap its baseline (with the tilt commanded away 26 of 300 fault-campaign flights never tracked,
-    against 7). A blind landing after it, with no hover to have taught a trim, commands the tilt the gyro has seen
-    since the pad away instead of level."""
+def test_the_pads_offset_is_the_rest_gravity_minus_the_mean_onboard_attitude():
+    """The pad's dead reckoning starts with body minus onboard (roll, pitch) from the rest: the body from the
+    resting accelerometer, the onboard attitude the mean of the rest's (one reading is off by its noise: 9 mrad in
+    the sim, 0.09 m/s^2 of false acceleration). A tilt larger than a trim error can be is not used."""
+    from executive.liftoff_tilt import LiftoffTilt
+    from hal.types import AttitudeEstimate, ImuSample, LinkHealth, SensorBatch
+    trim, rng = (0.010, -0.008), np.random.default_rng(0)
+
+    def batch(t, trim_rad):
+        imu = tuple(ImuSample(t - 0.05 + 0.005 * k, (0.0, 0.0, -9.81), (0.0, 0.0, 0.0)) for k in range(1, 11))
+        noise = rng.normal(0.0, 0.009, 3)
+        return SensorBatch(t, imu, (), AttitudeEstimate(t, -trim_rad[0] + noise[0], -trim_rad[1] + noise[1],
+                                                        0.3 + noise[2]), None, LinkHealth(True, t), True)
+
+    tilt = LiftoffTilt()
+    assert tilt.pad_offset_rad() is None
+    for k in range(40):
+        tilt.at_rest(batch(0.05 * (k + 1), trim))
+    np.testing.assert_allclose(tilt.pad_offset_rad(), trim, atol=0.004)
+    assert tilt.rest_yaw_rad == pytest.approx(0.3, abs=0.004)
+    crooked = LiftoffTilt()
+    crooked.at_rest(batch(0.05, (0.05, 0.0)))
+    assert crooked.pad_offset_rad() is None
+
+
+def test_a_blind_takeoff_climbs_level_then_glides_on_the_pads_dead_reckoning_and_lands_near_the_pad():
+    """The ramp and the climb fly level: the drift of the autopilot's trim error gives the bootstrap its first
+    baseline (with the tilt commanded away 26 of 300 fault-campaign flights never tracked, against 7). Level for
+    the whole blind takeoff, though, the trim error and gusts of 0.3 m/s drifted fault case 1239 4.1 m in 11 s and
+    out of the fence (a flyaway reported as safe_landed). On top of the climb the vehicle now glides, on dead
+    reckoning from the pad, between where it is and a place 0.6 m towards the middle of the fence (a baseline a
+    hover has not), and the blind landing after the timeout holds there: it lands within a metre of the pad."""
+    from executive.phases.takeoff import EXCURSION_M
     from executive.tick import Executive
     from hal.sim.backend import SimBackend
     from hal.simparams import SimParams, WindParams
     from tests.doubles import ScriptedEstimator, default_params
-    sim = SimBackend(SimParams(wind=WindParams(gust_std_m_s=0.0)), seed=1)
-    ex = Executive(sim, ScriptedEstimator(), RecordingController(), VehicleParams(), default_params(), [])
-    commands: dict[str, list] = {"takeoff": [], "blindland": []}
-    while ex.now_s < 20.0 and ex.state != "landed":
-        state = ex.state
-        record = ex.tick()
-        if state in commands and record.command is not None:
-            commands[state].append(record.command)
-    assert ex.state == "landed" and sim.evaluation_channel().latest().on_ground
-    assert all((c.roll_rad, c.pitch_rad) == (0.0, 0.0) for c in commands["takeoff"][:-1])  # the last: the landing's
-    trim = sim.params.physics.tilt_trim_error_rad
-    late = commands["blindland"][len(commands["blindland"]) // 2:]
-    # nearer level in truth than a level command is, per axis (the estimate is a few mrad off after 8 s of flight)
-    assert late and all(abs(c.roll_rad + trim[0]) < 0.5 * abs(trim[0]) and abs(c.pitch_rad + trim[1]) < abs(trim[1])
-                        for c in late)
+    fence = Geofence(x_m=(-1.0, 4.5), y_m=(-1.0, 3.0), max_height_m=2.5)
+    for seed in (1, 2, 3):
+        sim = SimBackend(SimParams(wind=WindParams(gust_std_m_s=0.3)), seed=seed)
+        params = default_params(geofence=fence)
+        ex = Executive(sim, ScriptedEstimator(), RecordingController(), VehicleParams(), params, [])
+        truth = sim.evaluation_channel()
+        level_while_climbing, path = [], []
+        while ex.now_s < 25.0 and ex.state != "landed":
+            state, height = ex.state, truth.latest().height_m
+            record = ex.tick()
+            path.append(truth.latest().r_I[:2].copy())
+            if state == "takeoff" and record.command is not None and height < 0.3:
+                level_while_climbing.append((record.command.roll_rad, record.command.pitch_rad) == (0.0, 0.0))
+        assert ex.state == "landed" and truth.latest().on_ground and not truth.latest().crashed
+        assert level_while_climbing and all(level_while_climbing)
+        path = np.array(path)
+        end = path[-1]
+        assert float(np.linalg.norm(end)) < 1.0, (seed, end)  # level all the way: 2-4 m
+        towards = np.array([1.75, 1.0]) / np.linalg.norm([1.75, 1.0])
+        reach = float(np.max(path @ towards))
+        assert 0.5 * EXCURSION_M < reach < EXCURSION_M + 0.5, (seed, reach)  # the glide went towards the middle
+    sim = SimBackend(SimParams(wind=WindParams(gust_std_m_s=0.3)), seed=1)
+    estimator = ScriptedEstimator()
+    ex = Executive(sim, estimator, RecordingController(), VehicleParams(), default_params(geofence=fence), [])
+    while ex.now_s < 6.0:
+        ex.tick()
+    assert ex.state == "takeoff" and ex.ctx.coast is not None and ex.ctx.ins.dead_reckoning  # gliding
+    estimator.r_I, estimator.quality = sim.evaluation_channel().latest().r_I.copy(), TrackingQuality.GOOD
+    ex.tick(), ex.tick()
+    assert ex.state != "takeoff" and ex.ctx.coast is None and not ex.ctx.ins.dead_reckoning  # on the poses
 
 
 def test_dead_reckoning_takes_each_imu_sample_with_the_attitude_at_its_time():

@@ -263,9 +263,36 @@ def test_bootstrap_from_a_rendered_climb_is_metric_and_on_the_ground():
     assert abs(np.median(z)) < 0.01 and np.percentile(np.abs(z), 90) < 0.03
 
 
-def _ground_map(z_points):
-    from estimators.ptam.mapdata import Map
+def test_a_bootstrap_on_drifted_ins_poses_takes_visions_relative_pose_at_the_ins_baseline():
+    """Fault case 1239: after 6 s of blind flight the INS baseline was 7 deg off vision's, and the points
+    triangulated between the INS poses missed their 2 px (0 of 344 inliers, attempts used up, never tracked).
+    The keyframes then take vision's relative pose at the INS baseline (kf1 on the INS): the map is made, its
+    ground on z_I = 0 and its last camera where the vehicle is, within centimetres."""
+    renderer, sim = _renderer()
+    camera = CameraModel.from_calibration(sim.camera_calibration())
+    boot = Bootstrapper(camera, BootstrapParams(), seed=1)
+    result, true_p_C = None, None
+    for h in np.linspace(0.3, 0.5, 9):
+        image, R_IC, p_C = _render(renderer, sim, (0.02 * h, -0.01, -h - 0.05), (0.01, -0.005, 0.1))
+        drifted = p_C + np.array([0.12 * (h - 0.3), 0.0, 0.0])  # 8 deg off the true baseline's direction
+        result, true_p_C = boot.feed(image, float(h), CameraInI(R_IC, drifted)), p_C
+        if result:
+            break
+    assert result is not None, boot.last_failure
+    assert result.metric and len(result.the_map.points) >= 60
+    xyz = result.alignment.point_to_I(np.array([pt.xyz for pt in result.the_map.points.values()]))
+    assert abs(np.median(xyz[:, 2])) < 0.005
+    kf2 = result.the_map.keyframes[max(result.the_map.keyframes)]
+    assert np.linalg.norm(result.alignment.point_to_I(kf2.center) - true_p_C) < 0.02
+
+
+def _ground_map(z_points, camera_p_C):
+    """Points at heights `z_points` under a last keyframe whose camera is at `camera_p_C`."""
+    from estimators.ptam.frames import Pose
+    from estimators.ptam.mapdata import NO_POINT, Keyframe, Map
     the_map = Map()
+    the_map.add_keyframe(Keyframe(2, 0.0, np.zeros((8, 8), np.uint8), Pose.from_center(np.eye(3), camera_p_C),
+                                  np.zeros((0, 2)), np.full(0, NO_POINT)))
     rng = np.random.default_rng(3)
     for z in z_points:
         the_map.add_point(np.array([*rng.uniform(-0.5, 0.5, 2), z]), {})
@@ -278,13 +305,13 @@ def test_the_bootstrap_map_is_scaled_so_its_ground_lies_where_the_vehicle_starte
     has it; points that do not lie on one plane leave the scale alone."""
     boot = Bootstrapper(CameraModel(100, 80, 100.0, 100.0, 50.0, 40.0), BootstrapParams(), seed=0)
     ins = CameraInI(np.eye(3), np.array([0.1, -0.2, -0.5]))
-    flat = _ground_map(np.random.default_rng(4).normal(-0.06, 0.004, 80))
+    flat = _ground_map(np.random.default_rng(4).normal(-0.06, 0.004, 80), ins.p_C)
     alignment = boot._ground_scale(flat, ins)
     z_I = alignment.point_to_I(np.array([pt.xyz for pt in flat.points.values()]))[:, 2]
     assert alignment.scale == pytest.approx(0.5 / 0.44, rel=0.01)
     assert abs(np.median(z_I)) < 0.002
     np.testing.assert_allclose(alignment.point_to_I(ins.p_C), ins.p_C, atol=1e-12)
-    scattered = _ground_map(np.random.default_rng(5).uniform(-0.3, 0.2, 80))
+    scattered = _ground_map(np.random.default_rng(5).uniform(-0.3, 0.2, 80), ins.p_C)
     assert boot._ground_scale(scattered, ins).scale == 1.0
 
 
@@ -1058,6 +1085,29 @@ def test_the_attitude_filter_learns_a_gyro_bias_step_from_vision_and_from_the_re
     assert unbiased_deg < 1e-6 and np.linalg.norm(unbiased) < 1e-9
 
 
+def test_while_vision_disagrees_with_the_gyro_the_tilt_follows_vision_and_the_tracker_takes_its_rotation():
+    """Fault case 1239 (a gyro bias step of 15, 16, 28 mrad/s): held to the gyro's rotation, each new keyframe took
+    the filter's lag into the map and vision's correction followed it there; the map turned 7.7 deg in 15 s and
+    GOOD poses were 0.39 m off. While vision disagrees (over 0.1 deg in yaw or 0.3 in tilt within the last
+    second, once the map is levelled) the tilt follows vision as the yaw does and the tracker takes vision's
+    rotation: the attitude stays within 0.5 deg (2.1 with the slow tilt loop) and the bias is learnt in 8 s."""
+    from estimators.ptam.attitude import AttitudeFilter, AttitudeGains
+    bias = np.array([-0.0152, 0.01581, -0.02776])
+    errors = [_hover_with_gyro_bias(bias, secs, visual_every_s=0.3, realign_every_s=None)[0]
+              for secs in (1.0, 2.0, 3.0, 5.0, 8.0, 12.0)]
+    assert max(errors) < 0.5
+    _, learnt = _hover_with_gyro_bias(bias, 8.0, visual_every_s=0.3, realign_every_s=None)
+    assert np.linalg.norm(learnt - bias) < 0.1 * np.linalg.norm(bias)
+    f = AttitudeFilter(np.eye(3), 0.0, AttitudeGains())
+    f.correct(so3_exp(np.array([0.0, 0.0, math.radians(0.2)])), t_s=1.0)
+    assert not f.unsettled(1.0)  # before the map is levelled: a distorted bootstrap map, not a bias
+    f.map_levelled = True
+    f.correct(f.R_IH @ so3_exp(np.array([0.0, 0.0, math.radians(0.05)])), t_s=2.5)
+    assert not f.unsettled(2.5)  # nominal disagreement: under 0.03 deg
+    f.correct(f.R_IH @ so3_exp(np.array([math.radians(0.5), 0.0, 0.0])), t_s=3.0)
+    assert f.unsettled(3.0) and f.unsettled(3.9) and not f.unsettled(4.1)
+
+
 def test_a_visual_tilt_that_is_wrong_moves_the_bias_within_a_bound():
     """Vision's tilt is the part it confuses with a shift over planar ground. The tilt integral is underdamped
     at the slow tilt gain: a visual tilt held 2 deg wrong (no realign, which would rotate the map's image and
@@ -1080,8 +1130,9 @@ def test_before_the_first_realign_vision_teaches_the_gyro_bias_nothing():
     args = dict(visual_every_s=0.3, visual_tilt_rad=math.radians(2.5), visual_yaw_rad=math.radians(1.0))
     error_deg, learnt = _hover_with_gyro_bias(np.zeros(3), 20.0, realign_every_s=None, map_levelled=False, **args)
     assert np.all(learnt == 0.0) and error_deg < 2.7
-    _, learnt = _hover_with_gyro_bias(np.zeros(3), 20.0, realign_every_s=None, map_levelled=True, **args)
-    assert float(np.linalg.norm(learnt)) > 0.002  # what the integral took for a bias
+    error_deg, learnt = _hover_with_gyro_bias(np.zeros(3), 20.0, realign_every_s=None, map_levelled=True, **args)
+    assert float(np.linalg.norm(learnt)) > 0.0  # levelled, the integral learns (and the attitude follows vision)
+    assert abs(error_deg - math.degrees(math.hypot(math.radians(2.5), math.radians(1.0)))) < 0.2
     _, learnt = _hover_with_gyro_bias(np.zeros(3), 20.0, realign_every_s=15.0, map_levelled=False, **args)
     assert float(np.linalg.norm(learnt)) > 0.0  # on after the realign at 15 s
 

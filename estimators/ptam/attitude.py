@@ -26,6 +26,9 @@ from hal.frames import orthonormalize, so3_exp, so3_log
 
 E_Z = np.array([0.0, 0.0, 1.0])
 MAX_CORRECTION_GAP_S = 0.5  # the bias integrates no longer gap than this (after a loss: one frame's error, not seconds)
+UNSETTLED_YAW_RAD = np.radians(0.1)  # vision this far off the filter in yaw (nominal: under 0.03 deg)...
+UNSETTLED_TILT_RAD = np.radians(0.3)  # ...or in tilt (nominal: under 0.1, 0.4 about a realign)...
+UNSETTLED_FOR_S = 1.0  # ...within this long: the gyro's bias is not known (a bias step)
 
 
 @dataclass(frozen=True)
@@ -55,6 +58,7 @@ class AttitudeFilter:
         self.map_levelled = False  # a realign has tied the map's attitude to gravity: vision may teach the bias
         self._corrected_t_s = t_s
         self._steps = 0
+        self._unsettled_t_s: float | None = None  # the last correction that disagreed (see `unsettled`)
 
     def propagate(self, t_s: float, gyro_H: np.ndarray) -> None:
         dt = t_s - self.t_s
@@ -77,15 +81,30 @@ class AttitudeFilter:
         delta = so3_log(R_IH_visual @ self.R_IH.T)
         yaw = float(delta @ E_Z) * E_Z
         tilt = delta - yaw
+        if t_s is not None and (abs(float(delta @ E_Z)) > UNSETTLED_YAW_RAD
+                                or float(np.linalg.norm(tilt)) > UNSETTLED_TILT_RAD):
+            self._unsettled_t_s = t_s
+        g = self.gains
+        # Learning a bias (vision is the pose's rotation then): the tilt follows vision as the yaw does
+        unsettled = t_s is not None and self.unsettled(t_s)
+        tilt_gain, bias_tilt = (g.yaw, g.bias_yaw) if unsettled else (g.tilt, g.bias_tilt)
         n = max(1, int(frames))
-        k_yaw, k_tilt = 1.0 - (1.0 - self.gains.yaw) ** n, 1.0 - (1.0 - self.gains.tilt) ** n
+        k_yaw, k_tilt = 1.0 - (1.0 - g.yaw) ** n, 1.0 - (1.0 - tilt_gain) ** n
         if t_s is not None:
             dt = min(max(t_s - self._corrected_t_s, 0.0), MAX_CORRECTION_GAP_S)
             self._corrected_t_s = t_s
-            g = self.gains
             if self.map_levelled:
-                self._learn(-dt * (self.R_IH.T @ (g.bias_yaw * yaw + g.bias_tilt * tilt)))
+                self._learn(-dt * (self.R_IH.T @ (g.bias_yaw * yaw + bias_tilt * tilt)))
         self.R_IH = orthonormalize(so3_exp(k_yaw * yaw + k_tilt * tilt) @ self.R_IH)
+
+    def unsettled(self, t_s: float) -> bool:
+        """Vision disagreed with the gyro's attitude lately, once the map is tied to gravity: the bias is
+        being learnt, and the tracker takes vision's rotation meanwhile. Held to the gyro's, each keyframe took
+        its error into the map and vision's correction (the only thing that teaches the bias) followed it
+        there: after a 28 mrad/s yaw bias step the map turned 7.7 deg with the filter in 15 s (fault case
+        1239, GOOD poses 0.39 m off)."""
+        return (self.map_levelled and self._unsettled_t_s is not None
+                and t_s - self._unsettled_t_s <= UNSETTLED_FOR_S)
 
     def _learn(self, step_H: np.ndarray) -> None:
         self.bias_H = self.bias_H + step_H

@@ -187,8 +187,19 @@ class Bootstrapper:
             baseline = ratio * self.known_height_m if (self.known_height_m > 0 and ratio) else 1.0
             pose2 = Pose(rel.R, rel.t * baseline).compose(pose1)
         idx = geometry.inliers
-        xyz, ok = triangulate(self.camera, pose1, pose2, self._uv_ref[idx], self._uv[idx],
-                              TriangulationChecks(min_parallax_deg=p.parallax_deg, max_reprojection_px=2.0))
+        checks = TriangulationChecks(min_parallax_deg=p.parallax_deg, max_reprojection_px=2.0)
+        xyz, ok = triangulate(self.camera, pose1, pose2, self._uv_ref[idx], self._uv[idx], checks)
+        ins_poses = use_ins
+        if use_ins and ok.sum() < p.min_points:
+            # The INS position drifts over a long blind hover (fault case 1239: a baseline 7 deg off vision's
+            # after 6 s, 0 points within 2 px), its rotation does not: the direction of travel is then the one
+            # the correspondences give under the gyro's rotation, at the INS baseline, kf1 on the INS.
+            direction = _direction_given_rotation(self.camera, ins_rel.R, self._uv_ref[geometry.inliers],
+                                                  self._uv[geometry.inliers], direction)
+            visual2 = Pose(ins_rel.R, direction * baseline).compose(pose1)
+            xyz_v, ok_v = triangulate(self.camera, pose1, visual2, self._uv_ref[idx], self._uv[idx], checks)
+            if ok_v.sum() > ok.sum():
+                pose2, xyz, ok, ins_poses = visual2, xyz_v, ok_v, False
         if ok.sum() < p.min_points:
             self.last_failure = f"only {int(ok.sum())} points triangulated"
             return None
@@ -201,7 +212,7 @@ class Bootstrapper:
         the_map.add_keyframe(kf2)
         for j in range(n):
             the_map.add_point(xyz[j], {1: j, 2: j})
-        if use_ins:
+        if ins_poses:
             adjust(the_map, self.camera, [], [1, 2], self._ba, points_of=[1, 2])
         else:
             adjust(the_map, self.camera, [2], [1], self._ba)
@@ -230,11 +241,11 @@ class Bootstrapper:
             return False
         return True
 
-    def _on_ground(self, the_map: Map, ins: CameraInI) -> tuple[np.ndarray, float]:
+    def _on_ground(self, the_map: Map) -> tuple[np.ndarray, float]:
         """(the points near the median ground height, that height's distance below the camera) in the map."""
         xyz = np.array([pt.xyz for pt in the_map.points.values()])
         ground = float(np.median(xyz[:, 2]))
-        depth = ground - float(ins.p_C[2])
+        depth = ground - float(the_map.keyframes[max(the_map.keyframes)].center[2])  # the INS's, or vision's kf2
         if depth <= 0:
             return xyz[:0], depth
         return xyz[np.abs(xyz[:, 2] - ground) <= self.params.plane_tolerance * depth], depth
@@ -248,11 +259,22 @@ class Bootstrapper:
         the scale EKF takes a bootstrap scale as known. The camera's height over the start ground, integrated from
         rest at a known height, is good to millimetres, so height over the map's ground distance is the scale
         (it predicted the flights' true scale within 2 %). Only when most points lie on one plane."""
-        on_plane, depth = self._on_ground(the_map, ins)
+        on_plane, depth = self._on_ground(the_map)
         if len(on_plane) < self.params.min_on_plane * len(the_map.points):
             return MapAlignment.identity()
         scale = -float(ins.p_C[2]) / depth
-        return MapAlignment(scale, np.eye(3), (1.0 - scale) * np.asarray(ins.p_C, float))
+        centre = the_map.keyframes[max(the_map.keyframes)].center
+        return MapAlignment(scale, np.eye(3), (1.0 - scale) * centre)
+
+
+def _direction_given_rotation(camera: CameraModel, R_21: np.ndarray, uv1: np.ndarray, uv2: np.ndarray,
+                              near: np.ndarray) -> np.ndarray:
+    """Unit t of cam2_from_cam1 = (R_21, t) from the epipolar constraint f2 . (t x R f1) = 0, linear in t when
+    R is known: the least-squares null vector, its sign the one nearer `near`."""
+    f1, f2 = camera.rays(uv1), camera.rays(uv2)
+    rows = np.cross(f1 @ np.asarray(R_21, float).T, f2)
+    t = np.linalg.svd(rows)[2][-1]
+    return t if float(t @ near) >= 0.0 else -t
 
 
 def _restore_baseline(the_map: Map, baseline: float) -> None:

@@ -49,8 +49,9 @@ class Inertial:
 
     @property
     def holds_rotation(self) -> bool:
-        """The inertial attitude gives each frame's rotation (tracking refines the translation only)."""
-        return self.attitude is not None
+        """The inertial attitude gives each frame's rotation (tracking refines the translation only), unless
+        it is learning a gyro bias: vision's own rotation then (see `AttitudeFilter.unsettled`)."""
+        return self.attitude is not None and not self.attitude.unsettled(self.attitude.t_s)
 
     # -- per sample ------------------------------------------------------------------------------------
     def imu_step(self, sample: ImuSample) -> None:
