@@ -187,19 +187,7 @@ class Bootstrapper:
             baseline = ratio * self.known_height_m if (self.known_height_m > 0 and ratio) else 1.0
             pose2 = Pose(rel.R, rel.t * baseline).compose(pose1)
         idx = geometry.inliers
-        checks = TriangulationChecks(min_parallax_deg=p.parallax_deg, max_reprojection_px=2.0)
-        xyz, ok = triangulate(self.camera, pose1, pose2, self._uv_ref[idx], self._uv[idx], checks)
-        ins_poses = use_ins
-        if use_ins and ok.sum() < p.min_points:
-            # The INS position drifts over a long blind hover (fault case 1239: a baseline 7 deg off vision's
-            # after 6 s, 0 points within 2 px), its rotation does not: the direction of travel is then the one
-            # the correspondences give under the gyro's rotation, at the INS baseline, kf1 on the INS.
-            direction = _direction_given_rotation(self.camera, ins_rel.R, self._uv_ref[geometry.inliers],
-                                                  self._uv[geometry.inliers], direction)
-            visual2 = Pose(ins_rel.R, direction * baseline).compose(pose1)
-            xyz_v, ok_v = triangulate(self.camera, pose1, visual2, self._uv_ref[idx], self._uv[idx], checks)
-            if ok_v.sum() > ok.sum():
-                pose2, xyz, ok, ins_poses = visual2, xyz_v, ok_v, False
+        pose2, xyz, ok, ins_poses = self._triangulate(pose1, pose2, idx, (ins_rel, baseline) if use_ins else None)
         if ok.sum() < p.min_points:
             self.last_failure = f"only {int(ok.sum())} points triangulated"
             return None
@@ -230,6 +218,26 @@ class Bootstrapper:
         return BootstrapResult(the_map, kf2.point_ids[has].copy(), kf2.uv[has].copy(), metric=use_ins or
                                (self.known_height_m > 0 and geometry.baseline_over_plane_distance is not None),
                                alignment=alignment)
+
+    def _triangulate(self, pose1: Pose, pose2: Pose, idx: np.ndarray, ins: tuple[Pose, float] | None
+                     ) -> tuple[Pose, np.ndarray, np.ndarray, bool]:
+        """(pose2, points, ok, whether pose2 is the INS's) of the inliers `idx` between the two poses. With the
+        INS (its relative pose kf1 -> kf2 and baseline), too few points: the INS position drifts over a long
+        blind hover (fault case 1239: a baseline 7 deg off vision's after 6 s, 0 points within 2 px), its
+        rotation does not, so pose2 takes the direction of travel the correspondences give under the gyro's
+        rotation, at the INS baseline, when that triangulates more."""
+        checks = TriangulationChecks(min_parallax_deg=self.params.parallax_deg, max_reprojection_px=2.0)
+        uv1, uv2 = self._uv_ref[idx], self._uv[idx]
+        xyz, ok = triangulate(self.camera, pose1, pose2, uv1, uv2, checks)
+        if ins is None or ok.sum() >= self.params.min_points:
+            return pose2, xyz, ok, ins is not None
+        ins_rel, baseline = ins
+        direction = _direction_given_rotation(self.camera, ins_rel.R, uv1, uv2, ins_rel.t)
+        visual2 = Pose(ins_rel.R, direction * baseline).compose(pose1)
+        xyz_v, ok_v = triangulate(self.camera, pose1, visual2, uv1, uv2, checks)
+        if ok_v.sum() > ok.sum():
+            return visual2, xyz_v, ok_v, False
+        return pose2, xyz, ok, True
 
     def _ground_ok(self, the_map: Map, ref_ins: CameraInI) -> bool:
         """The points must lie on the ground z_I = 0 the vehicle started from (metric sanity check)."""
