@@ -154,6 +154,29 @@ def test_realign_recovers_a_known_tilt_from_the_accelerometer():
     assert abs(so3_log(correction.R_corr)[2]) < 1e-9  # never touches yaw
 
 
+def test_a_realign_that_would_tilt_a_level_ground_is_an_accelerometer_bias_and_is_refused():
+    """Fault case 1107 (an accelerometer bias step of 0.43 m/s^2 along x): in a hover the bias reads as 2.5 deg of
+    tilt; eight realigns turned the level map off gravity and GOOD poses were 0.12 m off 3 m from the pivot (0.02
+    m with the check). The ground under the camera is the second reference: a correction that would tilt a level
+    ground is refused; one that levels a ground the map's drift tilted (paper Fig. 10) is applied."""
+    from estimators.ptam.realign import ground_disagrees, ground_normal
+    rng = np.random.default_rng(2)
+    xy = rng.uniform(-0.8, 0.8, (150, 2))
+    level = np.column_stack((xy, rng.normal(0.0, 0.003, 150)))
+    bias = np.array([0.43, -0.13, 0.13])
+    accel = np.array([0.0, 0.0, -9.81]) + bias + rng.normal(0.0, 0.04, (300, 3))
+    correction = gravity_correction(accel, np.repeat(np.eye(3)[None], 300, axis=0), np.zeros(3), np.zeros(3), 1.5)
+    assert math.degrees(correction.angle_rad) == pytest.approx(2.6, abs=0.2)
+    assert ground_disagrees(correction.R_corr, ground_normal(level))
+    drift = so3_exp(np.array([0.035, 0.0, 0.0]))  # the map drifted 2 deg: the ground in I tilts with it
+    drifted = level @ drift.T
+    assert not ground_disagrees(drift.T, ground_normal(drifted))  # the true realign levels it
+    small = so3_exp(np.array([0.01, 0.0, 0.0]))
+    assert not ground_disagrees(small, ground_normal(level))  # 0.6 deg: within the limit
+    clutter = np.column_stack((xy, rng.uniform(-0.5, 0.0, 150)))  # no ground plane below: no check
+    assert ground_normal(clutter) is None and not ground_disagrees(correction.R_corr, None)
+
+
 _LISSAJOUS = (np.array([0.7, 0.9, 0.5]), np.array([1.0, 0.8, 0.2]), np.array([2.0, 0.0, -1.0]))
 _LEVER = np.array([0.0, 0.0, 0.05])
 _TILTED = so3_exp(np.array([0.02, -0.01, 0.5]))

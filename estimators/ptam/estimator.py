@@ -96,11 +96,17 @@ class PtamEstimator(Estimator):
         last = self.front.last_estimate
         if last is None or not last.has_pose or self.front.map_snapshot.num_keyframes == 0:
             return RealignResult(False, 0.0, np.zeros(3), "no tracked pose")
-        result = self.inertial.realign(last.t_capture_s, last.r_I)
+        result = self.inertial.realign(last.t_capture_s, last.r_I, self._ground_in_view_I())
         if result.applied:
             r_after, R_after = self.inertial.body_in_I(self.inertial.last_pose_M)
             self.front.last_estimate = replace(last, r_I=r_after, R_IH=R_after)
         return result
+
+    def _ground_in_view_I(self) -> np.ndarray:
+        """The map points tracked in the newest frame, in I (the ground under the camera)."""
+        snap = self.front.map_snapshot
+        rows = snap.rows(self.front.tracker.ids)
+        return self.inertial.alignment.point_to_I(snap.points_xyz[rows[rows >= 0]])
 
     def restart_bootstrap(self) -> bool:
         """Discard the map and acquire a new one (the executive's acquire retry)."""

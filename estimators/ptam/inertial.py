@@ -20,7 +20,7 @@ from estimators.ptam.frames import MapAlignment, Mount, Pose
 from estimators.ptam.imu import Strapdown
 from estimators.ptam.params import PtamParams
 from estimators.ptam.plausibility import Disagreement, RecoveryBounds, implausible
-from estimators.ptam.realign import gravity_correction
+from estimators.ptam.realign import ground_disagrees, ground_normal, gravity_correction
 from estimators.ptam.scale_ekf import ScaleEkf, ScaleEkfParams
 from hal.frames import rotation_angle
 from hal.types import ImuSample
@@ -211,9 +211,11 @@ class Inertial:
         self.alignment = MapAlignment.identity()
 
     # -- realign to gravity -------------------------------------------------------------------------------
-    def realign(self, t_capture_s: float, r_I: np.ndarray) -> RealignResult:
+    def realign(self, t_capture_s: float, r_I: np.ndarray, ground_I: np.ndarray | None = None) -> RealignResult:
         """Rotate the map's image in I about the body position r_I (of the newest pose, captured at
-        t_capture_s) so the accelerometer's gravity points along +z_I."""
+        t_capture_s) so the accelerometer's gravity points along +z_I; not when that would tilt the ground
+        seen below (its points in I, `ground_I`) while it lies level and the gyro agrees with vision: the
+        accelerometer is off."""
         window = [s for s in self._realign_samples if s[0] >= t_capture_s - self.params.realign_window_s]
         if len(window) < 20 or window[-1][0] - window[0][0] < 0.5 * self.params.realign_window_s:
             return RealignResult(False, 0.0, np.zeros(3), "not enough inertial data in the window")
@@ -227,6 +229,15 @@ class Inertial:
         if math.degrees(correction.angle_rad) > limit_deg:
             return RealignResult(False, correction.angle_rad, np.zeros(3),
                                  f"implausible tilt {math.degrees(correction.angle_rad):.1f} deg")
+        # Three references: the accelerometer, the ground and the gyro's attitude. Once a realign has tied the
+        # map to gravity and with the gyro agreeing with vision (settled), a gravity that would tilt a level
+        # ground is the accelerometer's error; the first realign, or a gyro still learning its bias, may be the
+        # map or the gyro off (case 1195: its first realign refused after a gyro bias step, tracking was lost).
+        settled = self.attitude is None or (self.attitude.map_levelled and not self.attitude.unsettled(t1))
+        if settled and ground_I is not None and ground_disagrees(correction.R_corr, ground_normal(ground_I)):
+            return RealignResult(False, correction.angle_rad, np.zeros(3),
+                                 f"gravity {math.degrees(correction.angle_rad):.1f} deg off a level ground: "
+                                 "an accelerometer bias")
         pivot = r_I.copy()
         self.alignment = self.alignment.rotated_about(correction.R_corr, pivot)
         if self.ekf.initialized:
