@@ -307,6 +307,15 @@ def test_a_bootstrap_on_drifted_ins_poses_takes_visions_relative_pose_at_the_ins
     assert abs(np.median(xyz[:, 2])) < 0.005
     kf2 = result.the_map.keyframes[max(result.the_map.keyframes)]
     assert np.linalg.norm(result.alignment.point_to_I(kf2.center) - true_p_C) < 0.02
+    # A smaller drift left more than the 40 points the map needs, but under half the inliers (case 1116: 54 of
+    # 367, a map that tracked POOR until the takeoff timed out): the direction is re-estimated then too
+    boot = Bootstrapper(camera, BootstrapParams(), seed=1)
+    for h in np.linspace(0.3, 0.5, 9):
+        image, R_IC, p_C = _render(renderer, sim, (0.02 * h, -0.01, -h - 0.05), (0.01, -0.005, 0.1))
+        result = boot.feed(image, float(h), CameraInI(R_IC, p_C + np.array([0.05 * (h - 0.3), 0.0, 0.0])))
+        if result:
+            break
+    assert result is not None and len(result.the_map.points) > 250  # 61 on the INS poses
 
 
 def _ground_map(z_points, camera_p_C):

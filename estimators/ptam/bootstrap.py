@@ -28,6 +28,8 @@ from estimators.ptam.frames import MapAlignment, Pose
 from estimators.ptam.mapdata import NO_POINT, Keyframe, Map
 from estimators.ptam.tracker import plane_homography, apply_homography
 from estimators.ptam.triangulation import TriangulationChecks, triangulate
+
+MIN_TRIANGULATED_SHARE = 0.5  # of the two-view inliers, between the INS poses, or the direction is re-estimated
 from hal.frames import rotation_angle
 
 E_Z = np.array([0.0, 0.0, 1.0])
@@ -222,14 +224,15 @@ class Bootstrapper:
     def _triangulate(self, pose1: Pose, pose2: Pose, idx: np.ndarray, ins: tuple[Pose, float] | None
                      ) -> tuple[Pose, np.ndarray, np.ndarray, bool]:
         """(pose2, points, ok, whether pose2 is the INS's) of the inliers `idx` between the two poses. With the
-        INS (its relative pose kf1 -> kf2 and baseline), too few points: the INS position drifts over a long
-        blind hover (fault case 1239: a baseline 7 deg off vision's after 6 s, 0 points within 2 px), its
-        rotation does not, so pose2 takes the direction of travel the correspondences give under the gyro's
-        rotation, at the INS baseline, when that triangulates more."""
+        INS (its relative pose kf1 -> kf2 and baseline), too few points (or under half the inliers: case 1116
+        bootstrapped on 54 of 367 and never tracked well): the INS position drifts over a long blind hover
+        (fault case 1239: a baseline 7 deg off vision's after 6 s, 0 points within 2 px), its rotation does not,
+        so pose2 takes the direction of travel the correspondences give under the gyro's rotation, at the INS
+        baseline, when that triangulates more."""
         checks = TriangulationChecks(min_parallax_deg=self.params.parallax_deg, max_reprojection_px=2.0)
         uv1, uv2 = self._uv_ref[idx], self._uv[idx]
         xyz, ok = triangulate(self.camera, pose1, pose2, uv1, uv2, checks)
-        if ins is None or ok.sum() >= self.params.min_points:
+        if ins is None or ok.sum() >= max(self.params.min_points, MIN_TRIANGULATED_SHARE * len(idx)):
             return pose2, xyz, ok, ins is not None
         ins_rel, baseline = ins
         direction = _direction_given_rotation(self.camera, ins_rel.R, uv1, uv2, ins_rel.t)
