@@ -148,6 +148,8 @@ class MissionContext:
         """At a pose loss: brake the velocity of the last poses over the attitude of the last hover."""
         if self.coast is not None:
             return
+        if self.poses.good is None and self.start_pad_hold():
+            return  # no pose since the takeoff: the pad's dead reckoning holds
         st = self.params.safe_thrust
         yaw = self.poses.good.yaw_rad if self.poses.good is not None else 0.0
         sample = self.poses.velocity_sample(self.now_s)
@@ -157,8 +159,6 @@ class MissionContext:
             good = self.poses.good
             self.ins.start(good.r_I[:2], v_I[:2], good.t_capture_s, sample[0] if sample else None, self.now_s)
             ins = self.ins
-        elif self.ins.dead_reckoning and self.poses.good is None:
-            v_I, yaw, ins = self.ins.v_xy, self.pad_yaw_rad, self.ins  # the pad's: no pose since the takeoff
         self.coast = InertialCoast(v_I, self.blind_trim_rad(), yaw, self.vehicle, st.brake_time_constant_s,
                                    st.brake_max_tilt_rad, self.safe_place_xy, ins)
 

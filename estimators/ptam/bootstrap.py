@@ -28,11 +28,10 @@ from estimators.ptam.frames import MapAlignment, Pose
 from estimators.ptam.mapdata import NO_POINT, Keyframe, Map
 from estimators.ptam.tracker import plane_homography, apply_homography
 from estimators.ptam.triangulation import TriangulationChecks, triangulate
-
-MIN_TRIANGULATED_SHARE = 0.5  # of the two-view inliers, between the INS poses, or the direction is re-estimated
 from hal.frames import rotation_angle
 
 E_Z = np.array([0.0, 0.0, 1.0])
+MIN_TRIANGULATED_SHARE = 0.5  # of the two-view inliers, between the INS poses, or the direction is re-estimated
 
 
 @dataclass(frozen=True)

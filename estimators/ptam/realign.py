@@ -36,8 +36,10 @@ GROUND_TILT_GROWTH_RAD = np.radians(1.0)  # ...and this more than before it: the
 
 
 def ground_normal(points_I: np.ndarray, tolerance: float = 0.1) -> np.ndarray | None:
-    """Unit normal (z down, +z_I side) of the plane through the points near their median height (within
-    `tolerance` of the depth spread's scale), None with fewer than 30 on it or most off it."""
+    """Unit normal (+z_I side) of the least-squares plane through the points near their median height (within
+    `tolerance` times their horizontal extent), None with fewer than 30 points on it or under 60 % of them
+    (clutter, not a ground). Unlike the tracker's `dominant_plane` there is no fallback to a level plane: a
+    fallback would read as "the ground is level"."""
     points_I = np.asarray(points_I, float).reshape(-1, 3)
     if len(points_I) < 30:
         return None
