@@ -21,7 +21,7 @@ from estimators.base import EstimatorContext, TrackingQuality
 from estimators.ptam.bootstrap import Bootstrapper, BootstrapParams, CameraInI
 from estimators.ptam.camera import CameraModel, to_colmap
 from estimators.ptam.features import detect_corners, distinctive
-from estimators.ptam.frames import MapAlignment, Mount
+from estimators.ptam.frames import MapAlignment, Mount, Pose
 from estimators.ptam.estimator import PtamEstimator
 from estimators.ptam.mapper import MapperParams
 from estimators.ptam.params import PtamParams
@@ -247,6 +247,45 @@ def test_the_rest_detector_averages_the_whole_rest_and_latches_on_the_first_moti
                                atol=1e-9)
     t_moved = t0 + moved_at / 200.0  # the window ends with the sample that showed the motion (replayed by the INS)
     assert detector.window[-1].t_s == t_moved and detector.window[0].t_s >= t_moved - 0.2
+
+
+def _fly_strapdown(tau_s: float, seed: int) -> float:
+    """Horizontal position error of the strapdown after 5 s on a tilted pad and 8 s of a rocking hover, with the
+    sim's IMU noise densities, an accelerometer bias, a slow gyro bias and an autopilot that believes its trim
+    error level (its attitude at 100 Hz with 3 mrad of noise)."""
+    from estimators.ptam.imu import Strapdown
+    from hal.frames import R_IH, euler_from_matrix, so3_exp
+    from hal.types import AttitudeEstimate, ImuSample
+
+    rng = np.random.default_rng(seed)
+    g, dt, rest_s = 9.81, 1.0 / 200.0, 5.0
+    trim, accel_bias, gyro_bias = np.array([0.01, 0.005]), np.array([0.03, -0.02, 0.01]), np.array([1e-4, -1e-4, 0.0])
+    ins = Strapdown(np.zeros(3), 0.0, g)
+    R, r, v = R_IH(0.02, -0.01, 0.0), np.zeros(3), np.zeros(3)
+    for k in range(int((rest_s + 8.0) / dt)):
+        t = k * dt
+        flying = t >= rest_s
+        w = np.array([0.05 * np.cos(t - rest_s), 0.03 * np.cos(0.7 * (t - rest_s)), 0.0]) if flying else np.zeros(3)
+        a_I = np.array([0.1 * np.sin(0.5 * (t - rest_s)), 0.0, 0.0]) if flying else np.zeros(3)
+        f_H = R.T @ (a_I - g * np.array([0.0, 0.0, 1.0])) + accel_bias + rng.normal(0.0, 0.003 * 200 ** 0.5, 3)
+        gyro = w + (gyro_bias if flying else 0.0) + rng.normal(0.0, 0.0003 * 200 ** 0.5, 3)
+        ins.add(ImuSample(t_s=t, accel_H=tuple(f_H), gyro_H=tuple(gyro)))
+        if k % 2 == 0:
+            roll, pitch, yaw = euler_from_matrix(R)
+            noise = rng.normal(0.0, 0.003, 2)
+            ins.level_with(AttitudeEstimate(t, roll - trim[0] + noise[0], pitch - trim[1] + noise[1], yaw), tau_s)
+        r, v, R = r + v * dt + 0.5 * a_I * dt * dt, v + a_I * dt, R @ so3_exp(w * dt)
+    return float(np.linalg.norm(ins.r_I[:2] - r[:2]))
+
+
+def test_the_strapdowns_tilt_leans_on_the_autopilots_offset_by_their_disagreement_at_rest():
+    """The gyro alone tilts by its angle random walk and the position drifts as t^2.5; levelled towards the
+    autopilot's attitude plus the offset learnt on the pad (the trim the autopilot thinks level, the accelerometer
+    bias the rest levelling took into the tilt) what is left is the rest levelling's and the accelerometer's noise."""
+    gyro_only = [_fly_strapdown(0.0, seed) for seed in range(8)]
+    aided = [_fly_strapdown(2.0, seed) for seed in range(8)]
+    assert np.mean(aided) < 0.6 * np.mean(gyro_only)
+    assert max(aided) < 0.2 < max(gyro_only)
 
 
 # -- features, bootstrap -------------------------------------------------------------------------------------
@@ -634,6 +673,36 @@ def test_an_accelerometer_bias_step_is_taken_by_the_bias_not_the_scale():
     assert np.abs(after / np.mean(before) - 1.0).max() < 0.02
     assert flight.errors().max() < 0.05
     assert flight.estimator.inertial.ekf.x[8] == pytest.approx(0.3, abs=0.1)
+
+
+def test_a_visual_pose_the_inertial_state_rejects_is_not_good_and_maps_nothing():
+    """Tracking that degrades before it is lost drifts a few centimetres in a few frames (campaign case 1097: 8 cm
+    in two frames, GOOD): under the one-frame jump bound but far outside the scale EKF's innovation gate. Those
+    poses are POOR, flagged inconsistent and make no keyframe; untampered frames are GOOD again."""
+    flight = Flight(seed=3)
+    flight.takeoff()
+    flight.legs([((0.0, 0.0, -1.0), 3.0)])
+    tracker = flight.estimator.front.tracker
+    track, shift_M = tracker.track, np.array([0.08, 0.0, 0.0])
+    tampered: list[float] = []
+
+    def drifted(*args, **kwargs):
+        result = track(*args, **kwargs)
+        if result.pose is None:
+            return result
+        return dataclasses.replace(result, pose=Pose.from_center(result.pose.R, result.pose.center + shift_M))
+
+    tracker.track = drifted
+    n = len(flight.poses)
+    flight.legs([((0.0, 0.0, -1.0), 0.2)])
+    tampered = flight.poses[n:]
+    tracker.track = track
+    flight.legs([((0.0, 0.0, -1.0), 2.0)])
+    flight.close()
+    assert tampered and all(p.quality is not TrackingQuality.GOOD for p in tampered)
+    assert all("inconsistent_motion" in p.flags and "keyframe" not in p.flags for p in tampered if p.has_pose)
+    assert flight.poses[-1].quality is TrackingQuality.GOOD
+    assert flight.errors().max() < 0.05
 
 
 @pytest.mark.parametrize("kind", ["textureless_region", "checker_region"])

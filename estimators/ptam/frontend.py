@@ -25,7 +25,7 @@ from estimators.ptam.params import PtamParams
 from estimators.ptam.quality import QualityMonitor, QualityParams
 from estimators.ptam.relocaliser import Recovery, Relocaliser, RelocaliserParams
 from estimators.ptam.tracker import Tracker, TrackerParams, TrackResult
-from hal.types import CameraFrame, SensorBatch
+from hal.types import CameraFrame, ImuSample, SensorBatch
 
 log = logging.getLogger(__name__)
 
@@ -57,18 +57,29 @@ class FrontEnd:
     def feed(self, batch: SensorBatch) -> list[PoseEstimate]:
         """One sensor batch: IMU samples up to each frame's capture, then the frame (every n-th is processed)."""
         samples = sorted(batch.imu, key=lambda s: s.t_s)
+        onboard = batch.attitude  # taken in after the samples up to its time
         out: list[PoseEstimate] = []
         i = 0
+
+        def step(sample: ImuSample) -> None:
+            nonlocal onboard
+            if onboard is not None and sample.t_s > onboard.t_s:
+                self.inertial.level_with(onboard)
+                onboard = None
+            self.inertial.imu_step(sample)
+
         for frame in sorted(batch.frames, key=lambda f: f.t_capture_s):
             while i < len(samples) and samples[i].t_s <= frame.t_capture_s + 1e-9:
-                self.inertial.imu_step(samples[i])
+                step(samples[i])
                 i += 1
             self.frame_index += 1
             if (self.frame_index - 1) % self.params.process_every_n_frames:
                 continue
             out.append(self._process(frame, batch.t_s))
         for sample in samples[i:]:
-            self.inertial.imu_step(sample)
+            step(sample)
+        if onboard is not None:
+            self.inertial.level_with(onboard)
         return out
 
     def install(self, snapshot: MapSnapshot, metric: bool, stored: bool) -> None:
@@ -136,8 +147,11 @@ class FrontEnd:
         if quality is TrackingQuality.LOST or pose is None:
             self._lose()
             return self._estimate(t, t_available, TrackingQuality.LOST, None, flags)
-        self.inertial.accept(pose, t, result.visual_R)
-        if self._may_map(quality, result) and self.keyframes.want(frame.image, pose, self.map_snapshot,
+        if not self.inertial.accept(pose, t, result.visual_R):
+            flags.add(PoseFlag.INCONSISTENT_MOTION)  # tracking degrading: the inertial state disagrees
+            if quality is TrackingQuality.GOOD:
+                quality = TrackingQuality.POOR
+        if PoseFlag.INCONSISTENT_MOTION not in flags and self._may_map(quality, result) and self.keyframes.want(frame.image, pose, self.map_snapshot,
                                                                   self.tracker, self.runner):
             self._submit_keyframe(frame, pose)
             flags.add(PoseFlag.KEYFRAME)

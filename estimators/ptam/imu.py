@@ -1,5 +1,8 @@
 """Inertial dead reckoning before the map exists: rest detection, levelling from gravity, strapdown.
 
+The strapdown's tilt leans on the autopilot's gravity-aided attitude estimate (`level_with`): the gyro alone
+tilts by its angle random walk (0.1 deg in 8 s of blind flight, a 0.17 m anchor error for a late bootstrap).
+
 Specific force is in the body frame H (it reads (0, 0, -g) at rest); the inertial frame I has
 z pointing down, so the body acceleration is a_I = R_IH f_H + g e_z.
 """
@@ -11,8 +14,8 @@ from collections import deque
 
 import numpy as np
 
-from hal.frames import R_z, orthonormalize, rotation_between, so3_exp
-from hal.types import ImuSample
+from hal.frames import R_IH, R_z, orthonormalize, rotation_between, so3_exp
+from hal.types import AttitudeEstimate, ImuSample
 
 E_Z = np.array([0.0, 0.0, 1.0])
 
@@ -95,6 +98,10 @@ class Strapdown:
         self.rest = RestDetector()
         self.gyro_bias_H = np.zeros(3)  # what the attitude filter learnt before a restart handed back to the INS
         self.tilt_known_t_s: float | None = None  # the last sample levelled from gravity at rest
+        self._onboard_rest_sum = np.zeros(3)  # the autopilot's gravity direction in H, summed over the rest
+        self._onboard_rest_count = 0
+        self._onboard_offset_H: np.ndarray | None = None  # levelled from gravity minus the autopilot's, at rest
+        self._onboard_t_s: float | None = None
 
     def add(self, sample: ImuSample) -> None:
         """Propagate with one sample; while at rest, hold the start pose and level from gravity.
@@ -119,6 +126,31 @@ class Strapdown:
                 for s in window[1:]:
                     self._propagate(s)
         self._propagate(sample)
+
+    def level_with(self, onboard: AttitudeEstimate, tau_s: float) -> None:
+        """Steer the tilt towards the autopilot's (time constant `tau_s`), offset by what the two disagreed at rest.
+
+        The autopilot believes its trim is level and the rest levelling absorbs the accelerometer's bias, so
+        the two differ by a body-fixed offset: learnt on the pad, then added to every onboard reading. Yaw is
+        the gyro's alone (the onboard yaw drifts)."""
+        if tau_s <= 0.0 or (self._onboard_t_s is not None and onboard.t_s <= self._onboard_t_s):
+            return
+        dt = 0.0 if self._onboard_t_s is None else min(onboard.t_s - self._onboard_t_s, 0.1)
+        self._onboard_t_s = onboard.t_s
+        down_H = R_IH(onboard.roll_rad, onboard.pitch_rad, 0.0).T @ E_Z
+        if not self.rest.moved:
+            self._onboard_rest_sum += down_H
+            self._onboard_rest_count += 1
+            return
+        if self._onboard_offset_H is None:
+            if self._onboard_rest_count == 0 or self.rest.mean_accel_H is None:
+                return
+            rest_down_H = -self.rest.mean_accel_H / np.linalg.norm(self.rest.mean_accel_H)
+            self._onboard_offset_H = rest_down_H - self._onboard_rest_sum / self._onboard_rest_count
+        target_H = down_H + self._onboard_offset_H
+        target_H /= np.linalg.norm(target_H)
+        error_H = np.cross(target_H, self.R_IH.T @ E_Z)  # the rotation that takes the tilt onto the target
+        self.R_IH = orthonormalize(self.R_IH @ so3_exp(error_H * dt / tau_s))
 
     def _propagate(self, sample: ImuSample) -> None:
         if self.t_s is None:

@@ -23,7 +23,7 @@ from estimators.ptam.plausibility import Disagreement, RecoveryBounds, implausib
 from estimators.ptam.realign import ground_disagrees, ground_normal, gravity_correction
 from estimators.ptam.scale_ekf import ScaleEkf, ScaleEkfParams
 from hal.frames import rotation_angle
-from hal.types import ImuSample
+from hal.types import AttitudeEstimate, ImuSample
 
 
 MAX_REALIGN_DRIFT_DEG = 15.0  # over this a realign is a wrong gravity (motion in the window), whatever the bias
@@ -68,6 +68,11 @@ class Inertial:
             horizon = sample.t_s - 3.0 * self.params.realign_window_s
             while self._realign_samples and self._realign_samples[0][0] < horizon:
                 self._realign_samples.popleft()
+
+    def level_with(self, onboard: AttitudeEstimate) -> None:
+        """The autopilot's attitude estimate: it levels the strapdown before a map exists (vision after)."""
+        if self.strapdown is not None and not self.ekf.initialized:
+            self.strapdown.level_with(onboard, self.params.onboard_tilt_tau_s)
 
     # -- where the IMU says the camera is ----------------------------------------------------------------
     def ins_camera(self) -> CameraInI | None:
@@ -165,8 +170,9 @@ class Inertial:
         turned = math.degrees(rotation_angle(pose.R @ predicted.R.T))
         return moved > self.params.max_prediction_error_m or turned > self.params.max_prediction_error_deg
 
-    def accept(self, pose: Pose, t_s: float, visual_R_CM: np.ndarray | None) -> None:
-        """A tracked pose: update the motion model, the attitude filter (vision's rotation) and the scale EKF."""
+    def accept(self, pose: Pose, t_s: float, visual_R_CM: np.ndarray | None) -> bool:
+        """A tracked pose: update the motion model, the attitude filter (vision's rotation) and the scale EKF;
+        False when the EKF's innovation gate rejected the position (it disagrees with the inertial state)."""
         if self.last_pose_M is not None and self.last_t_s is not None and t_s > self.last_t_s:
             self.velocity_M = (pose.center - self.last_pose_M.center) / (t_s - self.last_t_s)
         self.last_pose_M, self.last_t_s = pose, t_s
@@ -179,12 +185,14 @@ class Inertial:
             z = self.alignment.R_IM @ pose.center
             R_IH = self.alignment.R_IM @ pose.R.T @ self.mount.R_HC.T
             lever_I = R_IH @ self.mount.t_H_cam
-            self.ekf.update(z, self.alignment.t_IM, lever_I)
+            consistent = self.ekf.update(z, self.alignment.t_IM, lever_I)
             if self.ekf.rejected_in_row >= 5:
                 self.ekf.reset_motion(self.alignment.scale * z + self.alignment.t_IM - lever_I, self.ekf.velocity,
                                       self.alignment.t_IM, lever_I)
             self.alignment = replace(self.alignment, scale=self.ekf.scale)
             self._velocities.append((t_s, self.ekf.velocity))
+            return consistent
+        return True
 
     def reseat(self, pose_M: Pose, t_s: float, metric: bool) -> None:
         """A relocalised pose: start the motion model there (keeping the EKF's velocity, scale and bias)."""

@@ -22,6 +22,7 @@ class PtamParams:
     start_height_m: float = 0.08  # body origin above the ground at the start (on the landing gear)
     known_height_m: float = 0.0  # without an IMU: camera height at the first bootstrap frame (0: unknown)
     use_imu: bool = True
+    onboard_tilt_tau_s: float = 2.0  # the strapdown's tilt follows the autopilot's at this time constant (0: gyro only)
     ground_check: bool = True  # the bootstrap's points must lie on the ground the vehicle started from
     process_every_n_frames: int = 1  # 1: every camera frame (30 Hz in simulation)
     max_tracked_points: int = 200
@@ -56,7 +57,7 @@ class PtamParams:
 
 PTAM_RANGES = {
     "start_xy_m": closed(-1000.0, 1000.0), "start_yaw_rad": closed(-2 * math.pi, 2 * math.pi),
-    "start_height_m": closed(0.0, 100.0), "known_height_m": closed(0.0, 100.0),
+    "start_height_m": closed(0.0, 100.0), "onboard_tilt_tau_s": closed(0.0, 1000.0), "known_height_m": closed(0.0, 100.0),
     "process_every_n_frames": closed(1, 100), "max_tracked_points": closed(1, 10_000),
     "mapping_latency_frames": closed(1, 100), "keyframe_min_gap_frames": closed(1, 1000),
     "max_keyframes": closed(1, 100_000), "bootstrap_attempts": closed(1, 1000), "relocalise_every_n_frames": closed(1, 1000),
