@@ -147,12 +147,13 @@ class FrontEnd:
         if quality is TrackingQuality.LOST or pose is None:
             self._lose()
             return self._estimate(t, t_available, TrackingQuality.LOST, None, flags)
-        if not self.inertial.accept(pose, t, result.visual_R):
-            flags.add(PoseFlag.INCONSISTENT_MOTION)  # tracking degrading: the inertial state disagrees
+        consistent = self.inertial.accept(pose, t, result.visual_R)
+        if not consistent:  # tracking degrading: the inertial state disagrees
+            flags.add(PoseFlag.INCONSISTENT_MOTION)
             if quality is TrackingQuality.GOOD:
                 quality = TrackingQuality.POOR
-        if PoseFlag.INCONSISTENT_MOTION not in flags and self._may_map(quality, result) and self.keyframes.want(frame.image, pose, self.map_snapshot,
-                                                                  self.tracker, self.runner):
+        if consistent and self._may_map(quality, result) and self.keyframes.want(frame.image, pose, self.map_snapshot,
+                                                                                 self.tracker, self.runner):
             self._submit_keyframe(frame, pose)
             flags.add(PoseFlag.KEYFRAME)
         self.keyframes.frames_since_keyframe += 1

@@ -57,7 +57,8 @@ class PtamParams:
 
 PTAM_RANGES = {
     "start_xy_m": closed(-1000.0, 1000.0), "start_yaw_rad": closed(-2 * math.pi, 2 * math.pi),
-    "start_height_m": closed(0.0, 100.0), "onboard_tilt_tau_s": closed(0.0, 1000.0), "known_height_m": closed(0.0, 100.0),
+    "start_height_m": closed(0.0, 100.0), "known_height_m": closed(0.0, 100.0),
+    "onboard_tilt_tau_s": closed(0.0, 1000.0),
     "process_every_n_frames": closed(1, 100), "max_tracked_points": closed(1, 10_000),
     "mapping_latency_frames": closed(1, 100), "keyframe_min_gap_frames": closed(1, 1000),
     "max_keyframes": closed(1, 100_000), "bootstrap_attempts": closed(1, 1000), "relocalise_every_n_frames": closed(1, 1000),
