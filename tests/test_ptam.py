@@ -227,6 +227,33 @@ def test_a_reseated_position_keeps_the_scale_uncertain_and_the_scale_still_conve
     assert ekf.scale == pytest.approx(true_scale, rel=0.01)
 
 
+def test_across_a_gap_in_the_imu_samples_the_motion_is_unknown_not_integrated():
+    """An estimator that stalled 2 s (campaign case 1246: an exception lost its batches) got one sample's rate
+    and acceleration integrated over the whole gap, and its next poses were gated out as inconsistent: the
+    attitude is stale until vision's is taken whole, and the EKF's position and velocity open up."""
+    from estimators.ptam.attitude import AttitudeFilter, AttitudeGains
+
+    attitude = AttitudeFilter(np.eye(3), 0.0, AttitudeGains())
+    attitude.propagate(0.005, np.array([0.0, 0.0, 0.5]))
+    R_before = attitude.R_IH.copy()
+    attitude.propagate(2.2, np.array([0.0, 0.0, 0.5]))
+    assert attitude.stale and np.allclose(attitude.R_IH, R_before)
+    R_visual = euler_to_R(0.02, -0.01, 0.9)
+    attitude.snap(R_visual)
+    assert not attitude.stale and np.allclose(attitude.R_IH, R_visual)
+
+    ekf = ScaleEkf(ScaleEkfParams(), 9.81)
+    ekf.initialize(0.0, np.zeros(3), np.zeros(3), 1.0, 0.02)
+    hover = np.array([0.0, 0.0, -9.81])
+    for k in range(1, 200):
+        ekf.predict(k * 0.005, hover, np.eye(3))
+        if k % 6 == 0:
+            assert ekf.update(np.zeros(3), np.zeros(3), np.zeros(3))
+    ekf.predict(3.0, hover + np.array([2.0, 0.0, 0.0]), np.eye(3))  # the gap's one sample: not integrated
+    assert np.linalg.norm(ekf.velocity) < 0.01
+    assert ekf.update(np.array([0.4, 0.1, 0.0]), np.zeros(3), np.zeros(3))  # where vision finds it after the gap
+
+
 def test_the_rest_detector_averages_the_whole_rest_and_latches_on_the_first_motion():
     """Running sums against numpy's mean over every rest sample (10 min at 200 Hz), then a 0.3 m/s^2 push."""
     from estimators.ptam.imu import RestDetector

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from estimators.ptam.imu import MAX_IMU_GAP_S
 from hal.frames import orthonormalize, so3_exp, so3_log
 
 E_Z = np.array([0.0, 0.0, 1.0])
@@ -59,10 +60,15 @@ class AttitudeFilter:
         self._corrected_t_s = t_s
         self._steps = 0
         self._unsettled_t_s: float | None = None  # the last correction that disagreed (see `unsettled`)
+        self.stale = False  # a gap in the gyro's samples: the attitude is unknown until vision sets it (`snap`)
 
     def propagate(self, t_s: float, gyro_H: np.ndarray) -> None:
+        """Integrate one gyro sample; not across a gap in the samples (one sample's rate is not the rotation of
+        seconds: vision's corrections bring the attitude back)."""
         dt = t_s - self.t_s
-        if dt > 0:
+        if dt > MAX_IMU_GAP_S:
+            self.stale = True
+        elif dt > 0:
             self.R_IH = self.R_IH @ so3_exp((np.asarray(gyro_H, float) - self.bias_H) * dt)
             self._steps += 1
             if self._steps % self.ORTHONORMALIZE_EVERY == 0:
@@ -115,6 +121,11 @@ class AttitudeFilter:
     def max_tilt_drift_rad(self, t_s: float) -> float:
         """The tilt a bias of `drift_rad_s` can have built up since the tilt was last known."""
         return self.gains.drift_rad_s * max(t_s - self.tilt_known_t_s, 0.0)
+
+    def snap(self, R_IH_visual: np.ndarray) -> None:
+        """Take vision's attitude whole (the gyro's was lost in a gap)."""
+        self.R_IH = orthonormalize(np.asarray(R_IH_visual, float))
+        self.stale = False
 
     def snap_yaw(self, R_IH_visual: np.ndarray) -> None:
         """Take the visual yaw now, keep the inertial tilt (after a relocalisation)."""

@@ -18,6 +18,7 @@ from hal.frames import R_IH, R_z, orthonormalize, rotation_between, so3_exp
 from hal.types import AttitudeEstimate, ImuSample
 
 E_Z = np.array([0.0, 0.0, 1.0])
+MAX_IMU_GAP_S = 0.1  # samples further apart than this: the motion between them is unknown, not integrated
 
 
 def attitude_from_gravity(mean_accel_H: np.ndarray, yaw_rad: float) -> np.ndarray:
@@ -158,7 +159,7 @@ class Strapdown:
             return
         dt = sample.t_s - self.t_s
         self.t_s = sample.t_s
-        if dt <= 0:
+        if dt <= 0 or dt > MAX_IMU_GAP_S:
             return
         w = np.asarray(sample.gyro_H) - self.gyro_bias_H
         R_mid = self.R_IH @ so3_exp(w * dt / 2.0)

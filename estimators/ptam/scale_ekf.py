@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from estimators.ptam.imu import MAX_IMU_GAP_S
+
 E_Z = np.array([0.0, 0.0, 1.0])
 P, V, B, L = slice(0, 3), slice(3, 6), slice(6, 9), 9
 CHI2_3DOF_999 = 16.27
@@ -37,6 +39,8 @@ class ScaleEkfParams:
     vision_noise_m: float = 0.003  # map units (~ metres)
     initial_velocity_std_m_s: float = 0.1
     initial_bias_std_m_s2: float = 0.05
+    gap_position_std_m: float = 1.0  # added after a gap in the IMU samples, so vision re-seats the motion
+    gap_velocity_std_m_s: float = 1.0
     free_scale_std: float = 0.021  # above this std (a metric bootstrap's is 0.02) the scale converges freely
     max_scale_step: float = 0.0005  # relative change of a known scale in one update
     scale_rate_per_s: float = 0.005  # ... and sustained, the budget's refill rate (a growing map drifts ~0.5 %/s)
@@ -108,6 +112,9 @@ class ScaleEkf:
             return
         self.t_s = t_s
         pr = self.params
+        if dt > MAX_IMU_GAP_S:  # samples lost (an estimator that stalled): the motion over the gap is unknown
+            self.P[_DIAG] += (pr.gap_position_std_m ** 2,) * 3 + (pr.gap_velocity_std_m_s ** 2,) * 3 + (0.0,) * 4
+            return
         self.scale_budget = min(self.scale_budget + pr.scale_rate_per_s * dt, pr.max_scale_budget)
         a = R_IH @ (np.asarray(accel_H) - self.x[B]) + self.g * E_Z
         self.x[P] += self.x[V] * dt + 0.5 * a * dt * dt
