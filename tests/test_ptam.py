@@ -711,7 +711,6 @@ def test_a_visual_pose_the_inertial_state_rejects_is_not_good_and_maps_nothing()
     flight.legs([((0.0, 0.0, -1.0), 3.0)])
     tracker = flight.estimator.front.tracker
     track, shift_M = tracker.track, np.array([0.08, 0.0, 0.0])
-    tampered: list[float] = []
 
     def drifted(*args, **kwargs):
         result = track(*args, **kwargs)

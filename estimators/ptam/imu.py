@@ -136,7 +136,7 @@ class Strapdown:
         the gyro's alone (the onboard yaw drifts)."""
         if tau_s <= 0.0 or (self._onboard_t_s is not None and onboard.t_s <= self._onboard_t_s):
             return
-        dt = 0.0 if self._onboard_t_s is None else min(onboard.t_s - self._onboard_t_s, 0.1)
+        dt = 0.0 if self._onboard_t_s is None else min(onboard.t_s - self._onboard_t_s, MAX_IMU_GAP_S)
         self._onboard_t_s = onboard.t_s
         down_H = R_IH(onboard.roll_rad, onboard.pitch_rad, 0.0).T @ E_Z
         if not self.rest.moved:
