@@ -227,39 +227,6 @@ def test_a_reseated_position_keeps_the_scale_uncertain_and_the_scale_still_conve
     assert ekf.scale == pytest.approx(true_scale, rel=0.01)
 
 
-def _hover_after_a_blind_climb(inherit: bool, seed: int, e_m_s2: float, hover_s: float = 3.0, climb_s: float = 2.4,
-                               height_m: float = 0.45):
-    """The strapdown took a rest g `e_m_s2` too high and climbed blind for `climb_s`: the map's scale was read from
-    an INS height e t^2 / 2 too low; then a hover over the map (IMU noise of the sim, 2 mm vision noise)."""
-    h_ins = height_m - 0.5 * e_m_s2 * climb_s ** 2
-    ekf = ScaleEkf(ScaleEkfParams(), 9.81 + e_m_s2)
-    ekf.initialize(0.0, np.array([0.0, 0.0, -h_ins]), np.array([0.0, 0.0, e_m_s2 * climb_s]), h_ins / height_m, 0.02,
-                   np.zeros(3), np.zeros(3))
-    if inherit:
-        ekf.inherit_rest_gravity(np.array([0.0, 0.0, 1.0]), 1.5, climb_s, h_ins, np.zeros(3), np.zeros(3))
-    rng = np.random.default_rng(seed)
-    for k in range(1, int(round(hover_s * 200)) + 1):
-        ekf.predict(k / 200.0, np.array([0.0, 0.0, -9.81]) + rng.normal(0.0, 0.003 * math.sqrt(200.0), 3), np.eye(3))
-        if k % 7 == 0:
-            ekf.update(np.array([0.0, 0.0, -height_m]) + rng.normal(0.0, 0.002, 3), np.zeros(3), np.zeros(3))
-    return ekf
-
-
-def test_a_rest_gravity_that_was_off_is_learnt_in_the_hover_and_corrects_the_scale_read_from_the_ins_height():
-    """Campaign case 1140: the pad's 1.5 s of rest measured g 0.0035 m/s^2 high, the blind climb put 1 cm into the INS
-    height the map was scaled by, and the map stayed 2 % short all flight. The one error is in the bias, velocity and
-    scale alike: the hover shows the bias and, with the rank-one covariance, the scale follows part of the way
-    (true scale 1; 8 seeds, rest g 0.004 m/s^2 high and low: a hover does not observe the scale itself)."""
-    def mean_error(inherit: bool) -> float:
-        runs = [_hover_after_a_blind_climb(inherit, seed, e, 5.0) for seed in range(8) for e in (0.004, -0.004)]
-        return float(np.mean([abs(ekf.scale - 1.0) for ekf in runs]))
-
-    plain, inherited = mean_error(False), mean_error(True)
-    assert plain > 0.02  # the bias state takes it all: the scale stays 2-3 % off
-    assert inherited < 0.7 * plain
-    assert _hover_after_a_blind_climb(True, 0, 0.004, 5.0).x[8] == pytest.approx(0.004, abs=0.0015)
-
-
 def test_across_a_gap_in_the_imu_samples_the_motion_is_unknown_not_integrated():
     """An estimator that stalled 2 s (campaign case 1246: an exception lost its batches) got one sample's rate
     and acceleration integrated over the whole gap, and its next poses were gated out as inconsistent: the

@@ -127,7 +127,7 @@ class FrontEnd:
         self.tracker.reset(frame.image, result.point_ids, result.uv_last)
         self.quality.trust()
         pose = result.the_map.keyframes[max(result.the_map.keyframes)].pose
-        self.inertial.start_motion(pose, t, ins, self.metric, scale_from_ins=result.metric)
+        self.inertial.start_motion(pose, t, ins, self.metric)
         self.keyframes.frames_since_keyframe = 0
         quality = self.quality.update(True, len(result.point_ids), 1.0)
         return self._estimate(t, t_available, quality, pose, {PoseFlag.BOOTSTRAP_DONE})

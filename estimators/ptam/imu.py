@@ -46,8 +46,6 @@ class RestDetector:
         self._reference_sum = np.zeros(3)
         self._rest_sum = np.zeros(3)
         self._rest_count = 0
-        self.first_t_s: float | None = None
-        self.last_rest_t_s: float | None = None
         self.moved = False
 
     def add(self, sample: ImuSample) -> bool:
@@ -74,20 +72,12 @@ class RestDetector:
         self._reference_sum += accel
         self._rest_sum += accel
         self._rest_count += 1
-        if self.first_t_s is None:
-            self.first_t_s = sample.t_s
-        self.last_rest_t_s = sample.t_s
         return True
 
     @property
     def window(self) -> list[ImuSample]:
         """The samples of the last detection window."""
         return list(self._recent)
-
-    @property
-    def duration_s(self) -> float:
-        """How long the rest averaged so far lasted."""
-        return 0.0 if self.first_t_s is None else self.last_rest_t_s - self.first_t_s
 
     @property
     def mean_accel_H(self) -> np.ndarray | None:

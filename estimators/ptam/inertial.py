@@ -46,7 +46,6 @@ class Inertial:
         self.frames_since_visual_rotation = 0
         self._realign_samples: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
         self._velocities: deque[tuple[float, np.ndarray]] = deque(maxlen=200)
-        self._restarted = False  # a map was lost: what the rest on the pad said of the bias no longer holds
 
     @property
     def holds_rotation(self) -> bool:
@@ -127,10 +126,8 @@ class Inertial:
         return self.mount.body_from_camera(R_IC, p_C)
 
     # -- the motion model ------------------------------------------------------------------------------------
-    def start_motion(self, pose_M: Pose, t_s: float, ins: CameraInI | None, metric: bool,
-                     scale_from_ins: bool = False) -> None:
-        """Seed the attitude filter (the INS tilt when there is one, vision's yaw) and the scale EKF; a map whose
-        scale is the INS's height (the first bootstrap of a flight) shares the rest's gravity error with the EKF."""
+    def start_motion(self, pose_M: Pose, t_s: float, ins: CameraInI | None, metric: bool) -> None:
+        """Seed the attitude filter (the INS tilt when there is one, vision's yaw) and the scale EKF."""
         R_IC, p_C = self.alignment.camera_in_I(pose_M)
         if self.params.use_imu:
             R_IH = R_IC @ self.mount.R_HC.T
@@ -152,14 +149,7 @@ class Inertial:
                 v = self.strapdown.v_I.copy()
             std = self.params.initial_scale_std if metric else 0.5
             r_I, _ = self.mount.body_from_camera(R_IC, p_C)
-            sd = self.strapdown
-            if sd is not None and sd.rest.moved:
-                self.ekf.g = sd.g  # the rest's specific force, as the strapdown took it
             self.ekf.initialize(t_s, r_I, v, self.alignment.scale, std, self.alignment.t_IM, p_C - r_I)
-            if scale_from_ins and ins is not None and sd is not None and sd.rest.moved and not self._restarted:
-                self.ekf.inherit_rest_gravity(-sd.rest.mean_accel_H, sd.rest.duration_s,
-                                              t_s - sd.rest.last_rest_t_s + sd.rest.window_s,
-                                              -float(ins.p_C[2]), self.alignment.t_IM, p_C - r_I)
 
     def predict(self, t_s: float) -> Pose | None:
         """The motion model: IMU rotation and the EKF's position, else constant velocity in M."""
@@ -231,7 +221,6 @@ class Inertial:
             self.strapdown.gyro_bias_H = self.attitude.bias_H.copy()
             self.strapdown.tilt_known_t_s = self.attitude.tilt_known_t_s
         self.attitude = None
-        self._restarted = self._restarted or self.ekf.initialized
         self.ekf.initialized = False
         self.alignment = MapAlignment.identity()
 

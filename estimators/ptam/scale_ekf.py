@@ -33,8 +33,7 @@ _DIAG = (np.arange(10), np.arange(10))
 class ScaleEkfParams:
     """Noise densities (continuous time) and the initial uncertainty of the scale."""
 
-    accel_noise_m_s2_sqrt_hz: float = 0.02  # horizontal: a tilt error of 0.1 deg puts 0.017 m/s^2 of gravity there
-    vertical_accel_noise_m_s2_sqrt_hz: float = 0.006  # along gravity a tilt error is second order: the sensor's own
+    accel_noise_m_s2_sqrt_hz: float = 0.02
     accel_bias_walk_m_s3_sqrt_hz: float = 0.002
     scale_walk_per_sqrt_s: float = 0.0005
     vision_noise_m: float = 0.003  # map units (~ metres)
@@ -76,25 +75,6 @@ class ScaleEkf:
         self.initialized = True
         self.rejected_in_row = 0
         self.scale_budget = pr.max_scale_budget
-
-    def inherit_rest_gravity(self, down_H: np.ndarray, rest_s: float, climb_s: float, camera_height_m: float,
-                             t_IM: np.ndarray, lever_I: np.ndarray) -> None:
-        """The strapdown took the mean specific force of `rest_s` on the pad for g, off by e ~ N(0, noise^2 / rest_s);
-        then `climb_s` of blind flight put e t into its velocity and e t^2 / 2 into the height the map's scale was
-        read from (a share e t^2 / 2h of the scale). With the EKF on the same g, e is its bias along gravity. The
-        one error in all three is a rank-one covariance: a bias the hover shows then corrects the scale (a rest g
-        0.0035 m/s^2 off made campaign case 1140's map 2 % short, and no flight after it moved the scale)."""
-        pr = self.params
-        d = np.asarray(down_H, float) / np.linalg.norm(down_H)
-        J = np.zeros(10)
-        J[V] = -climb_s * E_Z
-        J[B] = d
-        J[L] = 0.5 * climb_s ** 2 * self.x[L] / max(camera_height_m, 0.05)
-        e_var = pr.vertical_accel_noise_m_s2_sqrt_hz ** 2 / max(rest_s, 0.05)
-        walk = pr.accel_bias_walk_m_s3_sqrt_hz ** 2 * climb_s
-        self.P[B, B] += (walk - pr.initial_bias_std_m_s2 ** 2) * np.outer(d, d)
-        self.P += e_var * np.outer(J, J)
-        self._seat_position(t_IM, lever_I)
 
     def _seat_position(self, t_IM: np.ndarray, lever_I: np.ndarray) -> None:
         """Covariance of a position just read off the map, p + lever = scale z + t_IM: vision's noise plus the scale's
@@ -144,10 +124,9 @@ class ScaleEkf:
         F[P, B] = -0.5 * R_IH * dt * dt
         F[V, B] = -R_IH * dt
         qa = pr.accel_noise_m_s2_sqrt_hz ** 2 * dt
-        qv = pr.vertical_accel_noise_m_s2_sqrt_hz ** 2 * dt
         self.P = F @ self.P @ F.T
-        self.P[_DIAG] += (qa * dt * dt / 3.0, qa * dt * dt / 3.0, qv * dt * dt / 3.0, qa, qa, qv) + (
-            pr.accel_bias_walk_m_s3_sqrt_hz ** 2 * dt,) * 3 + (pr.scale_walk_per_sqrt_s ** 2 * dt,)
+        self.P[_DIAG] += (qa * dt * dt / 3.0,) * 3 + (qa,) * 3 + (pr.accel_bias_walk_m_s3_sqrt_hz ** 2 * dt,) * 3 + (
+            pr.scale_walk_per_sqrt_s ** 2 * dt,)
 
     def update(self, z_map: np.ndarray, t_IM: np.ndarray, lever_I: np.ndarray, noise_m: float | None = None) -> bool:
         """Fuse a visual camera position (map units in I axes) with the camera's lever arm R_IH t_H_cam;
@@ -173,13 +152,7 @@ class ScaleEkf:
         self.x = self.x + K @ y
         I_KH = np.eye(10) - K @ H
         self.P = I_KH @ self.P @ I_KH.T + K @ (np.eye(3) * sigma ** 2) @ K.T
-        if not known:
-            self.x[L] = max(self.x[L], 1e-3)
-            return True
-        limited = self._bounded_scale(before, float(self.x[L]))
-        if limited != self.x[L]:  # the state given the limited scale: what the scale may not take, its correlates do not
-            self.x += self.P[:, L] * ((limited - self.x[L]) / self.P[L, L])
-            self._open_bias()
+        self.x[L] = self._bounded_scale(before, float(self.x[L])) if known else max(self.x[L], 1e-3)
         return True
 
     def _open_bias(self) -> None:
@@ -197,6 +170,8 @@ class ScaleEkf:
         limit = min(self.params.max_scale_step, self.scale_budget) * before
         change = min(max(after - before, -limit), limit)
         self.scale_budget -= abs(change) / before
+        if change != after - before:
+            self._open_bias()
         return before + change
 
     def reset_motion(self, p_I: np.ndarray, v_I: np.ndarray, t_IM: np.ndarray, lever_I: np.ndarray) -> None:
