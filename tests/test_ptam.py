@@ -227,6 +227,24 @@ def test_a_reseated_position_keeps_the_scale_uncertain_and_the_scale_still_conve
     assert ekf.scale == pytest.approx(true_scale, rel=0.01)
 
 
+@pytest.mark.xfail(strict=True, reason="open (#13): the linearised ratio z = p / scale drifts along the hover's "
+                   "unobservable direction, +0.7 to +1.4 % in 10 s; needs an observability-constrained update")
+def test_in_a_hover_the_scale_does_not_creep():
+    """A hover does not observe the scale: with exact initial values and zero-mean vision noise (2 mm, no IMU
+    noise) the estimate must stay where it started. Eight seeds, 10 s each."""
+    creep = []
+    for seed in range(8):
+        ekf = ScaleEkf(ScaleEkfParams(), 9.81)
+        ekf.initialize(0.0, np.array([0.0, 0.0, -0.45]), np.zeros(3), 1.0, 0.02, np.zeros(3), np.zeros(3))
+        rng = np.random.default_rng(seed)
+        for k in range(1, 2001):
+            ekf.predict(k / 200.0, np.array([0.0, 0.0, -9.81]), np.eye(3))
+            if k % 7 == 0:
+                ekf.update(np.array([0.0, 0.0, -0.45]) + rng.normal(0.0, 0.002, 3), np.zeros(3), np.zeros(3))
+        creep.append(ekf.scale - 1.0)
+    assert abs(float(np.mean(creep))) < 0.002
+
+
 def test_across_a_gap_in_the_imu_samples_the_motion_is_unknown_not_integrated():
     """An estimator that stalled 2 s (campaign case 1246: an exception lost its batches) got one sample's rate
     and acceleration integrated over the whole gap, and its next poses were gated out as inconsistent: the
