@@ -259,6 +259,11 @@ def test_across_a_gap_in_the_imu_samples_the_motion_is_unknown_not_integrated():
     R_visual = euler_to_R(0.02, -0.01, 0.9)
     attitude.snap(R_visual)
     assert not attitude.stale and np.allclose(attitude.R_IH, R_visual)
+    for take in ("correct", "snap_yaw"):  # a tracked or relocalised attitude after a gap is taken whole too
+        stale = AttitudeFilter(np.eye(3), 0.0, AttitudeGains())
+        stale.propagate(2.2, np.array([0.0, 0.0, 0.5]))
+        getattr(stale, take)(R_visual)
+        assert not stale.stale and np.allclose(stale.R_IH, R_visual)
 
     ekf = ScaleEkf(ScaleEkfParams(), 9.81)
     ekf.initialize(0.0, np.zeros(3), np.zeros(3), 1.0, 0.02)

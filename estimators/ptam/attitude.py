@@ -83,7 +83,10 @@ class AttitudeFilter:
         period 11 s, until a realign); it is kept because the alternatives measured worse: learning the
         tilt bias from vision's rotation rate against the gyro's took nominal GOOD-pose errors from 4 to
         29 cm (the visual rotations are noisy frame to frame), and from the realigns alone the gyro-bias
-        cases crashed (the tilt builds up for seconds between realigns)."""
+        cases crashed (the tilt builds up for seconds between realigns). A stale attitude takes vision's whole."""
+        if self.stale:
+            self.snap(R_IH_visual)
+            return
         delta = so3_log(R_IH_visual @ self.R_IH.T)
         yaw = float(delta @ E_Z) * E_Z
         tilt = delta - yaw
@@ -128,7 +131,10 @@ class AttitudeFilter:
         self.stale = False
 
     def snap_yaw(self, R_IH_visual: np.ndarray) -> None:
-        """Take the visual yaw now, keep the inertial tilt (after a relocalisation)."""
+        """Take the visual yaw now, keep the inertial tilt (after a relocalisation); all of it when stale."""
+        if self.stale:
+            self.snap(R_IH_visual)
+            return
         delta = so3_log(R_IH_visual @ self.R_IH.T)
         self.R_IH = orthonormalize(so3_exp(float(delta @ E_Z) * E_Z) @ self.R_IH)
 

@@ -179,11 +179,8 @@ class Inertial:
         self.last_pose_M, self.last_t_s = pose, t_s
         self.frames_since_visual_rotation += 1
         if self.attitude is not None and visual_R_CM is not None:
-            R_IH_visual = self.alignment.R_IM @ visual_R_CM.T @ self.mount.R_HC.T
-            if self.attitude.stale:
-                self.attitude.snap(R_IH_visual)
-            else:
-                self.attitude.correct(R_IH_visual, self.frames_since_visual_rotation, t_s)
+            self.attitude.correct(self.alignment.R_IM @ visual_R_CM.T @ self.mount.R_HC.T,
+                                  self.frames_since_visual_rotation, t_s)
             self.frames_since_visual_rotation = 0
         if self.ekf.initialized:
             z = self.alignment.R_IM @ pose.center
@@ -206,9 +203,7 @@ class Inertial:
         R_IC, p_C = self.alignment.camera_in_I(pose_M)
         r_I = self.mount.body_from_camera(R_IC, p_C)[0]
         self.ekf.reset_motion(r_I, self.ekf.velocity, self.alignment.t_IM, p_C - r_I)
-        if self.attitude is not None and self.attitude.stale:
-            self.attitude.snap(R_IC @ self.mount.R_HC.T)
-        elif self.attitude is not None:
+        if self.attitude is not None:
             self.attitude.snap_yaw(R_IC @ self.mount.R_HC.T)
         self.last_pose_M, self.last_t_s = pose_M, t_s
         self.accept(pose_M, t_s, None)
