@@ -101,6 +101,15 @@ class MapInfo:
     points: int = 0
 
 
+@dataclass(frozen=True)
+class ScaleExcitation:
+    """An estimator's request to the executive: bob the hover setpoint vertically, `amplitude_m` at
+    `frequency_hz`, so the map's scale becomes observable (in a still hover it is not)."""
+
+    amplitude_m: float
+    frequency_hz: float
+
+
 class CapabilityMissing(NotImplementedError):
     """The estimator lacks an optional capability (map storage, fault injection)."""
 
@@ -140,6 +149,10 @@ class Estimator(ABC):
     def restart_bootstrap(self) -> bool:
         """Throw away a map that never became metric and initialise again; False: nothing to restart."""
         return False
+
+    def scale_excitation(self) -> ScaleExcitation | None:
+        """The vertical excitation the estimator asks for while hovering (None: none; motion capture never)."""
+        return None
 
     def map_info(self) -> MapInfo:
         """The size of the map built so far (an empty map for estimators without one)."""

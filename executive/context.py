@@ -50,6 +50,7 @@ class Progress:
     refusal: str = ""  # why the vehicle may not take off, if it may not
     controller_failed: bool = False  # the controller raised or gave a non-finite command: never used again
     executive_failed: bool = False  # a phase raised: only the blind landing is trusted from here on
+    excitation_s: float = 0.0  # the hover's scale bob flown so far (its budget: hover.excitation_max_s)
 
 
 class MissionContext:
@@ -118,13 +119,13 @@ class MissionContext:
             return self.blind_attitude(self.thrust.mean_n())
         try:
             command = self.controller.step(pose.r_I if fresh else None, pose.yaw_rad if fresh else None,
-                                           self.setpoint.r_I, self.setpoint.yaw_rad)
+                                           self.setpoint.reference_I, self.setpoint.yaw_rad)
         except (ArithmeticError, ValueError, RuntimeError, TypeError) as exc:
             log.error("t=%.2f controller failed (%s: %s): blind from here on", self.now_s, type(exc).__name__, exc)
             self.progress.controller_failed = True
             return self.blind_attitude(self.thrust.mean_n())
         if fresh:
-            self.errors.add(float(np.linalg.norm(pose.r_I - self.setpoint.r_I)))
+            self.errors.add(float(np.linalg.norm(pose.r_I - self.setpoint.reference_I)))
         self.thrust.add_recent(command.thrust_n)
         return command
 

@@ -18,7 +18,7 @@ from collections import deque
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from estimators.base import Estimator, EstimatorSnapshot, MapInfo, PoseEstimate, RealignResult
+from estimators.base import Estimator, EstimatorSnapshot, MapInfo, PoseEstimate, RealignResult, ScaleExcitation
 from hal.ranges import above, check_range, check_ranges, closed
 from hal.types import SensorBatch
 
@@ -106,6 +106,9 @@ class FaultyEstimator(Estimator):
 
     def restart_bootstrap(self) -> bool:
         return self.inner.restart_bootstrap()
+
+    def scale_excitation(self) -> ScaleExcitation | None:
+        return self.inner.scale_excitation()
 
     def map_info(self) -> MapInfo:
         return self.inner.map_info()

@@ -67,6 +67,7 @@ TRANSITIONS: tuple[Row, ...] = (
     Row(T.REACHED, S.WAYPOINT, S.WAYPOINT, guard=r.more_waypoints, effects=(r.waypoint_done, r.fly_to_waypoint)),
     Row(T.REACHED, S.WAYPOINT, S.HOVER, effects=(r.waypoint_done,)),
     Row(T.TIMEOUT, S.WAYPOINT, S.LAND, effects=(r.note_degraded,)),
+    Row(T.REALIGNED, S.REALIGN, S.HOVER, guard=r.excitation_wanted),
     Row(T.REALIGNED, S.REALIGN, S.WAYPOINT, guard=r.waypoints_left, effects=(r.fly_to_waypoint,)),
     Row(T.REALIGNED, S.REALIGN, S.HOVER),
     Row(T.TIMEOUT, S.REALIGN, S.HOVER, guard=r.realign_retry_left, effects=(r.realign_failed,)),

@@ -44,9 +44,12 @@ class HoverParams:
 
     window: int = 30  # ~1.5 s at 20 Hz
     converged_rms_m: float = 0.06
+    excitation_max_s: float = 20.0  # a flight bobs for the estimator's scale this long at most (0: never)
+    excitation_min_height_m: float = 0.5  # the bob's lowest point stays above this height
 
     def validate(self) -> None:
-        check_ranges(self, {"window": closed(1, 1000), "converged_rms_m": above(0.0, 10.0)})
+        check_ranges(self, {"window": closed(1, 1000), "converged_rms_m": above(0.0, 10.0),
+                            "excitation_max_s": closed(0.0, 600.0), "excitation_min_height_m": closed(0.0, 100.0)})
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,7 @@ import logging
 import numpy as np
 
 from executive.context import MissionContext
+from executive.excitation import requested_excitation
 from hal.backend import HalError
 
 log = logging.getLogger("executive")
@@ -51,6 +52,11 @@ def acquire_retry_left(ctx: MissionContext) -> bool:
 def realign_due(ctx: MissionContext) -> bool:
     realign = ctx.params.realign
     return realign.enabled and ctx.poses.distance_since_realign_m >= realign.distance_m
+
+
+def excitation_wanted(ctx: MissionContext) -> bool:
+    """The estimator asks for a scale excitation the vehicle may fly: the hover flies it before the plan goes on."""
+    return requested_excitation(ctx) is not None
 
 
 def realign_retry_left(ctx: MissionContext) -> bool:

@@ -17,6 +17,12 @@ class Setpoint:
         self.r_I: np.ndarray | None = None
         self.target_r_I: np.ndarray | None = None
         self.yaw_rad = 0.0
+        self.offset_I = np.zeros(3)  # an excitation on top of r_I (the hover's scale bob), zero otherwise
+
+    @property
+    def reference_I(self) -> np.ndarray | None:
+        """What the controller tracks: r_I plus the excitation's offset."""
+        return None if self.r_I is None else self.r_I + self.offset_I
 
     def hold(self, r_I: np.ndarray) -> None:
         """Setpoint and target at r_I."""

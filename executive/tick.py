@@ -263,7 +263,7 @@ class Executive:
 
     def _record(self, batch: SensorBatch, poses: list[PoseEstimate], command: AttitudeCommand | None) -> StepRecord:
         ctx = self.ctx
-        setpoint, forces = ctx.setpoint.r_I, self.controller.last_forces_I
+        setpoint, forces = ctx.setpoint.reference_I, self.controller.last_forces_I
         return StepRecord(
             t_s=self.now_s, state=self.state, transitions=tuple(self._transitions), flags=ctx.flags.raised(),
             action=ctx.action.name, pose=poses[-1] if poses else None, poses=tuple(poses),

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from estimators.base import Estimator, PoseEstimate, RealignResult, TrackingQuality
+from estimators.base import Estimator, PoseEstimate, RealignResult, ScaleExcitation, TrackingQuality
 from executive.health import Geofence
 from executive.params import (FailsafeParams, HoverParams, LandParams, RealignParams, SafeThrustParams,
                               TakeoffParams)
@@ -152,6 +152,7 @@ class ScriptedEstimator(Estimator):
         self.bootstrap_restarts = 0
         self.raises = False
         self.latency_s = 0.0  # capture to delivery
+        self.excitation: ScaleExcitation | None = None  # what scale_excitation answers
 
     def update(self, batch: SensorBatch) -> list[PoseEstimate]:
         if self.raises:
@@ -168,6 +169,9 @@ class ScriptedEstimator(Estimator):
     def restart_bootstrap(self) -> bool:
         self.bootstrap_restarts += 1
         return True
+
+    def scale_excitation(self) -> ScaleExcitation | None:
+        return self.excitation
 
 
 @dataclass

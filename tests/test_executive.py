@@ -13,13 +13,13 @@ import math
 import numpy as np
 import pytest
 
-from estimators.base import TrackingQuality
+from estimators.base import ScaleExcitation, TrackingQuality
 from executive.failsafe import FLAG_ACTIONS, Action, FailsafePolicy, required_action
 from executive.health import Geofence, HealthFlags
 from executive.machine import TRANSITIONS, Row, live_transitions, mermaid
 from executive.phases import SHIPPED, Phase, groups_of
 from executive.vocabulary import State
-from executive.params import RealignParams
+from executive.params import HoverParams, RealignParams
 from tests.doubles import Harness, RecordingController, VerticalWorld, waypoints
 from hal.types import AttitudeCommand
 from hal.vehicle import VehicleParams
@@ -145,6 +145,88 @@ def test_hover_thrust_is_recorded_for_safe_thrust_when_converged():
     h.controller.thrust_n = 12.3
     converge(h, ticks=40)
     assert h.ctx.thrust.hover_samples and h.ctx.thrust.mean_n() == pytest.approx(12.3)
+
+
+# -- the scale excitation -----------------------------------------------------------------------------
+def bobbing(h: Harness) -> Harness:
+    """A converged hover whose estimator asks for a +-0.1 m, 0.5 Hz bob."""
+    h.put("flight_hover")
+    h.estimator.excitation = ScaleExcitation(0.1, 0.5)
+    converge(h)
+    return h
+
+
+def test_a_converged_hover_bobs_its_reference_while_the_estimator_asks_for_a_scale_excitation():
+    h = bobbing(Harness(wps=waypoints((1.0, 0.0, -1.0)), land_at_end=False))
+    h.controller.refs.clear()
+    samples = len(h.ctx.thrust.hover_samples)
+    h.run_for(4.0)
+    assert h.state == "flight_hover"  # guard false: no plan step while the estimator asks
+    z = np.array([r[2] for r in h.controller.refs])
+    assert z.min() == pytest.approx(-1.1, abs=0.002) and z.max() == pytest.approx(-0.9, abs=0.002)
+    assert np.allclose(h.ctx.setpoint.r_I, HOVER)
+    assert len(h.ctx.thrust.hover_samples) == samples  # no Eq. (7) samples: the thrust swings with the bob
+    h.estimator.excitation = None
+    h.run_for(1.0)  # the bob ends where the sinusoid crosses zero, then the hover converges anew
+    assert h.state == "flight_hover" and np.allclose(h.ctx.setpoint.offset_I, 0.0)
+    assert h.ctx.progress.excitation_s == pytest.approx(4.5, abs=0.6)
+    converge(h)
+    assert h.state == "flight_waypoint"
+
+
+def test_the_bob_ends_without_a_step_in_the_reference():
+    h = bobbing(Harness(land_at_end=False))
+    h.run_for(0.6)
+    h.estimator.excitation = None
+    h.controller.refs.clear()
+    h.run_for(1.5)
+    z = np.array([r[2] for r in h.controller.refs]) + 1.0
+    assert np.max(np.abs(np.diff(z))) < 0.016 and z[-1] == 0.0  # at most one tick's change of the sinusoid
+
+
+def test_the_flights_excitation_budget_ends_the_bob_and_the_hover_goes_on():
+    h = bobbing(Harness(hover=dataclasses.replace(HoverParams(), excitation_max_s=3.0)))
+    h.run_for(3.6)
+    assert h.ctx.progress.excitation_s >= 3.0 and h.ctx.setpoint.offset_I[2] == 0.0
+    converge(h)
+    assert h.state == "land"  # the estimator still asks: the budget is spent
+
+
+def test_a_failsafe_ends_the_bob_at_once():
+    h = bobbing(Harness(land_at_end=False))
+    h.run_for(0.4)
+    assert h.ctx.setpoint.offset_I[2] != 0.0
+    h.lose()
+    h.tick(3)
+    assert h.state == "safethrust" and np.allclose(h.ctx.setpoint.offset_I, 0.0)
+
+
+def test_no_bob_near_the_ground_or_when_the_estimator_raises():
+    h = Harness()
+    h.put("flight_hover", setpoint=(0.0, 0.0, -0.55))
+    h.estimator.excitation = ScaleExcitation(0.1, 0.5)
+    converge(h, at=(0.0, 0.0, -0.55))
+    assert h.state == "land"  # guard false: the bob's bottom would be under 0.5 m
+    h = Harness()
+    h.put("flight_hover")
+    h.estimator.scale_excitation = lambda: 1 / 0
+    converge(h)
+    assert h.state == "land"
+
+
+def test_a_due_realign_comes_before_the_bob_and_returns_to_the_hover_for_it():
+    h = Harness(wps=waypoints((1.0, 0.0, -1.0)))
+    h.put("flight_hover")
+    h.estimator.excitation = ScaleExcitation(0.1, 0.5)
+    h.ctx.poses.distance_since_realign_m = 0.41
+    converge(h)
+    assert h.state == "flight_realign"
+    converge(h)
+    assert h.state == "flight_hover" and h.estimator.realign_calls == 1  # guard true: the estimator asks
+    h.estimator.excitation = None
+    h.put("flight_realign")
+    converge(h)
+    assert h.state == "flight_waypoint"  # guard false: on to the waypoint
 
 
 # -- waypoints --------------------------------------------------------------------------------------

@@ -35,7 +35,7 @@ from hal.sim.camera import CameraRenderer, Exposure
 from hal.simparams import R_HC_DOWN, FaultSpec, SimParams
 from hal.types import AttitudeCommand
 from hal.world import GroundSpec, World
-from tests.estimator_contract import MapBuildingContract, SimPilot
+from tests.estimator_contract import TICK_S, MapBuildingContract, SimPilot
 from tests.store_kills import (Killed, assert_holds, die_in_a_subprocess, save, steps_of_a_save, steps_of_replacing,
                                synthetic_map, tree)
 
@@ -723,6 +723,92 @@ def test_an_accelerometer_bias_step_is_taken_by_the_bias_not_the_scale():
     assert np.abs(after / np.mean(before) - 1.0).max() < 0.02
     assert flight.errors().max() < 0.05
     assert flight.estimator.inertial.ekf.x[8] == pytest.approx(0.3, abs=0.1)
+
+
+def _bob_window(rng, true_scale: float, step_m_s2: float = 0.0, step_t_s: float = 0.0, amplitude_m: float = 0.06,
+                duration_s: float = 8.0):
+    """A synthetic vertical bob at 0.5 Hz: IMU at 200 Hz (the sim's noise, a 0.02 m/s^2 bias and an optional bias
+    step), visual heights at 30 Hz in map units with 2 mm of noise."""
+    t = np.arange(0.0, duration_s, 0.005)
+    w = math.pi
+    a = (-amplitude_m * w * w * np.sin(w * t) + 0.02 + step_m_s2 * (t >= step_t_s)
+         + rng.normal(0.0, 0.003 * math.sqrt(200.0), len(t)))
+    t_vis = np.arange(0.01, duration_s, 1.0 / 30.0)
+    p = -1.0 + 0.01 * t_vis + amplitude_m * np.sin(w * t_vis)
+    return t, a, t_vis, p / true_scale + rng.normal(0.0, 0.002, len(t_vis))
+
+
+def test_the_scale_fitted_from_a_bob_is_within_half_a_percent_and_a_still_hover_gives_none():
+    from estimators.ptam.scale_fit import fit_two_windows
+
+    rng = np.random.default_rng(5)
+    fits = [(fit_two_windows(*_bob_window(rng, true_scale), t_end_s=8.0), true_scale)
+            for true_scale in np.linspace(0.9, 1.1, 30)]
+    accepted = [fit.scale / true_scale - 1.0 for fit, true_scale in fits if fit.accepted]
+    assert len(accepted) >= 24  # a refused bob goes on and is fitted again
+    assert np.median(np.abs(accepted)) < 0.005 and np.abs(accepted).max() < 0.015
+    still = fit_two_windows(*_bob_window(rng, 1.0, amplitude_m=0.0), t_end_s=8.0)
+    assert not still.accepted and "too small" in still.reason
+
+
+def test_a_bias_step_in_the_bob_is_refused_or_costs_under_two_percent():
+    """An EKF left free over the bob put a 0.115 m/s^2 bias step into the scale (campaign case 1152: 0.93 ->
+    1.055 in a second); the fit takes a scale only when both windows explain the signal and agree."""
+    from estimators.ptam.scale_fit import fit_two_windows
+
+    rng = np.random.default_rng(11)
+    refused, errors = 0, []
+    for _ in range(60):
+        true_scale = rng.uniform(0.9, 1.1)
+        step = rng.choice([0.01, 0.03, 0.1, 0.3]) * rng.choice([-1.0, 1.0])
+        fit = fit_two_windows(*_bob_window(rng, true_scale, step, rng.uniform(0.5, 7.5)), t_end_s=8.0)
+        if fit.accepted:
+            errors.append(abs(fit.scale / true_scale - 1.0))
+        else:
+            refused += 1
+    assert refused >= 15 and max(errors) < 0.02
+    big = fit_two_windows(*_bob_window(rng, 1.0, 0.3, 2.0), t_end_s=8.0)
+    assert not big.accepted
+
+
+def test_the_excitation_recorder_starts_again_after_an_imu_gap():
+    from estimators.ptam.scale_fit import ExcitationRecorder, ScaleFitParams
+
+    recorder = ExcitationRecorder(ScaleFitParams())
+    t, a, t_vis, z = _bob_window(np.random.default_rng(2), 1.0, duration_s=9.0)
+    for ti, ai in zip(t, a):
+        if not 4.0 <= ti < 4.2:  # 0.2 s of samples lost
+            recorder.add_imu(float(ti), float(ai))
+    for ti, zi in zip(t_vis, z):
+        recorder.add_visual(float(ti), float(zi))
+    assert recorder.imu[0][0] >= 4.2 and recorder.fit(9.0) is None  # not two windows since the gap
+
+
+def test_a_bob_in_a_hover_measures_the_scale_and_the_estimator_stops_asking():
+    """The estimator asks for the excitation once its map is metric; the pilot bobs (about +-6 cm at 0.5 Hz), and
+    the fitted scale matches the one the simulator's truth gives against the same visual heights."""
+    flight = Flight(seed=3)
+    flight.takeoff()
+    flight.legs([((0.0, 0.0, -1.0), 3.0)])
+    request = flight.estimator.scale_excitation()
+    assert request is not None and request.frequency_hz == 0.5
+    heights = []
+    recorder = flight.estimator.inertial.excitation
+    add = recorder.add_visual
+    recorder.add_visual = lambda t_s, z: (heights.append((t_s, z, flight.sim.truth.at(t_s).r_I[2])), add(t_s, z))
+    t0 = flight.k * TICK_S
+    plan = []
+    for k in range(int(round(12.0 / TICK_S))):
+        plan.append(((0.0, 0.0, -1.0 - 0.35 * math.sin(math.pi * k * TICK_S)), TICK_S))
+    flight.legs(plan)
+    flight.close()
+    assert flight.estimator.scale_excitation() is None and flight.estimator.inertial.scale_measured
+    fit = recorder.last
+    assert fit is not None and fit.accepted
+    h = np.array([(z, truth_z) for t, z, truth_z in heights if t >= t0 + 1.0])
+    truth_scale = np.polyfit(h[:, 0], h[:, 1], 1)[0]
+    assert fit.scale == pytest.approx(truth_scale, rel=0.01)
+    assert flight.estimator.inertial.ekf.scale == pytest.approx(fit.scale, rel=0.002)
 
 
 def test_a_visual_pose_the_inertial_state_rejects_is_not_good_and_maps_nothing():

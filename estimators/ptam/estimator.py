@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from estimators.base import (Estimator, EstimatorContext, EstimatorSnapshot, MapInfo, PoseEstimate,
-                             RealignResult)
+                             RealignResult, ScaleExcitation)
 from estimators.ptam.camera import CameraModel
 from estimators.ptam.frames import Mount
 from estimators.ptam.frontend import FrontEnd
@@ -113,6 +113,13 @@ class PtamEstimator(Estimator):
         self.front.restart()
         self.inertial.restart()
         return True
+
+    def scale_excitation(self) -> ScaleExcitation | None:
+        """A vertical bob until the map's scale has been measured from one (`scale_fit.py`)."""
+        if not self.inertial.wants_excitation:
+            return None
+        fit = self.inertial.excitation.params
+        return ScaleExcitation(fit.amplitude_m, fit.frequency_hz)
 
     def map_info(self) -> MapInfo:
         return MapInfo(self.front.map_snapshot.num_keyframes, self.front.map_snapshot.num_points)

@@ -7,6 +7,7 @@ without an IMU the motion model is constant velocity in the map frame M.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections import deque
 from dataclasses import replace
@@ -22,9 +23,12 @@ from estimators.ptam.params import PtamParams
 from estimators.ptam.plausibility import Disagreement, RecoveryBounds, implausible
 from estimators.ptam.realign import ground_disagrees, ground_normal, gravity_correction
 from estimators.ptam.scale_ekf import ScaleEkf, ScaleEkfParams
+from estimators.ptam.scale_fit import ExcitationRecorder, ScaleFitParams
 from hal.frames import rotation_angle
 from hal.types import AttitudeEstimate, ImuSample
 
+
+log = logging.getLogger(__name__)
 
 MAX_REALIGN_DRIFT_DEG = 15.0  # over this a realign is a wrong gravity (motion in the window), whatever the bias
 
@@ -46,6 +50,13 @@ class Inertial:
         self.frames_since_visual_rotation = 0
         self._realign_samples: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
         self._velocities: deque[tuple[float, np.ndarray]] = deque(maxlen=200)
+        self.excitation = ExcitationRecorder(ScaleFitParams())
+        self.scale_measured = False  # the map's scale came from an accepted excitation fit
+
+    @property
+    def wants_excitation(self) -> bool:
+        """The map's scale is the bootstrap's (or the EKF's in a hover): a vertical bob would measure it."""
+        return self.params.scale_excitation and self.ekf.initialized and not self.scale_measured
 
     @property
     def holds_rotation(self) -> bool:
@@ -65,6 +76,8 @@ class Inertial:
         self.attitude.propagate(sample.t_s, np.asarray(sample.gyro_H))
         if self.ekf.initialized:
             self.ekf.predict(sample.t_s, np.asarray(sample.accel_H), self.attitude.R_IH)
+            if self.wants_excitation:  # the vertical acceleration in I, gravity removed
+                self.excitation.add_imu(sample.t_s, float(self.attitude.R_IH[2] @ sample.accel_H) + self.ekf.g)
             self._realign_samples.append((sample.t_s, np.asarray(sample.accel_H, float), self.attitude.R_IH.copy()))
             horizon = sample.t_s - 3.0 * self.params.realign_window_s
             while self._realign_samples and self._realign_samples[0][0] < horizon:
@@ -143,6 +156,7 @@ class Inertial:
         self.last_pose_M, self.last_t_s = pose_M, t_s
         self.velocity_M = np.zeros(3)
         self.frames_since_visual_rotation = 0
+        self.excitation.clear()
         if self.params.use_imu and self.params.scale_ekf:
             v = np.zeros(3)
             if ins is not None and self.strapdown is not None:
@@ -190,6 +204,9 @@ class Inertial:
             if self.ekf.rejected_in_row >= 5:
                 self.ekf.reset_motion(self.alignment.scale * z + self.alignment.t_IM - lever_I, self.ekf.velocity,
                                       self.alignment.t_IM, lever_I)
+                self.excitation.clear()
+            if consistent and self.wants_excitation:
+                self.scale_measured = seat_on_excitation(self.ekf, self.excitation, t_s, z, self.alignment.t_IM, lever_I)
             self.alignment = replace(self.alignment, scale=self.ekf.scale)
             self._velocities.append((t_s, self.ekf.velocity))
             return consistent
@@ -203,6 +220,7 @@ class Inertial:
         R_IC, p_C = self.alignment.camera_in_I(pose_M)
         r_I = self.mount.body_from_camera(R_IC, p_C)[0]
         self.ekf.reset_motion(r_I, self.ekf.velocity, self.alignment.t_IM, p_C - r_I)
+        self.excitation.clear()
         if self.attitude is not None:
             self.attitude.snap_yaw(R_IC @ self.mount.R_HC.T)
         self.last_pose_M, self.last_t_s = pose_M, t_s
@@ -218,6 +236,7 @@ class Inertial:
         self.attitude = None
         self.ekf.initialized = False
         self.alignment = MapAlignment.identity()
+        self.excitation, self.scale_measured = ExcitationRecorder(ScaleFitParams()), False
 
     # -- realign to gravity -------------------------------------------------------------------------------
     def realign(self, t_capture_s: float, r_I: np.ndarray, ground_I: np.ndarray | None = None) -> RealignResult:
@@ -255,6 +274,7 @@ class Inertial:
             self.attitude.rotate(correction.R_corr, t1)
         self._realign_samples.clear()
         self._velocities.clear()
+        self.excitation.clear()
         r_after, _ = self.body_in_I(self.last_pose_M)
         return RealignResult(True, correction.angle_rad, r_after - r_I)
 
@@ -263,3 +283,18 @@ class Inertial:
             return np.zeros(3)
         times = np.array([t for t, _ in self._velocities])
         return self._velocities[int(np.argmin(np.abs(times - t_s)))][1]
+
+
+def seat_on_excitation(ekf: ScaleEkf, recorder: ExcitationRecorder, t_s: float, z_map: np.ndarray, t_IM: np.ndarray,
+                       lever_I: np.ndarray) -> bool:
+    """Record the body's visual height (map units) and, once two windows of excitation agree, seat the EKF's scale
+    on their fit; True when it did."""
+    recorder.add_visual(t_s, float(z_map[2]) - float(lever_I[2]) / ekf.scale)
+    fit = recorder.fit(t_s)
+    if fit is None or not fit.accepted:
+        return False
+    log.info("t=%.2f scale measured from the excitation: %.4f (the EKF had %.4f +- %.4f; residual %.4f m of %.3f m)",
+             t_s, fit.scale, ekf.scale, ekf.scale_std, fit.residual_m, fit.excitation_m)
+    ekf.seat_scale(fit.scale, recorder.params.measured_scale_std, z_map, t_IM, lever_I)
+    recorder.clear()
+    return True

@@ -45,6 +45,7 @@ class PtamParams:
     initial_scale_std: float = 0.02  # of the bootstrap's metric scale (the ground under the INS height, or a stored map)
     metric_scale_std: float = 0.05  # "no_metric_scale" while the scale std is above this
     scale_ekf: bool = True
+    scale_excitation: bool = True  # ask the executive to bob the first hover and measure the scale from it
     realign_window_s: float = 1.5
     max_realign_deg: float = 4.0
     relocalise_every_n_frames: int = 1

@@ -174,6 +174,19 @@ class ScaleEkf:
             self._open_bias()
         return before + change
 
+    def seat_scale(self, scale: float, scale_std: float, z_map: np.ndarray, t_IM: np.ndarray,
+                   lever_I: np.ndarray) -> None:
+        """Take a scale measured apart (the excitation's fit): the scale and its std, no correlations, and the
+        position re-read off the map with it (the visual camera position z_map, map units in I axes)."""
+        self.x[L] = scale
+        self.P[L, :] = 0.0
+        self.P[:, L] = 0.0
+        self.P[L, L] = scale_std ** 2
+        self.x[P] = scale * np.asarray(z_map, float) + np.asarray(t_IM, float) - np.asarray(lever_I, float)
+        self._seat_position(t_IM, lever_I)
+        self.rejected_in_row = 0
+        self.scale_budget = self.params.max_scale_budget
+
     def reset_motion(self, p_I: np.ndarray, v_I: np.ndarray, t_IM: np.ndarray, lever_I: np.ndarray) -> None:
         """Re-seat position and velocity (after a relocalisation or many rejections), keep scale and bias."""
         pr = self.params
