@@ -28,7 +28,8 @@ class TrackingQuality(enum.Enum):
 
 
 class PoseFlag(enum.StrEnum):
-    """What an estimate says about itself besides its quality; the executive reads only NO_METRIC_SCALE."""
+    """What an estimate says about itself besides its quality; the executive reads NO_METRIC_SCALE and
+    INCONSISTENT_MOTION (not flown on)."""
 
     NO_METRIC_SCALE = "no_metric_scale"  # the map's scale is not yet known in metres: no mission steps
     BOOTSTRAP = "bootstrap"  # the map is still being initialised

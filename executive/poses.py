@@ -6,7 +6,7 @@ from collections import deque
 
 import numpy as np
 
-from estimators.base import PoseEstimate, TrackingQuality
+from estimators.base import PoseEstimate, PoseFlag, TrackingQuality
 
 
 class PoseFeed:
@@ -21,12 +21,14 @@ class PoseFeed:
         self._recent: deque[tuple[float, np.ndarray]] = deque(maxlen=40)  # (t_capture, r_I) of recent poses
 
     def take(self, poses: list[PoseEstimate], airborne: bool) -> None:
-        """The poses of one step, oldest first; the distance counts only while airborne."""
+        """The poses of one step, oldest first; the distance counts only while airborne. A pose the estimator
+        flags as inconsistent with its inertial state is no pose to fly on (its quality still counts): the LQG
+        took one that jumped 5.6 cm in a frame as 1.7 m/s and pitched 0.74 rad (fault case 1224)."""
         self.failed = False
         self.fresh = False
         for pose in poses:
             self.latest = pose
-            if pose.has_pose:
+            if pose.has_pose and PoseFlag.INCONSISTENT_MOTION not in pose.flags:
                 if self.good is not None and airborne:
                     self.distance_since_realign_m += float(np.linalg.norm(pose.r_I - self.good.r_I))
                 self.good = pose

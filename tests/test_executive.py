@@ -430,6 +430,28 @@ def test_estimator_exception_is_a_flag_not_a_crash():
     assert "estimator_exception" in record.flags and h.state == "safethrust"
 
 
+def test_a_pose_the_estimator_flags_inconsistent_is_not_flown_on_and_a_run_of_them_goes_stale():
+    """Fault case 1224: in a landing two POOR poses the estimator flagged inconsistent_motion jumped 5.6 cm in a
+    frame; the LQG flew on them, pitched 0.74 rad and the blind landing that followed drifted out of the fence."""
+    h = Harness(land_at_end=False)
+    h.put("flight_hover")
+    h.track(HOVER)
+    h.tick(5)
+    h.controller.measurements.clear()
+    h.track((0.06, 0.0, -1.0), quality=TrackingQuality.POOR)
+    h.estimator.flags = frozenset({"inconsistent_motion"})
+    h.tick()
+    assert not h.controller.measurements and np.allclose(h.ctx.poses.good.r_I, HOVER)  # effect: no measurement
+    assert h.state == "flight_hover"
+    h.run_for(0.5)
+    assert h.state == "safethrust"  # guard: no pose to fly on for pose_stale_s
+    h = Harness(land_at_end=False)
+    h.put("flight_hover")
+    h.track((0.06, 0.0, -1.0), quality=TrackingQuality.POOR)
+    h.tick(5)
+    assert len(h.controller.measurements) == 5  # a POOR pose without the flag is flown on with care
+
+
 def test_pose_lost_high_during_landing_goes_blind():
     h = Harness()
     h.put("land")
