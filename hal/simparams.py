@@ -14,10 +14,11 @@ and comes back under a vehicle that has mapped it).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from hal.frames import so3_exp
 from hal.ranges import above, between, check_range, check_ranges, closed
 from hal.types import CameraCalibration
 
@@ -80,9 +81,20 @@ R_HC_DOWN = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 """Camera axes in the body frame: image x along body +y, image y along body -x, optical axis down."""
 
 
+CAMERA_PROFILES: dict[str, dict[str, object]] = {
+    "realistic": {"time_offset_s": 0.003, "mount_error_rad": (0.003, -0.002, 0.004)},
+    "ideal": {"time_offset_s": 0.0, "mount_error_rad": (0.0, 0.0, 0.0)},
+}
+
+
 @dataclass(frozen=True)
 class CameraParams:
-    """Simulated camera: 752 x 480 global shutter, ~100 deg horizontal field of view (paper: 752 x 480)."""
+    """Simulated camera: 752 x 480 global shutter, ~100 deg horizontal field of view (paper: 752 x 480).
+
+    The calibration the estimator gets is the nominal mount; the true one is off by `mount_error_rad` (roll,
+    pitch, yaw about the camera's axes), and a frame's stamp is `time_offset_s` after its exposure. A figure
+    left out is the sensor profile's (`CAMERA_PROFILES`).
+    """
 
     rate_hz: float = 30.0
     width: int = 752
@@ -92,9 +104,16 @@ class CameraParams:
     mount_offset_H_m: tuple[float, float, float] = (0.0, 0.0, 0.05)  # camera below the body origin
     illumination_amplitude: float = 0.08  # slow brightness change, fraction of gain
     illumination_period_s: float = 23.0
+    time_offset_s: float | None = None
+    mount_error_rad: tuple[float, float, float] | None = None
 
     def validate(self) -> None:
         check_ranges(self, CAMERA_RANGES)
+
+    def resolved(self, profile: str) -> "CameraParams":
+        """These parameters with every figure left out taken from the sensor profile."""
+        figures = {k: v for k, v in CAMERA_PROFILES[profile].items() if getattr(self, k) is None}
+        return replace(self, **figures)
 
     def calibration(self) -> CameraCalibration:
         fx = (self.width / 2.0) / math.tan(math.radians(self.hfov_deg) / 2.0)
@@ -104,6 +123,11 @@ class CameraParams:
             R_HC=tuple(tuple(float(v) for v in row) for row in R_HC_DOWN),
             t_H_cam_m=tuple(float(v) for v in self.mount_offset_H_m),
         )
+
+    def true_R_HC(self) -> np.ndarray:
+        """The mount as built: the nominal R_HC turned by the mount error about the camera's own axes."""
+        roll, pitch, yaw = self.mount_error_rad or (0.0, 0.0, 0.0)
+        return R_HC_DOWN @ so3_exp(np.array([roll, pitch, yaw]))
 
 
 CAMERA_RANGES = {
@@ -115,6 +139,8 @@ CAMERA_RANGES = {
     "mount_offset_H_m": closed(-1.0, 1.0),
     "illumination_amplitude": closed(0.0, 0.9),
     "illumination_period_s": above(0.0, 3600.0),
+    "time_offset_s": closed(0.0, 0.1),
+    "mount_error_rad": closed(-0.1, 0.1),
 }
 
 
@@ -157,21 +183,44 @@ PHYSICS_RANGES = {
 }
 
 
+SENSOR_PROFILES = ("realistic", "ideal")
+"""`sensors: realistic` is a real quadrotor's IMU (ADIS16448 figures as in EuRoC/Kalibr, rotor vibration, an
+uncalibrated camera-IMU time offset and mount error); `ideal` is the clean sensors the first builds flew."""
+
+IMU_PROFILES: dict[str, dict[str, float]] = {
+    "realistic": {"accel_noise_density": 2.0e-3, "gyro_noise_density": 1.7e-4, "accel_bias_walk": 3.0e-3,
+                  "gyro_bias_walk": 1.9e-5, "vibration_m_s2": 0.3, "vibration_rad_s": 0.01},
+    "ideal": {"accel_noise_density": 3.0e-3, "gyro_noise_density": 3.0e-4, "accel_bias_walk": 1.0e-4,
+              "gyro_bias_walk": 2.0e-5, "vibration_m_s2": 0.0, "vibration_rad_s": 0.0},
+}
+
+
 @dataclass(frozen=True)
 class ImuParams:
-    """MEMS IMU at 200 Hz: white noise densities and bias random walks (continuous-time)."""
+    """MEMS IMU at 200 Hz: white noise densities, bias random walks (continuous-time) and rotor vibration.
+
+    A figure left out is the sensor profile's (`IMU_PROFILES`); `SimParams.resolved` fills it in.
+    """
 
     rate_hz: float = 200.0
-    accel_noise_density: float = 0.003  # m/s^2/sqrt(Hz)
-    gyro_noise_density: float = 0.0003  # rad/s/sqrt(Hz)
-    accel_bias_walk: float = 1e-4  # m/s^3/sqrt(Hz)
-    gyro_bias_walk: float = 2e-5  # rad/s^2/sqrt(Hz)
+    accel_noise_density: float | None = None  # m/s^2/sqrt(Hz)
+    gyro_noise_density: float | None = None  # rad/s/sqrt(Hz)
+    accel_bias_walk: float | None = None  # m/s^3/sqrt(Hz)
+    gyro_bias_walk: float | None = None  # rad/s^2/sqrt(Hz)
+    vibration_m_s2: float | None = None  # rotor vibration in the sampled accelerometer, RMS per axis at hover thrust
+    vibration_rad_s: float | None = None  # the same in the gyro
+    rotor_hz: float = 95.0  # rotor rate at hover thrust (it grows with sqrt(thrust)); sampled at 200 Hz it aliases
     attitude_rate_hz: float = 100.0  # onboard attitude estimate output rate
     attitude_noise_rad: float = 0.003
     yaw_drift_rad_s: float = 0.0005  # the onboard yaw estimate integrates gyro drift
 
     def validate(self) -> None:
         check_ranges(self, IMU_RANGES)
+
+    def resolved(self, profile: str) -> "ImuParams":
+        """These parameters with every figure left out taken from the sensor profile."""
+        figures = {k: v for k, v in IMU_PROFILES[profile].items() if getattr(self, k) is None}
+        return replace(self, **figures)
 
 
 IMU_RANGES = {
@@ -180,6 +229,9 @@ IMU_RANGES = {
     "gyro_noise_density": closed(0.0, 1.0),
     "accel_bias_walk": closed(0.0, 1.0),
     "gyro_bias_walk": closed(0.0, 1.0),
+    "vibration_m_s2": closed(0.0, 20.0),
+    "vibration_rad_s": closed(0.0, 2.0),
+    "rotor_hz": above(0.0, 1000.0),
     "attitude_rate_hz": above(0.0, 1000.0),
     "attitude_noise_rad": closed(0.0, 0.5),
     "yaw_drift_rad_s": closed(0.0, 0.1),
@@ -238,6 +290,7 @@ class SimParams:
     """Backend parameters of the simulator, as named in a mission's `backend.params`."""
 
     physics_rate_hz: float = 600.0
+    sensors: str = "ideal"  # realistic | ideal: the profile every IMU and camera figure left out comes from
     realtime: bool = False
     start_xy_m: tuple[float, float] = (0.0, 0.0)
     start_height_m: float = 0.0  # > 0 starts airborne (tests), 0 on the landing gear
@@ -254,6 +307,8 @@ class SimParams:
     def validate(self) -> None:
         """Raise ValueError naming the first bad field (nested sections prefixed: "imu.rate_hz: ...")."""
         check_ranges(self, SIM_RANGES)
+        if self.sensors not in SENSOR_PROFILES:
+            raise ValueError(f"sensors: must be one of {', '.join(SENSOR_PROFILES)}, got {self.sensors!r}")
         if len(self.faults) > MAX_FAULTS:
             raise ValueError(f"faults: at most {MAX_FAULTS} faults, got {len(self.faults)}")
         for name in ("physics", "imu", "camera", "wind", "baro", "autopilot"):
@@ -266,6 +321,11 @@ class SimParams:
         for name, rate in rates.items():
             if rate > self.physics_rate_hz:
                 raise ValueError(f"{name}: {rate:g} exceeds physics_rate_hz {self.physics_rate_hz:g}")
+
+    def resolved(self) -> "SimParams":
+        """These parameters with every sensor figure left out taken from the `sensors` profile (validated first)."""
+        self.validate()
+        return replace(self, imu=self.imu.resolved(self.sensors), camera=self.camera.resolved(self.sensors))
 
 
 SIM_RANGES = {

@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 
 from hal.sim.backend import SimBackend
-from hal.simparams import FaultSpec, ImuParams, PhysicsParams, SimParams, WindParams
+from hal.sim.sensors import ImuModel
+from hal.simparams import (IMU_PROFILES, CameraParams, FaultSpec, ImuParams, PhysicsParams, SimParams,
+                           WindParams)
 from hal.types import AttitudeCommand
 from hal.world import GroundSpec, Opening, Wall, World
 
@@ -286,6 +288,7 @@ def test_the_sensor_batch_carries_no_ground_truth():
     (dict(physics_rate_hz=-10.0), "physics_rate_hz"),
     (dict(physics_rate_hz=200.0), "physics_rate_hz"),
     (dict(imu=ImuParams(rate_hz=-1.0)), "imu.rate_hz"),
+    (dict(sensors="perfect"), "sensors: must be one of realistic, ideal"),
 ])
 def test_bad_parameters_name_the_field(bad, message):
     with pytest.raises(ValueError, match=message):
@@ -356,3 +359,79 @@ def test_the_barometer_reads_height_changes_with_its_noise_and_drift():
     bottom = np.mean([s.altitude_m for s in falling.read().baro[-3:]])
     truth_drop = 2.0 - np.mean([falling.truth.at(t).height_m for t in (0.46, 0.48, 0.5)])
     assert top - bottom == pytest.approx(truth_drop, abs=0.25)
+
+
+def _imu_at_rest(rate_hz: float, samples: int, seed: int, **figures) -> tuple[np.ndarray, np.ndarray]:
+    """(accel error, gyro) of a realistic IMU at rest (the true specific force removed), samples x 3 each."""
+    model = ImuModel(ImuParams(rate_hz=rate_hz, **figures).resolved("realistic"), np.random.default_rng(seed))
+    f, zero = (0.0, 0.0, -9.81), (0.0, 0.0, 0.0)
+    rows = [model.sample(f, zero, zero, zero) for _ in range(samples)]
+    return np.array([r[0] for r in rows]) - np.array(f), np.array([r[1] for r in rows])
+
+
+def _allan_variance(y: np.ndarray, tau0_s: float, clusters: np.ndarray) -> np.ndarray:
+    """Overlapping Allan variance of rate samples y (n x axes) at tau = m tau0 for each m, pooled over the axes."""
+    theta = np.vstack((np.zeros((1, y.shape[1])), np.cumsum(y, axis=0) * tau0_s))
+    return np.array([((theta[2 * m:] - 2 * theta[m:-m] + theta[:-2 * m]) ** 2).mean() / (2 * (m * tau0_s) ** 2)
+                     for m in clusters])
+
+
+def _white_and_walk(taus: np.ndarray, avar: np.ndarray) -> tuple[float, float]:
+    """(N, K) of avar(tau) = N^2 / tau + K^2 tau / 3 (white noise and random walk), relative least squares."""
+    A = np.column_stack((1.0 / taus, taus / 3.0)) / avar[:, None]
+    n2, k2 = np.linalg.lstsq(A, np.ones_like(avar), rcond=None)[0]
+    return math.sqrt(max(n2, 0.0)), math.sqrt(max(k2, 0.0))
+
+
+def test_the_realistic_imu_allan_deviation_matches_its_datasheet_densities():
+    """ADIS16448 figures (EuRoC/Kalibr): the noise densities from an hour at 200 Hz (tau 5 ms - 60 s), the bias
+    random walks from 1000 h sampled at 0.2 Hz (tau 50 s - 10 h, where the walk dominates), within 10 %."""
+    figures = IMU_PROFILES["realistic"]
+    accel, gyro = _imu_at_rest(200.0, 200 * 3600, seed=3)
+    clusters = np.unique(np.logspace(0, math.log10(200 * 60), 30).astype(int))
+    for y, density in ((accel, "accel_noise_density"), (gyro, "gyro_noise_density")):
+        N, _ = _white_and_walk(clusters / 200.0, _allan_variance(y, 1 / 200.0, clusters))
+        assert N == pytest.approx(figures[density], rel=0.10), density
+    accel, gyro = _imu_at_rest(0.2, 720_000, seed=4)
+    clusters = np.unique(np.logspace(1, math.log10(7200), 25).astype(int))
+    for y, walk in ((accel, "accel_bias_walk"), (gyro, "gyro_bias_walk")):
+        _, K = _white_and_walk(clusters * 5.0, _allan_variance(y, 5.0, clusters))
+        assert K == pytest.approx(figures[walk], rel=0.10), walk
+
+
+def test_rotor_vibration_grows_with_thrust_is_off_with_the_motors_and_does_not_alias_to_a_bias():
+    quiet = dict(accel_noise_density=0.0, gyro_noise_density=0.0, accel_bias_walk=0.0, gyro_bias_walk=0.0)
+    model = ImuModel(ImuParams(vibration_m_s2=0.3, vibration_rad_s=0.01, **quiet), np.random.default_rng(0))
+    f, zero = (0.0, 0.0, -9.81), (0.0, 0.0, 0.0)
+
+    def accel(ratio: float, n: int = 4000) -> np.ndarray:
+        return np.array([model.sample(f, zero, zero, zero, ratio)[0] for _ in range(n)]) - np.array(f)
+
+    assert np.all(accel(0.0, 100) == 0.0)  # motors off: a vehicle on the pad is still
+    hover = accel(1.0)
+    # The sampled RMS is the 0.3 m/s^2 tones' after the sensor's mean over its 5 ms sample: sinc(pi f dt) each.
+    g1, g2 = math.sin(math.pi * 95 / 200) / (math.pi * 95 / 200), math.sin(2 * math.pi * 95 / 200) / (2 * math.pi * 95 / 200)
+    expected = 0.3 * math.sqrt((g1 ** 2 + (0.5 * g2) ** 2) / (1 + 0.25))
+    assert np.sqrt((hover ** 2).mean(axis=0)) == pytest.approx([expected] * 3, rel=0.05)
+    assert np.sqrt((accel(0.5) ** 2).mean()) < 0.7 * np.sqrt((hover ** 2).mean())  # half the thrust, less shake
+    # At the thrust whose blade-pass tone is the sample rate, a point sample would read a constant 0.19 m/s^2.
+    aliased = accel((100.0 / 95.0) ** 2)
+    assert np.abs(aliased.mean(axis=0)).max() < 0.02
+
+
+def test_a_sensor_figure_left_out_comes_from_the_profile_and_one_given_stays():
+    realistic = SimParams(sensors="realistic", imu=ImuParams(gyro_noise_density=1e-3)).resolved()
+    assert realistic.imu.gyro_noise_density == 1e-3
+    assert realistic.imu.accel_noise_density == IMU_PROFILES["realistic"]["accel_noise_density"]
+    assert realistic.camera.time_offset_s > 0.0
+    ideal = SimParams(sensors="ideal").resolved()
+    assert ideal.imu.vibration_m_s2 == 0.0 and ideal.camera.time_offset_s == 0.0
+    assert ideal.camera.mount_error_rad == (0.0, 0.0, 0.0)
+
+
+def test_the_camera_mount_is_off_the_calibration_by_its_mount_error():
+    sim = SimBackend(replace(SimParams(sensors="realistic"), camera=CameraParams(mount_error_rad=(0.003, -0.002, 0.004))))
+    R_IC, _ = sim.camera_pose(np.zeros(3), np.zeros(3))
+    R_HC_nominal = np.array(sim.camera.calibration.R_HC)
+    angle = math.acos((np.trace(R_HC_nominal.T @ R_IC) - 1.0) / 2.0)
+    assert angle == pytest.approx(math.sqrt(0.003 ** 2 + 0.002 ** 2 + 0.004 ** 2), rel=1e-6)

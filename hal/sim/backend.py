@@ -86,9 +86,8 @@ class SimBackend(VehicleBackend):
 
     def __init__(self, params: SimParams | None = None, vehicle: VehicleParams | None = None,
                  world: World | None = None, seed: int = 0) -> None:
-        self.params = params = params or SimParams()
+        self.params = params = (params or SimParams()).resolved()
         self.vehicle = vehicle = vehicle or VehicleParams()
-        params.validate()
         vehicle.validate()
         self.world = world or World()
         self.seed = seed
@@ -313,7 +312,8 @@ class SimBackend(VehicleBackend):
                                           self.gusts.wind())
         f_H = specific_force_H(s[6], s[8], s[10], (a_I[0], a_I[1], a_I[2] - g))
         extra_a, extra_g = self.faults.imu_bias(t)
-        accel, gyro = self.imu.sample(f_H, rates, extra_a, extra_g)
+        thrust_ratio = self._thrust_n / self.vehicle.hover_thrust_n if self._armed and not self.crashed else 0.0
+        accel, gyro = self.imu.sample(f_H, rates, extra_a, extra_g, thrust_ratio)
         self._imu_buf.append(ImuSample(t_s=t, accel_H=accel, gyro_H=gyro))
 
     def _sample_baro(self) -> None:
@@ -323,7 +323,8 @@ class SimBackend(VehicleBackend):
         self._att_latest = self.attitude.estimate(self.time_s, self.body.state)
 
     def _capture_frame(self) -> None:
-        self._frame_buf.append(self.camera.capture(self.time_s, self.body.state, self.faults))
+        yaw_rate = 0.0 if self.on_ground or self.crashed else self._cmd.yaw_rate_rad_s
+        self._frame_buf.append(self.camera.capture(self.time_s, self.body.state, yaw_rate, self.faults))
 
     def _check_open(self) -> None:
         if self._closed:

@@ -17,7 +17,7 @@ import numpy as np
 from hal.frames import R_IH
 from hal.sim.faults import FaultSchedule
 from hal.sim.ground import GroundTexture, ground_texture
-from hal.simparams import R_HC_DOWN, REGION_KINDS, CameraParams, FaultSpec
+from hal.simparams import REGION_KINDS, CameraParams, FaultSpec
 from hal.types import CameraCalibration, CameraFrame
 from hal.world import GroundRegion, GroundSpec
 
@@ -89,6 +89,7 @@ class SimCamera:
         self.params = params
         self.seed = seed
         self.calibration: CameraCalibration = params.calibration()
+        self._R_HC = params.true_R_HC()
         regions = [f for f in faults if f.kind in REGION_KINDS]
         self._ground_spec = _with_fault_regions(ground, [f for f in regions if f.permanent])
         self._timed_regions = tuple(f for f in regions if not f.permanent)
@@ -106,10 +107,11 @@ class SimCamera:
     def pose(self, euler: np.ndarray, r_I: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(R_IC, p_C_I) of the camera for a body attitude and position."""
         R = R_IH(float(euler[0]), float(euler[1]), float(euler[2]))
-        return R @ R_HC_DOWN, np.asarray(r_I, float) + R @ np.asarray(self.params.mount_offset_H_m)
+        return R @ self._R_HC, np.asarray(r_I, float) + R @ np.asarray(self.params.mount_offset_H_m)
 
-    def capture(self, t: float, s: list[float], faults: FaultSchedule) -> CameraFrame:
-        """A frame of body state s at t; its pixels are rendered from this instant's state only if someone looks."""
+    def capture(self, t: float, s: list[float], yaw_rate: float, faults: FaultSchedule) -> CameraFrame:
+        """A frame stamped t of body state s (yawing at yaw_rate); its pixels are rendered only if someone looks,
+        from the state `time_offset_s` earlier (the stamp is late by that much), extrapolated at s's rates."""
         cam = self.params
         gain = 1.0 + cam.illumination_amplitude * math.sin(2.0 * math.pi * t / cam.illumination_period_s)
         for f in faults.active("brightness", t):
@@ -119,7 +121,9 @@ class SimCamera:
         dx, dy = (int(v) for v in self._rng.integers(0, margin, 2))
         exposure = Exposure(gain=gain, occluded_fraction=occluded,
                             blackout=faults.any_active("camera_blackout", t), noise_dx=dx, noise_dy=dy)
-        pose = (s[6], s[8], s[10], s[0], s[1], s[2])
+        back = -(cam.time_offset_s or 0.0)
+        pose = (s[6] + back * s[7], s[8] + back * s[9], s[10] + back * yaw_rate,
+                s[0] + back * s[3], s[1] + back * s[4], s[2] + back * s[5])
         painted = tuple(i for i, f in enumerate(self._timed_regions) if f.active(t))
         frame = CameraFrame(t, self._seq, cam.width, cam.height, render=lambda: self._render(pose, exposure, painted))
         self._seq += 1

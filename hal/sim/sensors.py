@@ -81,31 +81,68 @@ def specific_force_H(roll: float, pitch: float, yaw: float, f_I: tuple[float, fl
             (cy * sp * cr + sy * sr) * x + (sy * sp * cr - cy * sr) * y + cp * cr * z)
 
 
+class RotorVibration:
+    """The rotors' vibration as the IMU samples it: a tone at the rotor rate and its blade-pass harmonic per axis,
+    in amplitude and rate growing with thrust (rate ~ sqrt(thrust)). The sensor reports the mean over its sample
+    period (a MEMS IMU's decimation filter, or delta-velocity integration), which is what keeps the blade-pass
+    tone near the sample rate from aliasing to a bias: each tone is averaged exactly (sinc(f dt)). Phases are fixed
+    so no random stream moves."""
+
+    HARMONIC = 0.5  # the blade-pass tone's amplitude against the rotor tone's
+    PHASES = ((0.0, 1.3), (2.1, 0.4), (4.2, 2.9))  # per axis: rotor tone, harmonic
+
+    def __init__(self, params: ImuParams) -> None:
+        scale = 1.0 / math.sqrt(0.5 * (1.0 + self.HARMONIC ** 2))  # amplitude of the rotor tone for unit RMS
+        self._accel = (params.vibration_m_s2 or 0.0) * scale
+        self._gyro = (params.vibration_rad_s or 0.0) * scale
+        self._rotor_hz = params.rotor_hz
+        self._dt = 1.0 / params.rate_hz
+        self._phase = 0.0
+
+    def sample(self, thrust_ratio: float) -> tuple[list[float], list[float]]:
+        """(accel, gyro) vibration of one sample at thrust_ratio = thrust / hover thrust (0: motors off)."""
+        if thrust_ratio <= 0.0 or (self._accel == 0.0 and self._gyro == 0.0):
+            return [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
+        turn = math.pi * self._rotor_hz * math.sqrt(thrust_ratio) * self._dt  # half the rotor's turn in a sample
+        self._phase += 2.0 * turn
+        g1, g2 = _sinc(turn), self.HARMONIC * _sinc(2.0 * turn)
+        p1, p2 = self._phase - turn, 2.0 * (self._phase - turn)  # the tones' phases mid-sample
+        tones = [g1 * math.sin(p1 + a) + g2 * math.sin(p2 + b) for a, b in self.PHASES]
+        return [self._accel * thrust_ratio * v for v in tones], [self._gyro * thrust_ratio * v for v in tones]
+
+
+def _sinc(x: float) -> float:
+    """sin(x) / x: the mean of a sinusoid over an interval in which its phase advances by 2x."""
+    return math.sin(x) / x if abs(x) > 1e-9 else 1.0
+
+
 class ImuModel:
-    """Specific force and rates in H with white noise and random-walk biases."""
+    """Specific force and rates in H with white noise, random-walk biases and rotor vibration."""
 
     def __init__(self, params: ImuParams, rng: np.random.Generator) -> None:
         self.params = params
         dt = 1.0 / params.rate_hz
-        self._sa = params.accel_noise_density / math.sqrt(dt)
-        self._sg = params.gyro_noise_density / math.sqrt(dt)
-        self._wa = params.accel_bias_walk * math.sqrt(dt)
-        self._wg = params.gyro_bias_walk * math.sqrt(dt)
+        self._sa = (params.accel_noise_density or 0.0) / math.sqrt(dt)
+        self._sg = (params.gyro_noise_density or 0.0) / math.sqrt(dt)
+        self._wa = (params.accel_bias_walk or 0.0) * math.sqrt(dt)
+        self._wg = (params.gyro_bias_walk or 0.0) * math.sqrt(dt)
         self._noise = NormalStream(rng, 12)
+        self.vibration = RotorVibration(params)
         self.accel_bias = [0.0, 0.0, 0.0]
         self.gyro_bias = [0.0, 0.0, 0.0]
 
     def sample(self, f_H: tuple[float, float, float], w_H: tuple[float, float, float],
-               extra_accel: tuple[float, float, float], extra_gyro: tuple[float, float, float]
-               ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-        """One measurement from the true specific force and rates (plus injected bias steps)."""
+               extra_accel: tuple[float, float, float], extra_gyro: tuple[float, float, float],
+               thrust_ratio: float = 0.0) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """One measurement from the true specific force and rates (plus injected bias steps and vibration)."""
         n = self._noise.draw()
         ba, bg = self.accel_bias, self.gyro_bias
+        va, vg = self.vibration.sample(thrust_ratio)
         for i in range(3):
             ba[i] += self._wa * n[6 + i]
             bg[i] += self._wg * n[9 + i]
-        accel = tuple(f_H[i] + ba[i] + extra_accel[i] + self._sa * n[i] for i in range(3))
-        gyro = tuple(w_H[i] + bg[i] + extra_gyro[i] + self._sg * n[3 + i] for i in range(3))
+        accel = tuple(f_H[i] + ba[i] + extra_accel[i] + va[i] + self._sa * n[i] for i in range(3))
+        gyro = tuple(w_H[i] + bg[i] + extra_gyro[i] + vg[i] + self._sg * n[3 + i] for i in range(3))
         return accel, gyro
 
 
