@@ -136,7 +136,9 @@ class CommandLimits:
 
 @dataclass(frozen=True)
 class CameraCalibration:
-    """Pinhole intrinsics (radial-tangential distortion k1, k2, p1, p2) and the mount R_HC, t_H."""
+    """Intrinsics, lens distortion and the mount R_HC, t_H, in the EuRoC / Kalibr terms: a pinhole projection with
+    `radial-tangential` distortion (k1, k2, p1, p2) or an `equidistant` fisheye (k1..k4: r = f theta_d, as OpenCV's
+    fisheye and COLMAP's OPENCV_FISHEYE)."""
 
     width: int
     height: int
@@ -147,6 +149,7 @@ class CameraCalibration:
     distortion: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     R_HC: tuple[tuple[float, float, float], ...] = ((0.0, -1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 1.0))
     t_H_cam_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # camera centre in H
+    distortion_model: str = "radial-tangential"  # or "equidistant"
 
     @property
     def K(self) -> np.ndarray:

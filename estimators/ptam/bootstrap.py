@@ -26,7 +26,7 @@ from estimators.ptam.colmap import two_view
 from estimators.ptam.features import detect_corners
 from estimators.ptam.frames import MapAlignment, Pose
 from estimators.ptam.mapdata import NO_POINT, Keyframe, Map
-from estimators.ptam.tracker import plane_homography, apply_homography
+from estimators.ptam.warp import PlaneWarp
 from estimators.ptam.triangulation import TriangulationChecks, triangulate
 from hal.frames import rotation_angle
 
@@ -149,8 +149,7 @@ class Bootstrapper:
         if not self.ground_check or prev is None or cur is None or prev.p_C[2] >= -1e-3:
             return None
         cur_from_prev = cur.cam_from_world().compose(prev.cam_from_world().inverse())
-        H = plane_homography(self.camera, cur_from_prev, prev.R_IC.T @ E_Z, -float(prev.p_C[2]))
-        return apply_homography(H, self._uv)
+        return PlaneWarp(self.camera, cur_from_prev, prev.R_IC.T @ E_Z, -float(prev.p_C[2])).transfer(self._uv)
 
     def _baseline_ready(self, ins: CameraInI | None) -> bool:
         ref_ins = self._ref[2]

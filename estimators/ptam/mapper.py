@@ -12,7 +12,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
-import cv2
 import numpy as np
 
 from estimators.ptam import klt
@@ -21,7 +20,8 @@ from estimators.ptam.camera import CameraModel
 from estimators.ptam.features import Distinctiveness, detect_corners, occupancy_mask, orb_descriptors, thumbnail
 from estimators.ptam.frames import Pose
 from estimators.ptam.mapdata import Keyframe, Map, MapSnapshot
-from estimators.ptam.tracker import apply_homography, dominant_plane, plane_homography
+from estimators.ptam.tracker import dominant_plane
+from estimators.ptam.warp import PlaneWarp
 from estimators.ptam.triangulation import TriangulationChecks, triangulate
 
 NEIGHBOUR_KLT = klt.KltOptions(window_px=15, levels=2, iterations=20, max_error=20.0, backward_tol_px=0.75)
@@ -213,12 +213,10 @@ class MapperCore:
         empty = np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 3))
         nb_from_kf = kf.pose.compose(nb.pose.inverse()).inverse()
         # Warp the neighbour into the new keyframe's view through the new keyframe's plane.
-        H_nb_from_kf = plane_homography(self.camera, nb_from_kf, plane[0], plane[1])
-        H_kf_from_nb = np.linalg.inv(H_nb_from_kf)
-        warped = cv2.warpPerspective(nb.image, H_kf_from_nb, (self.camera.width, self.camera.height),
-                                     flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        warp = PlaneWarp(self.camera, nb_from_kf, plane[0], plane[1])
+        warped = warp.pull(nb.image)
         uv_w, ok = klt.track(kf.image, warped, corners, corners, NEIGHBOUR_KLT)
-        uv_nb = apply_homography(H_nb_from_kf, uv_w)
+        uv_nb = warp.transfer(uv_w)
         ok &= self.camera.inside(uv_nb, 8.0)
         if not ok.any():
             return empty

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 
 from estimators.ptam import klt
@@ -21,6 +20,7 @@ from estimators.ptam.colmap import absolute_pose_ransac, refine_pose
 from estimators.ptam.frames import Pose
 from estimators.ptam.mapdata import Keyframe, MapSnapshot
 from estimators.ptam.triangulation import reprojection_errors
+from estimators.ptam.warp import PlaneWarp
 from hal.frames import rotation_angle
 
 
@@ -60,18 +60,6 @@ class TrackResult:
         return self.inliers / self.candidates if self.candidates else 0.0
 
 
-def plane_homography(camera: CameraModel, cur_from_kf: Pose, normal_kf: np.ndarray, distance_kf: float) -> np.ndarray:
-    """Homography mapping keyframe pixels to current pixels for the plane n.X = d (keyframe frame)."""
-    K = camera.K
-    H = K @ (cur_from_kf.R + np.outer(cur_from_kf.t, normal_kf) / distance_kf) @ np.linalg.inv(K)
-    return H / H[2, 2]
-
-
-def apply_homography(H: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    p = np.column_stack((uv, np.ones(len(uv)))) @ H.T
-    return p[:, :2] / p[:, 2:3]
-
-
 def dominant_plane(X_C: np.ndarray) -> tuple[np.ndarray, float] | None:
     """Plane (n, d), n.X = d with n towards the scene, through camera-frame points (least squares).
 
@@ -104,33 +92,13 @@ def search_in_keyframe(camera: CameraModel, image: np.ndarray, pose: Pose, kf: K
     projection from a tracked pose, within a window) only a patch around each point is, which costs
     a fraction of a full-image warp.
     """
-    cur_from_kf = pose.compose(kf.pose.inverse())
-    H = plane_homography(camera, cur_from_kf, plane[0], plane[1])
-    uv_warped = apply_homography(H, uv_kf)
-    size = (camera.width, camera.height)
+    warp = PlaneWarp(camera, pose.compose(kf.pose.inverse()), plane[0], plane[1])
+    uv_warped = warp.transfer(uv_kf)
     if options.levels == 0:
-        warped = warped_patches(kf.image, H, uv_warped, options.window_px + 4, size)
+        warped = warp.push_patches(kf.image, uv_kf, options.window_px + 4)
     else:
-        warped = cv2.warpPerspective(kf.image, H, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        warped = warp.push(kf.image)
     return klt.track(warped, image, uv_warped, uv_guess, options)
-
-
-def warped_patches(image: np.ndarray, H: np.ndarray, uv_warped: np.ndarray, tile_px: int,
-                   size: tuple[int, int]) -> np.ndarray:
-    """The warp of `image` by H (output `size`), computed only in tiles around the given pixels (zero
-    elsewhere): what a KLT without a pyramid reads."""
-    width, height = size
-    canvas = np.zeros((height, width), np.uint8)
-    half = tile_px // 2
-    for u, v in np.floor(uv_warped).astype(int):
-        x0, y0 = max(0, u - half), max(0, v - half)
-        x1, y1 = min(width, u - half + tile_px), min(height, v - half + tile_px)
-        if x1 <= x0 or y1 <= y0:
-            continue
-        shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
-        canvas[y0:y1, x0:x1] = cv2.warpPerspective(image, shift @ H, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR,
-                                                   borderMode=cv2.BORDER_REPLICATE)
-    return canvas
 
 
 def refine_translation(camera: CameraModel, prior: Pose, uv: np.ndarray, xyz: np.ndarray,
