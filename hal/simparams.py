@@ -82,24 +82,29 @@ R_HC_DOWN = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 
 
 CAMERA_PROFILES: dict[str, dict[str, object]] = {
-    "realistic": {"time_offset_s": 0.003, "mount_error_rad": (0.003, -0.002, 0.004)},
-    "ideal": {"time_offset_s": 0.0, "mount_error_rad": (0.0, 0.0, 0.0)},
+    "realistic": {"lens": "fisheye", "time_offset_s": 0.003, "mount_error_rad": (0.003, -0.002, 0.004)},
+    "ideal": {"lens": "pinhole", "time_offset_s": 0.0, "mount_error_rad": (0.0, 0.0, 0.0)},
 }
+LENSES = {"pinhole": 100.0, "fisheye": 150.0}  # each lens and its horizontal field of view when left out (deg)
+LENS_MAX_FOV_DEG = {"pinhole": 170.0, "fisheye": 200.0}
 
 
 @dataclass(frozen=True)
 class CameraParams:
-    """Simulated camera: 752 x 480 global shutter, ~100 deg horizontal field of view (paper: 752 x 480).
+    """Simulated camera: 752 x 480 global shutter (the paper's uEye) behind a pinhole lens or an equidistant
+    fisheye (the paper's 150-190 deg lenses; r = f theta_d with `fisheye_k` = k1..k4, as OpenCV's fisheye).
 
     The calibration the estimator gets is the nominal mount; the true one is off by `mount_error_rad` (roll,
     pitch, yaw about the camera's axes), and a frame's stamp is `time_offset_s` after its exposure. A figure
-    left out is the sensor profile's (`CAMERA_PROFILES`).
+    left out is the sensor profile's (`CAMERA_PROFILES`); the field of view left out is the lens's (`LENSES`).
     """
 
     rate_hz: float = 30.0
     width: int = 752
     height: int = 480
-    hfov_deg: float = 100.0
+    lens: str | None = None
+    hfov_deg: float | None = None
+    fisheye_k: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     noise_std: float = 2.0  # gray levels
     mount_offset_H_m: tuple[float, float, float] = (0.0, 0.0, 0.05)  # camera below the body origin
     illumination_amplitude: float = 0.08  # slow brightness change, fraction of gain
@@ -109,20 +114,35 @@ class CameraParams:
 
     def validate(self) -> None:
         check_ranges(self, CAMERA_RANGES)
+        if self.lens is not None and self.lens not in LENSES:
+            raise ValueError(f"lens: must be one of {', '.join(LENSES)}, got {self.lens!r}")
+        lens = self.lens or "pinhole"
+        if self.hfov_deg is not None and not 0.0 < self.hfov_deg < LENS_MAX_FOV_DEG[lens]:
+            raise ValueError(f"hfov_deg: must be in (0, {LENS_MAX_FOV_DEG[lens]:g}) for a {lens} lens, "
+                             f"got {self.hfov_deg:g}")
 
     def resolved(self, profile: str) -> "CameraParams":
-        """These parameters with every figure left out taken from the sensor profile."""
+        """These parameters with every figure left out taken from the sensor profile (and the lens)."""
         figures = {k: v for k, v in CAMERA_PROFILES[profile].items() if getattr(self, k) is None}
-        return replace(self, **figures)
+        resolved = replace(self, **figures)
+        if resolved.hfov_deg is None:
+            resolved = replace(resolved, hfov_deg=LENSES[resolved.lens or "pinhole"])
+        return resolved
 
     def calibration(self) -> CameraCalibration:
-        fx = (self.width / 2.0) / math.tan(math.radians(self.hfov_deg) / 2.0)
-        return CameraCalibration(
-            width=self.width, height=self.height, fx=fx, fy=fx,
-            cx=(self.width - 1) / 2.0, cy=(self.height - 1) / 2.0,
-            R_HC=tuple(tuple(float(v) for v in row) for row in R_HC_DOWN),
-            t_H_cam_m=tuple(float(v) for v in self.mount_offset_H_m),
-        )
+        """What the estimator is told: the lens's intrinsics and the nominal mount (needs resolved parameters)."""
+        half = math.radians(self.hfov_deg or LENSES["pinhole"]) / 2.0
+        common = dict(width=self.width, height=self.height, cx=(self.width - 1) / 2.0, cy=(self.height - 1) / 2.0,
+                      R_HC=tuple(tuple(float(v) for v in row) for row in R_HC_DOWN),
+                      t_H_cam_m=tuple(float(v) for v in self.mount_offset_H_m))
+        if self.lens == "fisheye":
+            k1, k2, k3, k4 = self.fisheye_k
+            t2 = half * half
+            fx = (self.width / 2.0) / (half * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))))
+            return CameraCalibration(fx=fx, fy=fx, distortion=tuple(self.fisheye_k), distortion_model="equidistant",
+                                     **common)
+        fx = (self.width / 2.0) / math.tan(half)
+        return CameraCalibration(fx=fx, fy=fx, **common)
 
     def true_R_HC(self) -> np.ndarray:
         """The mount as built: the nominal R_HC turned by the mount error about the camera's own axes."""
@@ -134,7 +154,7 @@ CAMERA_RANGES = {
     "rate_hz": above(0.0, 240.0),
     "width": closed(64, 4096),
     "height": closed(64, 4096),
-    "hfov_deg": between(0.0, 170.0),
+    "fisheye_k": closed(-1.0, 1.0),
     "noise_std": closed(0.0, 100.0),
     "mount_offset_H_m": closed(-1.0, 1.0),
     "illumination_amplitude": closed(0.0, 0.9),

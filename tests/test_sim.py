@@ -435,3 +435,54 @@ def test_the_camera_mount_is_off_the_calibration_by_its_mount_error():
     R_HC_nominal = np.array(sim.camera.calibration.R_HC)
     angle = math.acos((np.trace(R_HC_nominal.T @ R_IC) - 1.0) / 2.0)
     assert angle == pytest.approx(math.sqrt(0.003 ** 2 + 0.002 ** 2 + 0.004 ** 2), rel=1e-6)
+
+
+def test_the_fisheye_renders_the_ground_where_opencv_fisheye_projects_it(tmp_path):
+    """Gaussian dots on an image-file ground, seen from a tilted, yawed pose through a 150 deg equidistant lens
+    with distortion: each dot's image centroid against cv2.fisheye.projectPoints of its world point (0.5 px),
+    over the centre and the rim (the rim is sampled from mip levels up to three octaves coarser)."""
+    import cv2
+
+    from hal.sim.camera import CameraRenderer, Exposure
+
+    res, size, x_min = 0.003, 4.2, -2.1
+    n = int(round(size / res))
+    dots = np.array([(x, y) for x in np.arange(-1.6, 1.7, 0.4) for y in np.arange(-1.2, 1.3, 0.4)])
+    u, v = np.meshgrid(np.arange(n), np.arange(n))
+    texture = np.zeros((n, n))
+    for x, y in dots:  # texture pixel (u, v) is at world (x_min + (u + 0.5) res, x_min + (v + 0.5) res)
+        du, dv = u - ((x - x_min) / res - 0.5), v - ((y - x_min) / res - 0.5)
+        near = (np.abs(du) < 30) & (np.abs(dv) < 30)
+        texture[near] += 255.0 * np.exp(-(du[near] ** 2 + dv[near] ** 2) / (2 * 6.0 ** 2))
+    path = tmp_path / "dots.png"
+    cv2.imwrite(str(path), np.clip(texture, 0, 255).astype(np.uint8))
+    camera = CameraParams(lens="fisheye", hfov_deg=150.0, fisheye_k=(0.03, -0.01, 0.002, 0.0), noise_std=0.0,
+                          illumination_amplitude=0.0, mount_error_rad=(0.0, 0.0, 0.0))
+    sim = SimBackend(SimParams(sensors="realistic", camera=camera, start_height_m=1.0),
+                     world=World(ground=GroundSpec(texture=str(path), x_min_m=x_min, y_min_m=x_min, size_m=size,
+                                                   resolution_m_px=res)))
+    euler, r_I = np.array([0.12, -0.08, 0.4]), np.array([0.1, -0.05, -1.0])
+    R_IC, p_C = sim.camera_pose(euler, r_I)
+    renderer = CameraRenderer(sim.params.camera, sim.camera.ground(), seed=0)
+    image = renderer.render(R_IC.T.copy(), p_C, Exposure(1.0, 0.0, False, 0, 0)).astype(np.float64)
+    cal = sim.camera.calibration
+    R_CI = R_IC.T
+    world = np.column_stack((dots, np.zeros(len(dots))))
+    rvec, _ = cv2.Rodrigues(R_CI)
+    projected, _ = cv2.fisheye.projectPoints(world.reshape(-1, 1, 3), rvec, -R_CI @ p_C, cal.K, np.array(cal.distortion))
+    projected = projected.reshape(-1, 2)
+    theta = np.degrees(np.arccos(np.clip((world - p_C) @ R_IC[:, 2] / np.linalg.norm(world - p_C, axis=1), -1, 1)))
+    errors, angles = [], []
+    for (pu, pv), angle in zip(projected, theta):
+        if not (25 <= pu < cal.width - 25 and 25 <= pv < cal.height - 25) or angle > 70:
+            continue
+        u0, v0 = int(round(pu)), int(round(pv))
+        win = image[v0 - 12:v0 + 13, u0 - 12:u0 + 13]
+        win = np.clip(win - 0.2 * win.max(), 0, None)
+        gu, gv = np.meshgrid(np.arange(u0 - 12, u0 + 13), np.arange(v0 - 12, v0 + 13))
+        errors.append(math.hypot((gu * win).sum() / win.sum() - pu, (gv * win).sum() / win.sum() - pv))
+        angles.append(angle)
+    assert len(errors) >= 30 and max(angles) > 55
+    print(f"fisheye render vs cv2.fisheye: {len(errors)} dots to {max(angles):.0f} deg, max {max(errors):.3f} px, "
+          f"median {float(np.median(errors)):.3f} px")
+    assert max(errors) < 0.5, (max(errors), float(np.median(errors)))

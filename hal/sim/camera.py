@@ -1,7 +1,7 @@
-"""Downward global-shutter pinhole camera rendered from the ground plane with one homography.
+"""Downward global-shutter camera rendered from the ground plane: a pinhole by one homography, a fisheye
+ray by ray (`hal.sim.lens`).
 
-Pixel coordinates follow OpenCV (pixel centre (0, 0) at coordinate 0), so cx = (w - 1) / 2.
-The lens is an ideal pinhole (no distortion) with a wide field of view. `SimCamera` is the
+Pixel coordinates follow OpenCV (pixel centre (0, 0) at coordinate 0), so cx = (w - 1) / 2. `SimCamera` is the
 simulator's camera: frames are queued at capture and rendered from that instant's pose only when
 someone looks, over the ground with the mission's fault regions painted in.
 """
@@ -17,6 +17,7 @@ import numpy as np
 from hal.frames import R_IH
 from hal.sim.faults import FaultSchedule
 from hal.sim.ground import GroundTexture, ground_texture
+from hal.sim.lens import fisheye_raster
 from hal.simparams import REGION_KINDS, CameraParams, FaultSpec
 from hal.types import CameraCalibration, CameraFrame
 from hal.world import GroundRegion, GroundSpec
@@ -43,6 +44,7 @@ class CameraRenderer:
         self.ground = ground
         self.calibration = params.calibration()
         self.K = self.calibration.K
+        self.fisheye = fisheye_raster(self.calibration) if self.calibration.distortion_model == "equidistant" else None
         rng = np.random.default_rng([seed, 0xCA3])
         shape = (params.height + self.NOISE_MARGIN, params.width + self.NOISE_MARGIN)
         noise = rng.normal(0.0, params.noise_std, shape)
@@ -59,6 +61,8 @@ class CameraRenderer:
         p = self.params
         if exposure.blackout:
             image = np.zeros((p.height, p.width), np.uint8)
+        elif self.fisheye is not None:
+            image = self._render_fisheye(R_CI, p_C_I)
         else:
             axis_I = R_CI[2, :]  # optical axis in I
             if axis_I[2] <= 1e-3 or p_C_I[2] >= 0.0:
@@ -79,6 +83,17 @@ class CameraRenderer:
                   slice(exposure.noise_dx, exposure.noise_dx + p.width))
         cv2.add(image, self._noise_pos[window], dst=image)  # in place: one fresh frame buffer, no temporaries
         return cv2.subtract(image, self._noise_neg[window], dst=image)
+
+    def _render_fisheye(self, R_CI: np.ndarray, p_C_I: np.ndarray) -> np.ndarray:
+        if p_C_I[2] >= 0.0:
+            return np.zeros((self.params.height, self.params.width), np.uint8)
+        ray_from_ground = np.column_stack((R_CI[:, 0], R_CI[:, 1], -R_CI @ p_C_I))
+        ground_from_ray = np.linalg.inv(ray_from_ground)
+        tilt = max(float(R_CI[2, 2]), 0.2)  # the optical axis's cosine to the vertical
+        base = self.ground.level_for(-p_C_I[2] / tilt / self.calibration.fx)
+        A = [np.linalg.inv(self.ground.world_from_texture(level)) @ ground_from_ray
+             for level in range(len(self.ground.levels))]
+        return self.fisheye.render(self.ground.levels, base, A)
 
 
 class SimCamera:

@@ -33,12 +33,14 @@ class GroundTexture:
     def world_from_texture(self, level: int) -> np.ndarray:
         """3x3 affine mapping texture pixel (u, v, 1) of a mip level to world (x, y, 1).
 
-        Texture columns run along +x, rows along +y; pixel centres at half-integers.
+        Texture columns run along +x, rows along +y; level-0 pixel centres at half-integers. `cv2.pyrDown` centres
+        pixel i of a level on pixel 2i of the level below, so every level shares level 0's first pixel centre.
         """
-        res = self.spec.resolution_m_px * (2 ** level)
+        res0 = self.spec.resolution_m_px
+        res = res0 * (2 ** level)
         return np.array([
-            [res, 0.0, self.spec.x_min_m + 0.5 * res],
-            [0.0, res, self.spec.y_min_m + 0.5 * res],
+            [res, 0.0, self.spec.x_min_m + 0.5 * res0],
+            [0.0, res, self.spec.y_min_m + 0.5 * res0],
             [0.0, 0.0, 1.0],
         ])
 
