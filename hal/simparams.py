@@ -82,8 +82,12 @@ R_HC_DOWN = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 
 
 CAMERA_PROFILES: dict[str, dict[str, object]] = {
-    "realistic": {"lens": "fisheye", "time_offset_s": 0.003, "mount_error_rad": (0.003, -0.002, 0.004)},
-    "ideal": {"lens": "pinhole", "time_offset_s": 0.0, "mount_error_rad": (0.0, 0.0, 0.0)},
+    "realistic": {"lens": "fisheye", "time_offset_s": 0.003, "time_offset_calibrated_s": 0.0027,
+                  "mount_error_rad": (0.003, -0.002, 0.004),
+                  "exposure_s": 0.004, "auto_exposure_tau_s": 0.3, "vignetting": 0.3, "full_well_e": 6000.0},
+    "ideal": {"lens": "pinhole", "time_offset_s": 0.0, "time_offset_calibrated_s": 0.0,
+              "mount_error_rad": (0.0, 0.0, 0.0),
+              "exposure_s": 0.0, "auto_exposure_tau_s": 0.0, "vignetting": 0.0, "full_well_e": 0.0},
 }
 LENSES = {"pinhole": 100.0, "fisheye": 150.0}  # each lens and its horizontal field of view when left out (deg)
 LENS_MAX_FOV_DEG = {"pinhole": 170.0, "fisheye": 200.0}
@@ -95,7 +99,8 @@ class CameraParams:
     fisheye (the paper's 150-190 deg lenses; r = f theta_d with `fisheye_k` = k1..k4, as OpenCV's fisheye).
 
     The calibration the estimator gets is the nominal mount; the true one is off by `mount_error_rad` (roll,
-    pitch, yaw about the camera's axes), and a frame's stamp is `time_offset_s` after its exposure. A figure
+    pitch, yaw about the camera's axes). A frame's stamp is `time_offset_s` after the end of its exposure
+    (the driver reports the exposure time); the calibration says `time_offset_calibrated_s`. A figure
     left out is the sensor profile's (`CAMERA_PROFILES`); the field of view left out is the lens's (`LENSES`).
     """
 
@@ -110,10 +115,21 @@ class CameraParams:
     illumination_amplitude: float = 0.08  # slow brightness change, fraction of gain
     illumination_period_s: float = 23.0
     time_offset_s: float | None = None
+    time_offset_calibrated_s: float | None = None
     mount_error_rad: tuple[float, float, float] | None = None
+    exposure_s: float | None = None  # at the nominal scene brightness; 0 is an instant (no motion blur)
+    auto_exposure_tau_s: float | None = None  # lag of the exposure loop; 0 is no loop (fixed exposure)
+    exposure_min_s: float = 0.0001
+    exposure_max_s: float = 0.012  # the loop's exposure ceiling; darker scenes then take analog gain
+    gain_max: float = 4.0
+    vignetting: float | None = None  # brightness lost at the horizontal image edge (quadratic in radius)
+    full_well_e: float | None = None  # electrons at gray 255: shot noise; 0 is none
+    jpeg_quality: int = 0  # 1..100 compresses every frame; 0 is raw
 
     def validate(self) -> None:
         check_ranges(self, CAMERA_RANGES)
+        if self.exposure_min_s > self.exposure_max_s:
+            raise ValueError("exposure_min_s: must be <= exposure_max_s")
         if self.lens is not None and self.lens not in LENSES:
             raise ValueError(f"lens: must be one of {', '.join(LENSES)}, got {self.lens!r}")
         lens = self.lens or "pinhole"
@@ -134,7 +150,8 @@ class CameraParams:
         half = math.radians(self.hfov_deg or LENSES["pinhole"]) / 2.0
         common = dict(width=self.width, height=self.height, cx=(self.width - 1) / 2.0, cy=(self.height - 1) / 2.0,
                       R_HC=tuple(tuple(float(v) for v in row) for row in R_HC_DOWN),
-                      t_H_cam_m=tuple(float(v) for v in self.mount_offset_H_m))
+                      t_H_cam_m=tuple(float(v) for v in self.mount_offset_H_m),
+                      time_offset_s=float(self.time_offset_calibrated_s or 0.0))
         if self.lens == "fisheye":
             k1, k2, k3, k4 = self.fisheye_k
             t2 = half * half
@@ -143,6 +160,11 @@ class CameraParams:
                                      **common)
         fx = (self.width / 2.0) / math.tan(half)
         return CameraCalibration(fx=fx, fy=fx, **common)
+
+    @property
+    def formed(self) -> bool:
+        """Whether frames go through the realistic image formation (`hal.sim.imaging`)."""
+        return bool(self.exposure_s or self.vignetting or self.full_well_e or self.jpeg_quality)
 
     def true_R_HC(self) -> np.ndarray:
         """The mount as built: the nominal R_HC turned by the mount error about the camera's own axes."""
@@ -160,7 +182,16 @@ CAMERA_RANGES = {
     "illumination_amplitude": closed(0.0, 0.9),
     "illumination_period_s": above(0.0, 3600.0),
     "time_offset_s": closed(0.0, 0.1),
+    "time_offset_calibrated_s": closed(0.0, 0.1),
     "mount_error_rad": closed(-0.1, 0.1),
+    "exposure_s": closed(0.0, 0.1),
+    "auto_exposure_tau_s": closed(0.0, 10.0),
+    "exposure_min_s": above(0.0, 0.1),
+    "exposure_max_s": above(0.0, 0.1),
+    "gain_max": closed(1.0, 64.0),
+    "vignetting": closed(0.0, 0.9),
+    "full_well_e": closed(0.0, 1e6),
+    "jpeg_quality": closed(0, 100),
 }
 
 

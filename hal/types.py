@@ -50,14 +50,15 @@ class CameraFrame:
     that never look at images cost no rendering.
     """
 
-    __slots__ = ("t_capture_s", "seq", "width", "height", "_render", "_image")
+    __slots__ = ("t_capture_s", "seq", "width", "height", "_render", "_image", "exposure_s")
 
     def __init__(self, t_capture_s: float, seq: int, width: int, height: int,
                  render: Callable[[], np.ndarray] | None = None,
-                 image: np.ndarray | None = None) -> None:
+                 image: np.ndarray | None = None, exposure_s: float = 0.0) -> None:
         if render is None and image is None:
             raise ValueError("CameraFrame needs either an image or a render function")
         self.t_capture_s = t_capture_s
+        self.exposure_s = exposure_s  # the driver's exposure time: the image is an average over it
         self.seq = seq
         self.width = width
         self.height = height
@@ -150,6 +151,7 @@ class CameraCalibration:
     R_HC: tuple[tuple[float, float, float], ...] = ((0.0, -1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 1.0))
     t_H_cam_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # camera centre in H
     distortion_model: str = "radial-tangential"  # or "equidistant"
+    time_offset_s: float = 0.0  # camera-IMU: a frame's image is of (stamp - time_offset_s - exposure_s / 2)
 
     @property
     def K(self) -> np.ndarray:

@@ -79,7 +79,7 @@ class PtamEstimator(Estimator):
         mount = Mount(np.array(cal.R_HC, float), np.array(cal.t_H_cam_m, float))
         self.inertial = Inertial(params, mount, float(context.vehicle.g_m_s2))
         self.runner = _make_runner(params, self.camera, bool(context.live))
-        self.front = FrontEnd(params, self.camera, self.inertial, self.runner, int(context.seed))
+        self.front = FrontEnd(params, self.camera, self.inertial, self.runner, int(context.seed), cal.time_offset_s)
         self._closed = False
         self._viz_key: tuple | None = None
         self._viz_snap: MapSnapshot | None = None

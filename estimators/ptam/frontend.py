@@ -34,8 +34,9 @@ class FrontEnd:
     """Frames in, poses out: the tracking thread of PTAM over the map snapshots of a mapping runner."""
 
     def __init__(self, params: PtamParams, camera: CameraModel, inertial: Inertial, runner: MappingRunner,
-                 seed: int) -> None:
+                 seed: int, time_offset_s: float = 0.0) -> None:
         self.params = params
+        self.time_offset_s = time_offset_s  # the calibration's camera-IMU offset
         self.camera = camera
         self.inertial = inertial
         self.runner = runner
@@ -68,7 +69,7 @@ class FrontEnd:
                 onboard = None
             self.inertial.imu_step(sample)
 
-        for frame in sorted(batch.frames, key=lambda f: f.t_capture_s):
+        for frame in sorted((self._at_image_instant(f) for f in batch.frames), key=lambda f: f.t_capture_s):
             while i < len(samples) and samples[i].t_s <= frame.t_capture_s + 1e-9:
                 step(samples[i])
                 i += 1
@@ -81,6 +82,15 @@ class FrontEnd:
         if onboard is not None:
             self.inertial.level_with(onboard)
         return out
+
+    def _at_image_instant(self, frame: CameraFrame) -> CameraFrame:
+        """The frame stamped at the instant its image shows: the stamp less the calibration's camera-IMU offset
+        and half the exposure (the image averages the motion over it). The pixels stay lazy."""
+        shift = self.time_offset_s + 0.5 * frame.exposure_s
+        if shift == 0.0:
+            return frame
+        return CameraFrame(frame.t_capture_s - shift, frame.seq, frame.width, frame.height,
+                           render=lambda: frame.image, exposure_s=frame.exposure_s)
 
     def install(self, snapshot: MapSnapshot, metric: bool, stored: bool) -> None:
         """A new map (bootstrap result or stored map) to track against."""
@@ -178,7 +188,8 @@ class FrontEnd:
         image = self.exposure.normalise(frame.image)
         if image is frame.image:
             return frame
-        return CameraFrame(frame.t_capture_s, frame.seq, frame.width, frame.height, image=image)
+        return CameraFrame(frame.t_capture_s, frame.seq, frame.width, frame.height, image=image,
+                           exposure_s=frame.exposure_s)
 
     def _lose(self) -> None:
         self.tracker.clear()

@@ -17,7 +17,9 @@ import numpy as np
 from hal.frames import R_IH
 from hal.sim.faults import FaultSchedule
 from hal.sim.ground import GroundTexture, ground_texture
+from hal.sim.imaging import AutoExposure, SensorImage
 from hal.sim.lens import fisheye_raster
+from hal.sim.sensors import body_rates
 from hal.simparams import REGION_KINDS, CameraParams, FaultSpec
 from hal.types import CameraCalibration, CameraFrame
 from hal.world import GroundRegion, GroundSpec
@@ -32,6 +34,8 @@ class Exposure:
     blackout: bool
     noise_dx: int
     noise_dy: int
+    analog_gain: float = 1.0
+    blur_px: tuple[float, float] = (0.0, 0.0)  # the image's motion at its centre during the exposure
 
 
 class CameraRenderer:
@@ -50,6 +54,7 @@ class CameraRenderer:
         noise = rng.normal(0.0, params.noise_std, shape)
         self._noise_pos = np.clip(noise, 0, 255).astype(np.uint8)
         self._noise_neg = np.clip(-noise, 0, 255).astype(np.uint8)
+        self.sensor = SensorImage(params, rng.standard_normal(shape, np.float32)) if params.formed else None
 
     def homography(self, R_CI: np.ndarray, p_C_I: np.ndarray, level: int) -> np.ndarray:
         """Image-from-texture homography for a camera at p_C_I (inertial) with rotation R_CI."""
@@ -74,13 +79,16 @@ class CameraRenderer:
                 image = cv2.warpPerspective(self.ground.levels[level], H, (p.width, p.height),
                                             flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                                             borderValue=0)
-            if exposure.gain != 1.0:
-                cv2.convertScaleAbs(image, dst=image, alpha=exposure.gain)
-            if exposure.occluded_fraction > 0.0:
-                cols = int(round(exposure.occluded_fraction * p.width))
-                image[:, :cols] = 12
         window = (slice(exposure.noise_dy, exposure.noise_dy + p.height),
                   slice(exposure.noise_dx, exposure.noise_dx + p.width))
+        if self.sensor is not None:
+            if not exposure.blackout:
+                _occlude(image, exposure.occluded_fraction)
+            return self.sensor.form(image, exposure.gain, exposure.analog_gain, exposure.blur_px, window)
+        if not exposure.blackout:
+            if exposure.gain != 1.0:
+                cv2.convertScaleAbs(image, dst=image, alpha=exposure.gain)
+            _occlude(image, exposure.occluded_fraction)
         cv2.add(image, self._noise_pos[window], dst=image)  # in place: one fresh frame buffer, no temporaries
         return cv2.subtract(image, self._noise_neg[window], dst=image)
 
@@ -112,6 +120,7 @@ class SimCamera:
         self._renderers: dict[tuple[int, ...], CameraRenderer] = {}  # by the timed regions painted in
         self._rng = rng
         self._seq = 0
+        self._auto_exposure = AutoExposure(params)
 
     def ground(self) -> GroundTexture:
         """The ground raster (built on first use: only rendering needs it)."""
@@ -126,7 +135,7 @@ class SimCamera:
 
     def capture(self, t: float, s: list[float], yaw_rate: float, faults: FaultSchedule) -> CameraFrame:
         """A frame stamped t of body state s (yawing at yaw_rate); its pixels are rendered only if someone looks,
-        from the state `time_offset_s` earlier (the stamp is late by that much), extrapolated at s's rates."""
+        from the state mid-exposure, `time_offset_s` before the stamp, extrapolated at s's rates."""
         cam = self.params
         gain = 1.0 + cam.illumination_amplitude * math.sin(2.0 * math.pi * t / cam.illumination_period_s)
         for f in faults.active("brightness", t):
@@ -134,15 +143,32 @@ class SimCamera:
         occluded = max((f.fraction for f in faults.active("occlusion", t)), default=0.0)
         margin = CameraRenderer.NOISE_MARGIN
         dx, dy = (int(v) for v in self._rng.integers(0, margin, 2))
-        exposure = Exposure(gain=gain, occluded_fraction=occluded,
-                            blackout=faults.any_active("camera_blackout", t), noise_dx=dx, noise_dy=dy)
-        back = -(cam.time_offset_s or 0.0)
+        blackout = faults.any_active("camera_blackout", t)
+        scene = 0.0 if blackout else gain * (1.0 - occluded) + 0.1 * occluded
+        exposure_s, analog_gain, boost = self._auto_exposure.step(scene, 1.0 / cam.rate_hz)
+        back = -((cam.time_offset_s or 0.0) + 0.5 * exposure_s)  # the stamp is late; the image is mid-exposure's
         pose = (s[6] + back * s[7], s[8] + back * s[9], s[10] + back * yaw_rate,
                 s[0] + back * s[3], s[1] + back * s[4], s[2] + back * s[5])
+        blur = self._blur_px(pose, s, yaw_rate, exposure_s) if exposure_s > 0.0 else (0.0, 0.0)
+        exposure = Exposure(gain=gain * boost, occluded_fraction=occluded, blackout=blackout, noise_dx=dx,
+                            noise_dy=dy, analog_gain=analog_gain, blur_px=blur)
         painted = tuple(i for i, f in enumerate(self._timed_regions) if f.active(t))
-        frame = CameraFrame(t, self._seq, cam.width, cam.height, render=lambda: self._render(pose, exposure, painted))
+        frame = CameraFrame(t, self._seq, cam.width, cam.height, render=lambda: self._render(pose, exposure, painted),
+                            exposure_s=exposure_s)
         self._seq += 1
         return frame
+
+    def _blur_px(self, pose: tuple[float, ...], s: list[float], yaw_rate: float, exposure_s: float
+                 ) -> tuple[float, float]:
+        """How far the image centre moves in the exposure (pixels): -v/Z - w_y, -v_y/Z + w_x in the camera frame."""
+        R_IC, p_C = self.pose(np.array(pose[0:3]), np.array(pose[3:6]))
+        if p_C[2] >= 0.0 or R_IC[2, 2] <= 0.05:
+            return 0.0, 0.0
+        depth = -p_C[2] / R_IC[2, 2]
+        v_C = R_IC.T @ np.array(s[3:6])
+        w_C = self._R_HC.T @ np.array(body_rates(pose[0], pose[1], s[7], s[9], yaw_rate))
+        f = self.calibration.fx * exposure_s
+        return f * (-v_C[0] / depth - w_C[1]), f * (-v_C[1] / depth + w_C[0])
 
     def _render(self, pose: tuple[float, ...], exposure: Exposure, painted: tuple[int, ...] = ()) -> np.ndarray:
         renderer = self._renderers.get(painted)
@@ -154,6 +180,12 @@ class SimCamera:
             renderer = self._renderers[painted] = CameraRenderer(self.params, ground, self.seed)
         R_IC, p_C = self.pose(np.array(pose[0:3]), np.array(pose[3:6]))
         return renderer.render(R_IC.T.copy(), p_C, exposure)
+
+
+def _occlude(image: np.ndarray, fraction: float) -> None:
+    """Cover the image's left `fraction` with a dark object (in place)."""
+    if fraction > 0.0:
+        image[:, :int(round(fraction * image.shape[1]))] = 12
 
 
 def _with_fault_regions(ground: GroundSpec, faults: list[FaultSpec]) -> GroundSpec:
