@@ -1,7 +1,7 @@
 """`executive run ... --dataset DIR`: record camera, IMU and ground truth in the EuRoC / ASL folder layout.
 
-mav0/cam0/data/<t_ns>.png + data.csv + sensor.yaml (pinhole, radial-tangential, OpenCV pixel
-convention, T_BS = camera in the body frame), mav0/imu0/data.csv + sensor.yaml (gyro then
+mav0/cam0/data/<t_ns>.png (stamped mid-exposure) + data.csv + sensor.yaml (pinhole, the lens's distortion model,
+the camera-IMU timeshift, OpenCV pixel convention, T_BS = camera in the body frame), mav0/imu0/data.csv + sensor.yaml (gyro then
 specific force in the body frame H), mav0/state_groundtruth_estimate0/data.csv (body in I,
 quaternion w x y z) when the backend has ground truth. Any VIO/SLAM system reading EuRoC can use it.
 """
@@ -55,8 +55,9 @@ class EurocWriter:
         doc = {"sensor_type": "camera", "comment": "simulated downward camera (mav-executive sim backend)",
                "T_BS": {"cols": 4, "rows": 4, "data": [float(v) for v in T_BS.ravel()]},
                "rate_hz": float(rate_hz), "resolution": [c.width, c.height], "camera_model": "pinhole",
-               "intrinsics": [c.fx, c.fy, c.cx, c.cy], "distortion_model": "radial-tangential",
-               "distortion_coefficients": [float(v) for v in c.distortion]}
+               "intrinsics": [c.fx, c.fy, c.cx, c.cy], "distortion_model": c.distortion_model,
+               "distortion_coefficients": [float(v) for v in c.distortion],
+               "timeshift_cam_imu": -float(c.time_offset_s)}
         (self.root / "cam0" / "sensor.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
 
     def _write_imu_yaml(self, rate_hz: float) -> None:
@@ -67,9 +68,10 @@ class EurocWriter:
 
     def __call__(self, record: StepRecord) -> None:
         for frame in record.batch.frames:
-            name = f"{_ns(frame.t_capture_s)}.png"
+            t_image = frame.t_capture_s - 0.5 * frame.exposure_s  # stamped mid-exposure, as drivers that know it do
+            name = f"{_ns(t_image)}.png"
             cv2.imwrite(str(self.cam_dir / name), frame.image)
-            self._cam_csv.write(f"{_ns(frame.t_capture_s)},{name}\n")
+            self._cam_csv.write(f"{_ns(t_image)},{name}\n")
         for s in record.batch.imu:
             values = ",".join(repr(float(v)) for v in (*s.gyro_H, *s.accel_H))
             self._imu_csv.write(f"{_ns(s.t_s)},{values}\n")

@@ -3,7 +3,9 @@
   DIR/mav0/cam0/data.csv      #timestamp [ns],filename
   DIR/mav0/cam0/data/*.png    the images (any size, 8-bit gray or colour)
   DIR/mav0/cam0/sensor.yaml   T_BS (camera in the body frame), resolution, intrinsics [fu, fv, cu, cv],
-                              distortion_model radial-tangential, distortion_coefficients [k1, k2, p1, p2]
+                              distortion_model radial-tangential (distortion_coefficients [k1, k2, p1, p2]) or
+                              equidistant (fisheye: [k1, k2, k3, k4]); optional timeshift_cam_imu [s] (Kalibr's:
+                              t_imu = t_cam + shift)
   DIR/mav0/imu0/data.csv      optional: #timestamp [ns], w_x, w_y, w_z [rad/s], a_x, a_y, a_z [m/s^2]
 The body frame of the output is EuRoC's B (the IMU frame); poses are written in TUM format.
 """
@@ -64,7 +66,7 @@ def _matrix(data: dict, key: str, path: Path) -> np.ndarray:
 
 
 def calibration_from_yaml(path: Path) -> CameraCalibration:
-    """CameraCalibration from an EuRoC cam0/sensor.yaml (pinhole, radial-tangential or none)."""
+    """CameraCalibration from an EuRoC cam0/sensor.yaml (pinhole; radial-tangential, none or equidistant)."""
     data = _read_yaml(path)
     for key in ("resolution", "intrinsics"):
         if key not in data:
@@ -74,8 +76,14 @@ def calibration_from_yaml(path: Path) -> CameraCalibration:
         raise DatasetError(f"{path}: camera_model {model!r} is not supported (pinhole)")
     distortion_model = str(data.get("distortion_model", "radial-tangential"))
     coefficients = [float(v) for v in data.get("distortion_coefficients", [0.0, 0.0, 0.0, 0.0])]
-    if distortion_model not in ("radial-tangential", "radtan", "none") or len(coefficients) != 4:
-        raise DatasetError(f"{path}: distortion_model must be radial-tangential with 4 coefficients")
+    distortion_model = {"radtan": "radial-tangential", "none": "radial-tangential", "equi": "equidistant",
+                        "fisheye": "equidistant"}.get(distortion_model, distortion_model)
+    if distortion_model not in ("radial-tangential", "equidistant") or len(coefficients) != 4:
+        raise DatasetError(f"{path}: distortion_model must be radial-tangential or equidistant, with 4 coefficients")
+    try:
+        time_offset_s = -float(data.get("timeshift_cam_imu", 0.0))
+    except (TypeError, ValueError):
+        raise DatasetError(f"{path}: timeshift_cam_imu must be a number of seconds") from None
     try:
         width, height = (int(v) for v in data["resolution"])
         fx, fy, cx, cy = (float(v) for v in data["intrinsics"])
@@ -84,7 +92,8 @@ def calibration_from_yaml(path: Path) -> CameraCalibration:
     T_BS = _matrix(data, "T_BS", path)
     return CameraCalibration(width=width, height=height, fx=fx, fy=fy, cx=cx, cy=cy,
                              distortion=tuple(coefficients), R_HC=tuple(tuple(r) for r in T_BS[:3, :3].tolist()),
-                             t_H_cam_m=tuple(T_BS[:3, 3].tolist()))
+                             t_H_cam_m=tuple(T_BS[:3, 3].tolist()), distortion_model=distortion_model,
+                             time_offset_s=time_offset_s)
 
 
 def _csv_rows(path: Path) -> list[list[str]]:

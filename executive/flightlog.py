@@ -77,7 +77,7 @@ def encode_batch(b: SensorBatch) -> dict:
     return {"t_s": b.t_s, "imu": [[s.t_s, *s.accel_H, *s.gyro_H] for s in b.imu],
             "attitude": None if att is None else [att.t_s, att.roll_rad, att.pitch_rad, att.yaw_rad],
             "battery_v": b.battery_v, "link": [b.link.connected, b.link.last_rx_s, b.link.rx_errors],
-            "armed": b.armed, "frames": [[f.t_capture_s, f.seq, f.width, f.height] for f in b.frames],
+            "armed": b.armed, "frames": [[f.t_capture_s, f.seq, f.width, f.height, f.exposure_s] for f in b.frames],
             "baro": [[s.t_s, s.altitude_m] for s in b.baro]}
 
 

@@ -43,7 +43,8 @@ BATCH = _object(
     imu={"type": "array", "items": _floats(7, "t_s, accel_H x y z (m/s^2), gyro_H x y z (rad/s)")},
     attitude=_nullable(_floats(4, "t_s, roll, pitch, yaw (rad)")), battery_v=_nullable(FLOAT),
     link=_tuple("connected, last_rx_s, rx_errors", BOOL, _nullable(FLOAT), INT), armed=BOOL,
-    frames={"type": "array", "items": _tuple("t_capture_s, seq, width, height", FLOAT, INT, INT, INT)},
+    frames={"type": "array", "items": _tuple("t_capture_s, seq, width, height, exposure_s", FLOAT, INT, INT, INT,
+                                             FLOAT)},
     baro={"type": "array", "items": _floats(2, "t_s, altitude_m")})
 REALIGN = _object(applied=BOOL, rotation_rad=FLOAT, delta_r_I=VEC3, reason=STR)
 

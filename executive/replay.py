@@ -66,8 +66,8 @@ class ReplayBackend(VehicleBackend):
         step = self._steps[min(self._clock.index, len(self._steps) - 1)]
         batch = decode_batch(step["batch"])
         if self._frames:
-            frames = tuple(CameraFrame(t, seq, w, h, image=self._frames[seq])
-                           for t, seq, w, h in step["batch"]["frames"] if seq in self._frames)
+            frames = tuple(CameraFrame(t, seq, w, h, image=self._frames[seq], exposure_s=exposure[0] if exposure else 0.0)
+                           for t, seq, w, h, *exposure in step["batch"]["frames"] if seq in self._frames)
             batch = dataclasses.replace(batch, frames=frames)
         return batch
 

@@ -341,7 +341,7 @@ class SimParams:
     """Backend parameters of the simulator, as named in a mission's `backend.params`."""
 
     physics_rate_hz: float = 600.0
-    sensors: str = "ideal"  # realistic | ideal: the profile every IMU and camera figure left out comes from
+    sensors: str = "realistic"  # realistic | ideal: the profile every IMU and camera figure left out comes from
     realtime: bool = False
     start_xy_m: tuple[float, float] = (0.0, 0.0)
     start_height_m: float = 0.0  # > 0 starts airborne (tests), 0 on the landing gear

@@ -13,8 +13,11 @@ vehicle:
 backend:
   name: sim
   params:
+    # Sensors as real as the paper's: a 150 deg fisheye, blur, auto-exposure, a datasheet IMU with rotor vibration,
+    # a camera-IMU time offset (hal/simparams.py: IMU_PROFILES, CAMERA_PROFILES); `ideal` is the clean world.
+    sensors: realistic
     physics_rate_hz: 600
-    camera: {rate_hz: 30, width: 752, height: 480, hfov_deg: 100}
+    camera: {rate_hz: 30, width: 752, height: 480}
     wind: {mean_m_s: [0.0, 0.0, 0.0], gust_std_m_s: 0.3, gust_tau_s: 1.5}
 
 # The product navigates on vision: the PTAM-like estimator from the camera and IMU. Motion capture

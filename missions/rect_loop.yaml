@@ -6,6 +6,9 @@ seed: 5
 backend:
   name: sim
   params:
+    # Sensors as real as the paper's: a 150 deg fisheye, blur, auto-exposure, a datasheet IMU with rotor vibration,
+    # a camera-IMU time offset (hal/simparams.py: IMU_PROFILES, CAMERA_PROFILES); `ideal` is the clean world.
+    sensors: realistic
     wind: {mean_m_s: [0.0, 0.0, 0.0], gust_std_m_s: 0.3, gust_tau_s: 1.5}
 
 # The product navigates on vision: the PTAM-like estimator from the camera and IMU. Motion capture

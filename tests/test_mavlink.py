@@ -180,9 +180,10 @@ def test_the_vehicle_decodes_what_the_backend_wrote_and_yaw_rate_integrates(auto
         sp = b.peer.setpoint
         assert (sp.roll_rad, sp.pitch_rad) == pytest.approx((0.1, -0.05), abs=1e-6)
         v = b.vehicle  # default calibration: thrust 1.0 is the vehicle's max_thrust_n
-        assert b.hover_ratio == pytest.approx(v.hover_thrust_n / v.max_thrust_n) and b.limits().max_thrust_n == 30.0
+        # the online hover estimate has moved off its prior by the vibration and noise of 0.4 s of IMU
+        assert b.hover_ratio == pytest.approx(v.hover_thrust_n / v.max_thrust_n, rel=0.01) and b.limits().max_thrust_n == 30.0
         tilt = math.cos(0.1) * math.cos(0.05) if autopilot == "ardupilot" else 1.0  # ATC_ANGLE_BOOST 1 boosts
-        assert sp.thrust == pytest.approx(b.hover_ratio * tilt, abs=1e-6)
+        assert sp.thrust == pytest.approx(b.hover_ratio * tilt, abs=2e-4)  # the estimate moved since the write
         assert math.remainder(sp.yaw_rad - yaw0, 2 * math.pi) == pytest.approx(0.2, abs=0.04)
         assert sp.yaw_rate_rad_s == (pytest.approx(0.5) if autopilot == "px4" else None)
         assert sp.type_mask == ap.rules_for(autopilot).type_mask
@@ -557,12 +558,14 @@ def test_a_mission_file_configures_the_backend():
 
     text = EMAV.read_text().replace("  name: sim\n  params:\n", "  name: mavlink\n  params:\n    autopilot: ardupilot\n"
                                     "    hover_thrust_ratio: 0.42\n    emulator:\n      sim:\n", 1)
+    text = text.replace("\n    # ", "\n        # ", 2).replace("\n    sensors:", "\n        sensors:", 1)
     text = text.replace("    physics_rate_hz: 600\n    camera:", "        physics_rate_hz: 600\n        camera:", 1)
     text = text.replace("    wind: {mean_m_s", "        wind: {mean_m_s", 1)
     mission = load_text(text, "emav_mavlink.yaml", Mission, resolve, MISSIONS)
     params = mission.backend.params
     assert isinstance(params, MavlinkParams) and params.autopilot == "ardupilot" and params.url == "sim"
     assert params.hover_thrust_ratio == 0.42 and params.emulator.sim.wind.gust_std_m_s == 0.3
+    assert params.emulator.sim.sensors == "realistic"
     with pytest.raises(MissionError, match="link_timeout_s"):
         load_text(text.replace("autopilot: ardupilot", "link_timeout_s: 2.0"), "bad.yaml", Mission, resolve, MISSIONS)
 

@@ -236,19 +236,19 @@ def test_walls_times_openings_through_aliases_are_refused(tmp_path):
 
 
 @pytest.mark.parametrize("old, new, key_path, line, reason", [
-    ("{xy_m: [4.6, 0.0], height_m: 1.0}", "{xy_m: [60.0, 0.0], height_m: 1.0}", "mission.waypoints[3]", 46,
+    ("{xy_m: [4.6, 0.0], height_m: 1.0}", "{xy_m: [60.0, 0.0], height_m: 1.0}", "mission.waypoints[3]", 49,
      "outside the geofence"),
-    ("{xy_m: [4.6, 0.0], height_m: 1.0}", "{xy_m: [4.6, 0.0], height_m: 9.9}", "mission.waypoints[3]", 46,
+    ("{xy_m: [4.6, 0.0], height_m: 1.0}", "{xy_m: [4.6, 0.0], height_m: 9.9}", "mission.waypoints[3]", 49,
      "outside the geofence"),
-    ("{xy_m: [4.6, 0.0], height_m: 1.0}", "{xy_m: [3.0, 1.0], height_m: 1.0}", "mission.waypoints[3]", 46,
+    ("{xy_m: [4.6, 0.0], height_m: 1.0}", "{xy_m: [3.0, 1.0], height_m: 1.0}", "mission.waypoints[3]", 49,
      "inside wall 0"),
-    ("{xy_m: [3.8, 0.0], height_m: 1.0}", "{xy_m: [3.8, 1.2], height_m: 1.0}", "mission.waypoints[2]", 45,
+    ("{xy_m: [3.8, 0.0], height_m: 1.0}", "{xy_m: [3.8, 1.2], height_m: 1.0}", "mission.waypoints[2]", 48,
      "hits wall 0 (outside its openings"),
-    ("{xy_m: [3.8, 0.0], height_m: 1.0}", "{xy_m: [3.8, 0.35], height_m: 1.0}", "mission.waypoints[2]", 45,
+    ("{xy_m: [3.8, 0.0], height_m: 1.0}", "{xy_m: [3.8, 0.35], height_m: 1.0}", "mission.waypoints[2]", 48,
      "passes through opening 0 of wall 0 with less than the vehicle radius 0.3 m"),
     ("[1.7, 0.0], height_m: 1.0}  # the realign stop before the window: 1 m of room to the wall\n"
      "    - {xy_m: [3.8, 0.0], height_m: 1.0}",
-     "[1.7, 0.0], height_m: 2.7}\n    - {xy_m: [3.8, 0.0], height_m: 2.7}", "mission.waypoints[2]", 45,
+     "[1.7, 0.0], height_m: 2.7}\n    - {xy_m: [3.8, 0.0], height_m: 2.7}", "mission.waypoints[2]", 48,
      "the leg from waypoint 1 to waypoint 2 hits wall 0"),  # 0.2 m over the wall's top
 ])
 def test_unflyable_geometry_is_refused_at_the_waypoint(tmp_path, old, new, key_path, line, reason):

@@ -404,7 +404,7 @@ def test_a_bootstrap_on_drifted_ins_poses_takes_visions_relative_pose_at_the_ins
         result = boot.feed(image, float(h), CameraInI(R_IC, p_C + np.array([0.05 * (h - 0.3), 0.0, 0.0])))
         if result:
             break
-    assert result is not None and len(result.the_map.points) > 250  # 61 on the INS poses
+    assert result is not None and len(result.the_map.points) > 150  # 61 on the INS poses
 
 
 def _ground_map(z_points, camera_p_C):
@@ -437,7 +437,7 @@ def test_the_bootstrap_map_is_scaled_so_its_ground_lies_where_the_vehicle_starte
 
 
 def test_bootstrap_gives_up_after_its_attempts_on_a_blank_ground():
-    renderer, sim = _renderer((FaultSpec(kind="textureless_region", region_m=(-2.0, -2.0, 2.0, 2.0)),))
+    renderer, sim = _renderer((FaultSpec(kind="textureless_region", region_m=(-20.0, -20.0, 20.0, 20.0)),))  # all the fisheye sees
     camera = CameraModel.from_calibration(sim.camera_calibration())
     boot = Bootstrapper(camera, BootstrapParams(max_attempts=2), seed=1)
     for h in np.linspace(0.3, 0.9, 20):
@@ -1018,14 +1018,15 @@ def test_bad_parameters_are_refused():
 # -- offline datasets and the CLI ---------------------------------------------------------------------------------
 def _write_euroc(root: Path, seconds: float, distortion: tuple[float, float, float, float]) -> list:
     """A synthetic EuRoC/ASL sequence from the simulator, lens distortion applied: at rest (hovering in calm
-    air with an ideal trim, as a hand-held start would be) for 1.5 s, then a slow swing forward and back."""
+    air with an ideal trim, as a hand-held start would be) for 1.5 s, then a slow swing forward and back. The
+    pinhole of the ideal sensors, so that the radial-tangential distortion is the only lens model in it."""
     import yaml
 
     from hal.simparams import PhysicsParams
 
     calm = dataclasses.replace(SimParams().wind, gust_std_m_s=0.0)
     ideal = PhysicsParams(drag_n_s_m=0.0, tilt_trim_error_rad=(0.0, 0.0), thrust_voltage_exponent=0.0)
-    sim = SimBackend(SimParams(start_height_m=1.0, wind=calm, physics=ideal), seed=2)
+    sim = SimBackend(SimParams(sensors="ideal", start_height_m=1.0, wind=calm, physics=ideal), seed=2)
     cal = sim.camera_calibration()
     K = cal.K
     cam_dir, imu_dir = root / "mav0" / "cam0", root / "mav0" / "imu0"

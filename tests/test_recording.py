@@ -256,7 +256,7 @@ def test_a_flight_records_a_euroc_dataset(tmp_path):
     import yaml
 
     sensor = yaml.safe_load((mav0 / "cam0" / "sensor.yaml").read_text())
-    assert sensor["resolution"] == [752, 480] and sensor["distortion_model"] == "radial-tangential"
+    assert sensor["resolution"] == [752, 480] and sensor["distortion_model"] == "equidistant"  # the realistic fisheye
 
 
 def test_run_dataset_estimate_and_evo_close_the_round_trip(tmp_path, capsys):

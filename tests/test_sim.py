@@ -156,7 +156,7 @@ def test_camera_blackout_and_occlusion_faults_darken_frames():
 def test_textureless_and_checker_regions_paint_the_ground():
     faults = (FaultSpec("textureless_region", region_m=(-1.0, -1.0, 1.0, 1.0)),
               FaultSpec("checker_region", region_m=(2.0, -1.0, 4.0, 1.0), cell_m=0.1))
-    sim = SimBackend(SimParams(start_height_m=0.5, faults=faults), seed=2)
+    sim = SimBackend(SimParams(sensors="ideal", start_height_m=0.5, faults=faults), seed=2)
     sim.clock().sleep_until(0.1)
     assert sim.read().frames[-1].image.std() < 4  # noise only, nothing to track
     ground = sim.ground()
@@ -170,7 +170,7 @@ def test_textureless_and_checker_regions_paint_the_ground():
 def test_a_region_with_a_time_window_paints_the_ground_only_inside_it():
     fault = FaultSpec("textureless_region", region_m=(-3.0, -3.0, 3.0, 3.0), start_s=0.15, duration_s=0.1)
     assert not fault.permanent and FaultSpec("checker_region", region_m=(0.0, 0.0, 1.0, 1.0)).permanent
-    sim = SimBackend(SimParams(start_height_m=2.0, faults=(fault,)), seed=2)  # falling, still high
+    sim = SimBackend(SimParams(sensors="ideal", start_height_m=2.0, faults=(fault,)), seed=2)  # falling, still high
     clock = sim.clock()
     stds = {}
     for t in (0.1, 0.2, 0.3):

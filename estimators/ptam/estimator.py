@@ -186,7 +186,8 @@ class PtamEstimator(Estimator):
 
         stored = load_map(Path(path))
         mine, theirs = self.camera, stored.camera
-        if (mine.width, mine.height) != (theirs.width, theirs.height) or not np.allclose(
+        if (mine.width, mine.height, mine.distortion_model) != (theirs.width, theirs.height,
+                                                                 theirs.distortion_model) or not np.allclose(
                 [mine.fx, mine.fy, mine.cx, mine.cy, *mine.distortion],
                 [theirs.fx, theirs.fy, theirs.cx, theirs.cy, *theirs.distortion], rtol=1e-3, atol=1e-3):
             raise ValueError(f"map_path: {path}: the stored map was made with another camera calibration")

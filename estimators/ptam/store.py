@@ -99,7 +99,8 @@ def _write_version(folder: Path, the_map: Map, camera: CameraModel, alignment: M
     sidecar = {
         "format": FORMAT,
         "camera": {"width": camera.width, "height": camera.height, "fx": camera.fx, "fy": camera.fy,
-                   "cx": camera.cx, "cy": camera.cy, "distortion": list(camera.distortion)},
+                   "cx": camera.cx, "cy": camera.cy, "distortion": list(camera.distortion),
+                   "distortion_model": camera.distortion_model},
         "alignment": {"scale": alignment.scale, "R_IM": alignment.R_IM.tolist(), "t_IM": alignment.t_IM.tolist()},
         "metric": bool(metric),
         "keyframes": [{"id": k, "t_s": the_map.keyframes[k].t_s} for k in kf_ids],
@@ -163,7 +164,7 @@ def load_map(path: str | Path) -> StoredMap:
         raise MapStoreError(f"{directory / 'features.npz'}: unreadable: {exc}") from None
     cam = sidecar["camera"]
     camera = CameraModel(cam["width"], cam["height"], cam["fx"], cam["fy"], cam["cx"], cam["cy"],
-                         tuple(cam["distortion"]))
+                         tuple(cam["distortion"]), cam.get("distortion_model", "radial-tangential"))
     times = {kf["id"]: kf["t_s"] for kf in sidecar["keyframes"]}
     the_map = Map()
     for image_id in sorted(rec.images):

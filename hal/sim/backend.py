@@ -302,8 +302,7 @@ class SimBackend(VehicleBackend):
     def _sample_imu(self) -> None:
         s, t, g = self.body.state, self.time_s, self.vehicle.g_m_s2
         if self.on_ground or self.crashed:
-            a_I = (0.0, 0.0, 0.0)
-            rates = (0.0, 0.0, 0.0)
+            a_I, rates = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
             if self._impact_dv_I is not None:
                 a_I = tuple(dv * self.params.imu.rate_hz for dv in self._impact_dv_I)
                 self._impact_dv_I = None
@@ -312,8 +311,8 @@ class SimBackend(VehicleBackend):
                                           self.gusts.wind())
         f_H = specific_force_H(s[6], s[8], s[10], (a_I[0], a_I[1], a_I[2] - g))
         extra_a, extra_g = self.faults.imu_bias(t)
-        thrust_ratio = self._thrust_n / self.vehicle.hover_thrust_n if self._armed and not self.crashed else 0.0
-        accel, gyro = self.imu.sample(f_H, rates, extra_a, extra_g, thrust_ratio)
+        accel, gyro = self.imu.sample(f_H, rates, extra_a, extra_g, self._thrust_n / self.vehicle.hover_thrust_n
+                                      if self._armed and not self.crashed else 0.0)
         self._imu_buf.append(ImuSample(t_s=t, accel_H=accel, gyro_H=gyro))
 
     def _sample_baro(self) -> None:
@@ -323,7 +322,7 @@ class SimBackend(VehicleBackend):
         self._att_latest = self.attitude.estimate(self.time_s, self.body.state)
 
     def _capture_frame(self) -> None:
-        yaw_rate = 0.0 if self.on_ground or self.crashed else self._cmd.yaw_rate_rad_s
+        yaw_rate = self._cmd.yaw_rate_rad_s * (not (self.on_ground or self.crashed))
         self._frame_buf.append(self.camera.capture(self.time_s, self.body.state, yaw_rate, self.faults))
 
     def _check_open(self) -> None:
