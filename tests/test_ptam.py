@@ -1380,3 +1380,32 @@ def test_a_realign_of_a_tilt_a_gyro_bias_can_have_built_up_is_applied():
     f = AttitudeFilter(np.eye(3), 0.0, AttitudeGains())
     assert f.max_tilt_drift_rad(0.0) == 0.0
     assert math.degrees(f.max_tilt_drift_rad(2.0)) == pytest.approx(math.degrees(2.0 * 0.05))
+
+
+@pytest.mark.parametrize("lens", ["pinhole", "fisheye"])
+def test_two_view_geometry_selects_the_homography_over_a_plane_and_the_essential_matrix_over_clutter(lens):
+    """The bootstrap's model selection (pycolmap's E / F / H): a flat ground is PLANAR, a ground with boxes and a
+    wall in view (depths 0.4-1.4 m, not one plane) CALIBRATED, each with the true relative rotation and
+    translation direction, through the lens's own model (the fisheye: OPENCV_FISHEYE)."""
+    from estimators.ptam.colmap import two_view
+
+    camera = (CameraModel(752, 480, 315.5, 315.5, 375.5, 239.5) if lens == "pinhole" else
+              CameraModel(752, 480, 287.2, 287.2, 375.5, 239.5, (0.02, -0.005, 0.0, 0.0), "equidistant"))
+    rng = np.random.default_rng(7)
+    cam2_from_cam1 = Pose(so3_exp(np.array([0.02, -0.03, 0.05])), np.array([0.12, 0.03, -0.02]))
+    flat = np.column_stack((rng.uniform(-1.2, 1.2, (300, 2)), np.full(300, 1.0)))
+    boxes = flat.copy()
+    boxes[:100, 2] = rng.uniform(0.4, 0.8, 100)  # box tops
+    boxes[100:160] = np.column_stack((np.full(60, 0.8), rng.uniform(-0.8, 0.8, 60), rng.uniform(0.3, 1.0, 60)))  # a wall
+    for points, expected in ((flat, "PLANAR"), (boxes, "CALIBRATED")):
+        uv1, front1 = camera.project(points)
+        uv2, front2 = camera.project(cam2_from_cam1.apply(points))
+        keep = front1 & front2 & camera.inside(uv1, 5.0) & camera.inside(uv2, 5.0)
+        uv1 = uv1[keep] + rng.normal(0.0, 0.3, (keep.sum(), 2))
+        uv2 = uv2[keep] + rng.normal(0.0, 0.3, (keep.sum(), 2))
+        result = two_view(camera, uv1, uv2, seed=1)
+        assert result is not None and result.config == expected, (lens, expected, result and result.config)
+        assert math.degrees(float(np.linalg.norm(so3_log(result.cam2_from_cam1.R @ cam2_from_cam1.R.T)))) < 0.5
+        direction = cam2_from_cam1.t / np.linalg.norm(cam2_from_cam1.t)
+        assert float(result.cam2_from_cam1.t @ direction) > math.cos(math.radians(3.0))
+        assert len(result.inliers) > 0.9 * keep.sum()
