@@ -1409,3 +1409,21 @@ def test_two_view_geometry_selects_the_homography_over_a_plane_and_the_essential
         direction = cam2_from_cam1.t / np.linalg.norm(cam2_from_cam1.t)
         assert float(result.cam2_from_cam1.t @ direction) > math.cos(math.radians(3.0))
         assert len(result.inliers) > 0.9 * keep.sum()
+
+
+def test_a_frame_is_stamped_at_its_images_instant():
+    """The stamp less the calibration's camera-IMU offset and half the exposure the driver reports: the instant the
+    image shows, at which the inertial rotation is held (5 ms late, the realistic hover's position jittered 1.3 mm
+    frame to frame against 0.09 mm)."""
+    from hal.types import CameraFrame
+
+    sim = SimBackend(SimParams(sensors="realistic"), seed=0)
+    cal = sim.camera_calibration()
+    assert cal.time_offset_s > 0.0 and cal.distortion_model == "equidistant"
+    est = PtamEstimator(PtamParams(), EstimatorContext(sim.vehicle, 0, cal))
+    frame = CameraFrame(2.0, 5, cal.width, cal.height, image=np.zeros((cal.height, cal.width), np.uint8),
+                        exposure_s=0.004)
+    at_image = est.front._at_image_instant(frame)
+    assert at_image.t_capture_s == pytest.approx(2.0 - cal.time_offset_s - 0.002, abs=1e-12)
+    assert (at_image.seq, at_image.exposure_s) == (5, 0.004) and at_image.image is frame.image
+    est.close()

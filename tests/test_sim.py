@@ -486,3 +486,39 @@ def test_the_fisheye_renders_the_ground_where_opencv_fisheye_projects_it(tmp_pat
     print(f"fisheye render vs cv2.fisheye: {len(errors)} dots to {max(angles):.0f} deg, max {max(errors):.3f} px, "
           f"median {float(np.median(errors)):.3f} px")
     assert max(errors) < 0.5, (max(errors), float(np.median(errors)))
+
+
+def test_auto_exposure_corrects_a_brightness_step_with_its_lag_and_a_dark_scene_costs_exposure_then_gain():
+    from hal.sim.imaging import AutoExposure
+
+    camera = CameraParams().resolved("realistic")
+    loop, dt = AutoExposure(camera), 1.0 / camera.rate_hz
+    assert loop.step(1.0, dt) == pytest.approx((camera.exposure_s, 1.0, 1.0))
+    boosts = [loop.step(3.0, dt)[2] * 3.0 for _ in range(60)]  # a x3 brightness step, seen by frames for 2 s
+    assert boosts[0] > 2.5  # the first frame after the step is nearly three times too bright
+    tau_frames = camera.auto_exposure_tau_s * camera.rate_hz  # after one time constant 63 % of the log error is gone
+    assert math.log(boosts[int(round(tau_frames)) - 1]) == pytest.approx(math.log(3.0) * math.exp(-1.0), rel=0.1)
+    assert boosts[-1] == pytest.approx(1.0, abs=0.01)
+    for _ in range(90):
+        exposure, gain, boost = loop.step(0.1, dt)  # ten times too dark: exposure at its ceiling (x3), then gain
+    assert exposure == camera.exposure_max_s and gain == pytest.approx(10.0 / 3.0, rel=1e-3)
+    for _ in range(90):
+        exposure, gain, boost = loop.step(0.02, dt)  # fifty times: gain at its ceiling too, the frame stays dark
+    assert gain == camera.gain_max and boost == pytest.approx(camera.exposure_max_s / camera.exposure_s * 4.0)
+    ideal = AutoExposure(CameraParams().resolved("ideal"))
+    assert ideal.step(3.0, dt) == (0.0, 1.0, 1.0)
+
+
+def test_motion_blur_is_the_image_centres_motion_in_the_exposure():
+    """A vehicle at 1 m moving 1 m/s along body x: the centre moves f * v / Z * exposure pixels along image -y
+    (image y is body -x), so the frame has that blur and an ideal one has none."""
+    sim = SimBackend(SimParams(sensors="realistic", start_height_m=1.0), seed=1)
+    s = list(sim.body.state)
+    s[3] = 1.0  # v_x, the vehicle level at 1 m
+    cam = sim.camera
+    exposure_s = cam.params.exposure_s
+    pose = (s[6], s[8], s[10], s[0], s[1], s[2])
+    du, dv = cam._blur_px(pose, s, 0.0, exposure_s)
+    depth = 1.0 - cam.params.mount_offset_H_m[2]
+    assert math.hypot(du, dv) == pytest.approx(cam.calibration.fx * exposure_s / depth, rel=0.02)
+    assert abs(dv) > 10 * abs(du)
