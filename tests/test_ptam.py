@@ -1228,16 +1228,18 @@ mission:
 @pytest.mark.sitl
 @pytest.mark.parametrize("kind", ["checker_region", "textureless_region"])
 def test_flying_onto_bad_ground_ends_lost_in_safe_thrust_never_wrong(kind):
-    """A leg onto a wide checkerboard (or texture-less floor) beyond the mapped ground: tracking degrades,
-    is lost, the executive goes to safe thrust and, with nothing mapped in view, lands blind. No pose
-    reported usable is off by more than a few centimetres."""
-    result = _bad_ground_mission(kind, "region_m: [1.8, -3.0, 5.0, 3.0]",
-                                 "[{xy_m: [3.0, 0.0], height_m: 1.0, timeout_s: 20.0}, {xy_m: [0.0, 0.0], height_m: 1.0}]")
+    """A leg onto a wide checkerboard (or texture-less floor) beyond the mapped ground: tracking degrades over the
+    region, the executive leaves the leg on a failsafe (safe thrust when lost; on the realistic fisheye the
+    checkerboard first tracks POOR: a hold, then a landing, blind once lost) and lands. No pose reported usable is
+    off by more than a few centimetres."""
+    # the region reaches past what the 150 deg fisheye sees (3.7 m at 1 m): at x = 6 nothing mapped is in view
+    result = _bad_ground_mission(kind, "region_m: [1.8, -20.0, 20.0, 20.0]",
+                                 "[{xy_m: [6.0, 0.0], height_m: 1.0, timeout_s: 40.0}, {xy_m: [0.0, 0.0], height_m: 1.0}]")
     s = result.summary
-    states = [state for _, state in s["states"]]
-    assert "safethrust" in states and states[states.index("safethrust") - 1].startswith("flight"), states
-    assert s["outcome"] in ("landed", "safe_landed"), s["transitions"]
-    lost_at = next(rec.t_s for rec in result.recorder.records if rec.state == "safethrust")
+    failsafe = next(t for t in s["transitions"] if t[1].startswith("flight") and t[3].startswith("fs_"))
+    assert failsafe[3] in ("fs_safethrust", "fs_hold", "fs_land"), s["transitions"]
+    assert s["outcome"] in ("landed", "safe_landed") and s["truth_outcome"] == "landed", s["transitions"]
+    lost_at = failsafe[0]
     truth_x = [t.r_I[0] for t in result.recorder.truth_at_pose if abs(t.t_s - lost_at) < 0.1]
     assert truth_x and min(truth_x) > 1.8  # lost over the region, not before it
     assert _worst_tracked_error(result) < 0.05
@@ -1248,7 +1250,7 @@ def test_flying_onto_bad_ground_ends_lost_in_safe_thrust_never_wrong(kind):
 def test_bad_ground_under_a_hover_is_lost_then_relocalised_on_the_surviving_map(kind):
     """The ground under a hovering vehicle turns into a checkerboard (or goes texture-less) for 2 s and
     back: lost at once, safe thrust, then relocalisation on the map built before, and the mission goes on."""
-    result = _bad_ground_mission(kind, "region_m: [-3.0, -3.0, 3.0, 3.0], start_s: 15.0, duration_s: 2.0",
+    result = _bad_ground_mission(kind, "region_m: [-20.0, -20.0, 20.0, 20.0], start_s: 15.0, duration_s: 2.0",
                                  "[{xy_m: [0.0, 0.0], height_m: 1.0, dwell_s: 20.0, timeout_s: 60.0}]")
     s = result.summary
     states = [state for _, state in s["states"]]
@@ -1257,7 +1259,7 @@ def test_bad_ground_under_a_hover_is_lost_then_relocalised_on_the_surviving_map(
     poses = [p for rec in result.recorder.records for p in rec.poses]
     during = [p for p in poses if 15.05 <= p.t_capture_s < 16.95]
     assert during and all(p.quality is TrackingQuality.LOST and not p.has_pose for p in during)
-    after = [p for p in poses if p.t_capture_s >= 17.0]
+    after = [p for p in poses if p.t_capture_s >= 16.95]  # a frame's instant is 4.7 ms before its stamp
     assert any("relocalised" in p.flags for p in after)
     assert min(p.keyframes for p in after) >= max(p.keyframes for p in poses if p.t_capture_s < 15.0)
     assert _worst_tracked_error(result) < 0.05
