@@ -95,7 +95,7 @@ def search_in_keyframe(camera: CameraModel, image: np.ndarray, pose: Pose, kf: K
     warp = PlaneWarp(camera, pose.compose(kf.pose.inverse()), plane[0], plane[1])
     uv_warped = warp.transfer(uv_kf)
     if options.levels == 0:
-        warped = warp.push_patches(kf.image, uv_kf, options.window_px + 4)
+        warped = warp.push_patches(kf.image, uv_kf, uv_warped, options.window_px + 4)
     else:
         warped = warp.push(kf.image)
     return klt.track(warped, image, uv_warped, uv_guess, options)

@@ -81,15 +81,15 @@ class PlaneWarp:
                                        borderMode=border, borderValue=0)
         return self._remap(image_to, self.H_rays, border)
 
-    def push_patches(self, image_from: np.ndarray, uv_from: np.ndarray, tile_px: int) -> np.ndarray:
-        """`push`, computed only in tiles around the points' transferred pixels (zero elsewhere): what a KLT
-        without a pyramid reads. Each tile is warped by the homography that is exact at its point's corners."""
+    def push_patches(self, image_from: np.ndarray, uv_from: np.ndarray, uv_to: np.ndarray, tile_px: int
+                     ) -> np.ndarray:
+        """`push`, computed only in tiles around the points' pixels uv_to = transfer(uv_from) (zero elsewhere):
+        what a KLT without a pyramid reads. Each tile is warped by the homography exact at its point's corners."""
         width, height = self._size()
         canvas = np.zeros((height, width), np.uint8)
         if len(uv_from) == 0:
             return canvas
         half = tile_px // 2
-        uv_to = self.transfer(uv_from)
         local = self._local_homographies(uv_from, half) if self.H is None else None
         for i, (u, v) in enumerate(np.floor(uv_to).astype(int)):
             x0, y0 = max(0, u - half), max(0, v - half)
