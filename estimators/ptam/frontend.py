@@ -16,7 +16,7 @@ from estimators.ptam.bootstrap import Bootstrapper, BootstrapParams
 from estimators.ptam.camera import CameraModel
 from estimators.ptam.exposure import ExposureNormaliser
 from estimators.ptam.frames import Pose
-from estimators.ptam.inertial import Inertial
+from estimators.ptam.inertial import Inertial, hold_to
 from estimators.ptam.keyframes import KeyframePolicy
 from estimators.ptam.mapdata import EMPTY_SNAPSHOT, MapSnapshot
 from estimators.ptam.mapper import KeyframeRequest
@@ -54,6 +54,7 @@ class FrontEnd:
         self.frame_index = 0
         self.last_frame_seq = -1
         self.last_estimate: PoseEstimate | None = None
+        self._last_imu: ImuSample | None = None  # the newest sample stepped: held to a frame's instant
 
     def feed(self, batch: SensorBatch) -> list[PoseEstimate]:
         """One sensor batch: IMU samples up to each frame's capture, then the frame (every n-th is processed)."""
@@ -68,11 +69,14 @@ class FrontEnd:
                 self.inertial.level_with(onboard)
                 onboard = None
             self.inertial.imu_step(sample)
+            self._last_imu = sample
 
         for frame in sorted((self._at_image_instant(f) for f in batch.frames), key=lambda f: f.t_capture_s):
             while i < len(samples) and samples[i].t_s <= frame.t_capture_s + 1e-9:
                 step(samples[i])
                 i += 1
+            if self._last_imu is not None:
+                hold_to(self.inertial, frame.t_capture_s, self._last_imu)
             self.frame_index += 1
             if (self.frame_index - 1) % self.params.process_every_n_frames:
                 continue

@@ -298,3 +298,15 @@ def seat_on_excitation(ekf: ScaleEkf, recorder: ExcitationRecorder, t_s: float, 
     ekf.seat_scale(fit.scale, recorder.params.measured_scale_std, z_map, t_IM, lever_I)
     recorder.clear()
     return True
+
+
+def hold_to(inertial: Inertial, t_s: float, last: ImuSample) -> None:
+    """The attitude and the EKF carried from the last IMU sample to t_s on its values (zero-order hold), so a frame
+    between two samples is fused at its own instant, not at the sample before it. AscTec's 100 Hz samples put up
+    to 10 ms, jittering frame to frame, between the two: the rotation held for the image was that much early and
+    the realistic hover wandered 7 cm at 0.13 Hz, never converging (campaign cases 1001 1014 1019 1033)."""
+    if inertial.attitude is None or not inertial.params.use_imu or t_s <= last.t_s:
+        return
+    inertial.attitude.propagate(t_s, np.asarray(last.gyro_H))
+    if inertial.ekf.initialized:
+        inertial.ekf.predict(t_s, np.asarray(last.accel_H), inertial.attitude.R_IH)
