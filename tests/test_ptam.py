@@ -277,6 +277,52 @@ def test_across_a_gap_in_the_imu_samples_the_motion_is_unknown_not_integrated():
     assert ekf.update(np.array([0.4, 0.1, 0.0]), np.zeros(3), np.zeros(3))  # where vision finds it after the gap
 
 
+def test_a_reseat_after_seconds_of_dead_reckoning_keeps_the_velocity_open():
+    """Lost for 6 s with a 0.05 m/s^2 bias error, the EKF's velocity is 0.3 m/s off and it knows it (std over
+    0.3 m/s). Re-seated on a relocalised position, that variance stays, so the next visual positions of a
+    vehicle that hovers are taken (at 0.1 m/s they were all gated out) and the velocity comes back."""
+    ekf = ScaleEkf(ScaleEkfParams(), 9.81)
+    ekf.initialize(0.0, np.array([0.0, 0.0, -1.0]), np.zeros(3), 1.0, 0.02)
+    ekf.P[6:9, 6:9] = np.eye(3) * 0.1 ** 2  # a bias opened to a step's std (see `_open_bias`)
+    drifting = np.array([0.0, 0.0, -9.81 + 0.05])  # the vehicle hovers; its accelerometer reads 0.05 off
+    for k in range(1, 1201):
+        ekf.predict(k * 0.005, drifting, np.eye(3))
+    assert abs(ekf.velocity[2]) > 0.25 and math.sqrt(ekf.P[5, 5]) > 0.3
+    ekf.reset_motion(np.array([0.0, 0.0, -1.0]), ekf.velocity, np.zeros(3), np.zeros(3))
+    assert math.sqrt(ekf.P[5, 5]) > 0.3
+    taken = []
+    for k in range(1201, 1601):
+        ekf.predict(k * 0.005, drifting, np.eye(3))
+        if k % 7 == 0:
+            taken.append(ekf.update(np.array([0.0, 0.0, -1.0]), np.zeros(3), np.zeros(3)))
+    assert all(taken) and abs(ekf.velocity[2]) < 0.02
+    fresh = ScaleEkf(ScaleEkfParams(), 9.81)  # a velocity known better than a fresh start's is opened to it
+    fresh.initialize(0.0, np.zeros(3), np.zeros(3), 1.0, 0.02)
+    fresh.P[3:6, 3:6] = np.eye(3) * 1e-6
+    fresh.reset_motion(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
+    assert np.allclose(np.diag(fresh.P)[3:6], ScaleEkfParams().initial_velocity_std_m_s ** 2)
+
+
+def test_a_drifted_dead_reckoned_height_does_not_say_too_close():
+    """The EKF's height says "too close" only while its std is under `height_known_std_m`: lost for seconds it
+    drifts (a 3 s blackout: 1 m up, std 1.4 m) and a drifted "too close" kept the tracker from relocalising."""
+    from estimators.ptam.attitude import AttitudeFilter, AttitudeGains
+    from estimators.ptam.inertial import Inertial
+
+    params = PtamParams()
+    inertial = Inertial(params, Mount(np.eye(3), np.zeros(3)), 9.81)
+    inertial.attitude = AttitudeFilter(np.eye(3), 0.0, AttitudeGains())
+    inertial.ekf.initialize(0.0, np.array([0.0, 0.0, -0.05]), np.zeros(3), 1.0, 0.02)
+    assert inertial.too_close()  # 5 cm over the ground, known to 3 mm
+    inertial.ekf.P[2, 2] = (0.5 * params.height_known_std_m) ** 2
+    assert inertial.too_close()
+    inertial.ekf.P[2, 2] = (2.0 * params.height_known_std_m) ** 2
+    assert not inertial.too_close()
+    inertial.ekf.x[2] = -1.0
+    inertial.ekf.P[2, 2] = 0.003 ** 2
+    assert not inertial.too_close()
+
+
 def test_the_rest_detector_averages_the_whole_rest_and_latches_on_the_first_motion():
     """Running sums against numpy's mean over every rest sample (10 min at 200 Hz), then a 0.3 m/s^2 push."""
     from estimators.ptam.imu import RestDetector

@@ -101,10 +101,15 @@ class Inertial:
         return self.mount.camera_from_body(self.ekf.position, self.attitude.R_IH)
 
     def too_close(self) -> bool:
-        """Camera nearer the ground than tracking is trusted (IMU-anchored height, ground at z_I = 0)."""
+        """Camera nearer the ground than tracking is trusted (IMU-anchored height, ground at z_I = 0). The EKF's
+        height says so only while its std is under `height_known_std_m`: lost for seconds, it dead-reckons on
+        the accelerometer and drifts (a 3 s blackout: 1 m up at a std of 1.4 m), and a drifted "too close"
+        kept the tracker from relocalising at 1 m over the map it had lost."""
         if not (self.params.ground_check and self.params.use_imu):
             return False
         if self.ekf.initialized and self.attitude is not None:
+            if self.ekf.P[2, 2] > self.params.height_known_std_m ** 2:
+                return False
             _, p_C = self.ekf_camera()
         else:
             ins = self.ins_camera()
@@ -250,7 +255,8 @@ class Inertial:
         t0, t1 = window[0][0], window[-1][0]
         accel = np.array([s[1] for s in window])
         attitudes = np.array([s[2] for s in window])
-        correction = gravity_correction(accel, attitudes, self._velocity_at(t0), self._velocity_at(t1), t1 - t0)
+        correction = gravity_correction(accel, attitudes, velocity_at(self._velocities, t0),
+                                        velocity_at(self._velocities, t1), t1 - t0)
         limit_deg = self.params.max_realign_deg
         if self.attitude is not None:  # a gyro bias tilts the held attitude at up to its bound since the last realign
             limit_deg = min(limit_deg + math.degrees(self.attitude.max_tilt_drift_rad(t1)), MAX_REALIGN_DRIFT_DEG)
@@ -278,11 +284,14 @@ class Inertial:
         r_after, _ = self.body_in_I(self.last_pose_M)
         return RealignResult(True, correction.angle_rad, r_after - r_I)
 
-    def _velocity_at(self, t_s: float) -> np.ndarray:
-        if not self._velocities:
-            return np.zeros(3)
-        times = np.array([t for t, _ in self._velocities])
-        return self._velocities[int(np.argmin(np.abs(times - t_s)))][1]
+
+
+def velocity_at(velocities: deque[tuple[float, np.ndarray]], t_s: float) -> np.ndarray:
+    """The EKF velocity recorded nearest t_s (zero with none)."""
+    if not velocities:
+        return np.zeros(3)
+    times = np.array([t for t, _ in velocities])
+    return velocities[int(np.argmin(np.abs(times - t_s)))][1]
 
 
 def seat_on_excitation(ekf: ScaleEkf, recorder: ExcitationRecorder, t_s: float, z_map: np.ndarray, t_IM: np.ndarray,

@@ -40,6 +40,7 @@ class PtamParams:
     max_keyframes: int = 300
     bootstrap_attempts: int = 10
     min_tracking_height_m: float = 0.12  # camera height below which poses are not trusted (IMU-anchored)
+    height_known_std_m: float = 0.1  # ... said by the EKF only while its height std is under this (lost: it drifts)
     max_prediction_error_m: float = 0.15  # visual pose this far from the inertial prediction: not GOOD
     max_prediction_error_deg: float = 5.0
     initial_scale_std: float = 0.02  # of the bootstrap's metric scale (the ground under the INS height, or a stored map)
@@ -65,7 +66,8 @@ PTAM_RANGES = {
     "max_keyframes": closed(1, 100_000), "bootstrap_attempts": closed(1, 1000), "relocalise_every_n_frames": closed(1, 1000),
     "keyframe_min_coverage": closed(0.0, 1.0), "keyframe_min_texture": closed(0.0, 1.0),
     "keyframe_min_distance_ratio": above(0.0, 10.0), "keyframe_depth_ratio": above(1.0, 10.0),
-    "min_tracking_height_m": closed(0.0, 10.0), "max_prediction_error_m": above(0.0, 10.0),
+    "min_tracking_height_m": closed(0.0, 10.0), "height_known_std_m": above(0.0, 10.0),
+    "max_prediction_error_m": above(0.0, 10.0),
     "max_prediction_error_deg": above(0.0, 180.0), "initial_scale_std": closed(0.0, 1.0),
     "metric_scale_std": above(0.0, 1.0), "realign_window_s": above(0.0, 60.0), "max_realign_deg": above(0.0, 90.0),
 }

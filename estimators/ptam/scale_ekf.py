@@ -188,13 +188,17 @@ class ScaleEkf:
         self.scale_budget = self.params.max_scale_budget
 
     def reset_motion(self, p_I: np.ndarray, v_I: np.ndarray, t_IM: np.ndarray, lever_I: np.ndarray) -> None:
-        """Re-seat position and velocity (after a relocalisation or many rejections), keep scale and bias."""
+        """Re-seat position and velocity (after a relocalisation or many rejections), keep scale and bias. The
+        velocity keeps its own variance when that is larger than a fresh start's: dead-reckoned for seconds while
+        lost it is off by as much (0.5 m/s after 7 s, std 0.7), and held to 0.1 m/s every visual position after a
+        relocalisation was rejected against it (the map found again, then lost again, frame after frame)."""
         pr = self.params
+        velocity_var = np.maximum(np.diag(self.P[V, V]), pr.initial_velocity_std_m_s ** 2)
         self.x[P] = p_I
         self.x[V] = v_I
         self.P[V, :] = 0.0
         self.P[:, V] = 0.0
-        self.P[V, V] = np.eye(3) * pr.initial_velocity_std_m_s ** 2
+        self.P[V, V] = np.diag(velocity_var)
         self._seat_position(t_IM, lever_I)
         self.rejected_in_row = 0
 
