@@ -130,7 +130,7 @@ def entity(ns: int, entity_id: str, cubes=(), lines=(), metadata: dict[str, str]
 
 
 def world_scene(ns: int, world, geofence, waypoints: list) -> dict:
-    """Walls (boxes), window rims (loops), the geofence (its box's edges) and the waypoint path, in `world`."""
+    """Walls and boxes (cubes), window rims (loops), the geofence (its box's edges) and the waypoint path, in `world`."""
     entities = []
     grey, gold, red, blue = color(0.6, 0.6, 0.65, 0.6), color(1.0, 0.8, 0.0), color(1.0, 0.2, 0.2), color(0, 0.6, 1)
     for i, wall in enumerate(world.walls):
@@ -146,6 +146,11 @@ def world_scene(ns: int, world, geofence, waypoints: list) -> dict:
         wall_box = cube(((x0 + x1) / 2, (y0 + y1) / 2, -wall.height_m / 2),
                         (wall.length_m, wall.thickness_m, wall.height_m), yaw, grey)
         entities.append(entity(ns, f"wall_{i}", cubes=[wall_box], lines=rims))
+    for i, box in enumerate(world.boxes):
+        (x0, y0), (x1, y1) = box.min_m, box.max_m
+        entities.append(entity(ns, f"box_{i}", cubes=[cube(((x0 + x1) / 2, (y0 + y1) / 2, -box.height_m / 2),
+                                                            (x1 - x0, y1 - y0, box.height_m), 0.0,
+                                                            color(0.65, 0.55, 0.4, 0.8))]))
     if geofence is not None:
         (xa, xb), (ya, yb), top = geofence.x_m, geofence.y_m, -geofence.max_height_m
         corners = [(x, y, z) for z in (0.0, top) for x, y in ((xa, ya), (xb, ya), (xb, yb), (xa, yb))]

@@ -148,6 +148,10 @@ def _walls(top, side, mission) -> None:
         labelled.add((id(ax), name))
         return name
 
+    for box in mission.world.boxes:
+        (x0, y0), (x1, y1) = box.min_m, box.max_m
+        top.fill([x0, x1, x1, x0], [y0, y0, y1, y1], color="tan", ec="0.35", label=once(top, "boxes"), zorder=1)
+        side.fill([x0, x1, x1, x0], [0.0, 0.0, box.height_m, box.height_m], color="tan", ec="0.35", zorder=1)
     for wall in mission.world.walls:
         (x0, y0), (x1, y1) = wall.start_m, wall.end_m
         top.plot([x0, x1], [y0, y1], color="0.35", lw=3, label=once(top, "walls"), zorder=1)
@@ -202,6 +206,7 @@ def _trajectory(steps, truth, mission, out_dir: Path) -> Path:
             side.plot(wps[:, 0], wps[:, 2], "o", color="tab:blue", ms=5, label="waypoints", zorder=4)
             seen.append(np.column_stack([wps[:, :2], -wps[:, 2]]))
         seen += [np.array([(x, y, -w.height_m) for x, y in (w.start_m, w.end_m)]) for w in mission.world.walls]
+        seen += [np.array([(*b.min_m, -b.height_m), (*b.max_m, 0.0)]) for b in mission.world.boxes]
     if seen:
         (x0, x1), (y0, y1), (z0, z1) = _view_limits(np.vstack(seen))
         top.set_xlim(x0, x1)

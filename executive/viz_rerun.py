@@ -96,6 +96,11 @@ class RerunObserver:
                 ring = [(c[0] + o.radius_m * math.cos(a) * ux, c[1] + o.radius_m * math.cos(a) * uy,
                          c[2] - o.radius_m * math.sin(a)) for a in np.linspace(0, 2 * math.pi, 49)]
                 rec.log(f"world/walls/{i}/opening_{j}", rr.LineStrips3D([ring], colors=[(255, 200, 0)]), static=True)
+        for i, box in enumerate(world.boxes):
+            (x0, y0), (x1, y1) = box.min_m, box.max_m
+            rec.log(f"world/boxes/{i}", rr.Boxes3D(centers=[((x0 + x1) / 2, (y0 + y1) / 2, -box.height_m / 2)],
+                                                  half_sizes=[((x1 - x0) / 2, (y1 - y0) / 2, box.height_m / 2)],
+                                                  colors=[(170, 140, 100)]), static=True)
         if waypoints:
             rec.log("world/waypoints", rr.Points3D(np.array(waypoints), radii=0.04, colors=[(0, 200, 255)]),
                     static=True)

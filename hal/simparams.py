@@ -84,10 +84,12 @@ R_HC_DOWN = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 CAMERA_PROFILES: dict[str, dict[str, object]] = {
     "realistic": {"lens": "fisheye", "time_offset_s": 0.003, "time_offset_calibrated_s": 0.0027,
                   "mount_error_rad": (0.003, -0.002, 0.004),
-                  "exposure_s": 0.004, "auto_exposure_tau_s": 0.3, "vignetting": 0.3, "full_well_e": 6000.0},
+                  "exposure_s": 0.004, "auto_exposure_tau_s": 0.3, "vignetting": 0.3, "full_well_e": 6000.0,
+                  "sees_clutter": True},
     "ideal": {"lens": "pinhole", "time_offset_s": 0.0, "time_offset_calibrated_s": 0.0,
               "mount_error_rad": (0.0, 0.0, 0.0),
-              "exposure_s": 0.0, "auto_exposure_tau_s": 0.0, "vignetting": 0.0, "full_well_e": 0.0},
+              "exposure_s": 0.0, "auto_exposure_tau_s": 0.0, "vignetting": 0.0, "full_well_e": 0.0,
+              "sees_clutter": False},
 }
 LENSES = {"pinhole": 100.0, "fisheye": 150.0}  # each lens and its horizontal field of view when left out (deg)
 LENS_MAX_FOV_DEG = {"pinhole": 170.0, "fisheye": 200.0}
@@ -125,6 +127,7 @@ class CameraParams:
     vignetting: float | None = None  # brightness lost at the horizontal image edge (quadratic in radius)
     full_well_e: float | None = None  # electrons at gray 255: shot noise; 0 is none
     jpeg_quality: int = 0  # 1..100 compresses every frame; 0 is raw
+    sees_clutter: bool | None = None  # the walls' faces and the boxes are in the images (`hal.sim.scene`), not just the ground
 
     def validate(self) -> None:
         check_ranges(self, CAMERA_RANGES)

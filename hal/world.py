@@ -160,18 +160,67 @@ class Wall:
 
 
 @dataclass(frozen=True)
+class Box:
+    """A solid block standing on the ground (a crate, a step, a table): an axis-aligned footprint and a height."""
+
+    min_m: tuple[float, float]
+    max_m: tuple[float, float]
+    height_m: float = 0.3
+
+    def validate(self) -> None:
+        check_ranges(self, BOX_RANGES)
+        if not (self.max_m[0] > self.min_m[0] and self.max_m[1] > self.min_m[1]):
+            raise ValueError("max_m: a box needs max_m above min_m in x and in y")
+
+    @property
+    def lo(self) -> tuple[float, float, float]:
+        """The box's lower corner in (x, y, height)."""
+        return (self.min_m[0], self.min_m[1], 0.0)
+
+    @property
+    def hi(self) -> tuple[float, float, float]:
+        return (self.max_m[0], self.max_m[1], self.height_m)
+
+    def clearance(self, r_I: np.ndarray) -> float:
+        """Distance from r_I to the box (0 inside)."""
+        p = (float(r_I[0]), float(r_I[1]), -float(r_I[2]))
+        return math.sqrt(sum(max(lo - x, 0.0, x - hi) ** 2 for x, lo, hi in zip(p, self.lo, self.hi)))
+
+    def collides(self, r_I: np.ndarray, radius_m: float) -> bool:
+        return self.clearance(r_I) < radius_m
+
+    def leg_touches(self, r0_I: np.ndarray, r1_I: np.ndarray, radius_m: float, tolerance_m: float = 0.01) -> bool:
+        """True when a sphere moving straight from r0 to r1 comes within tolerance_m of the box."""
+        p0 = (float(r0_I[0]), float(r0_I[1]), -float(r0_I[2]))
+        v = (float(r1_I[0]) - p0[0], float(r1_I[1]) - p0[1], -float(r1_I[2]) - p0[2])
+        return _near_box(p0, v, self.lo, self.hi, radius_m + tolerance_m) is not None
+
+
+BOX_RANGES = {"min_m": closed(-1000.0, 1000.0), "max_m": closed(-1000.0, 1000.0), "height_m": above(0.0, 100.0)}
+MAX_BOXES = 64
+
+
+@dataclass(frozen=True)
 class World:
-    """The ground the camera sees and the walls the vehicle must not touch."""
+    """The ground the camera sees, and the walls and boxes the vehicle must not touch (the camera sees them too)."""
 
     ground: GroundSpec = GroundSpec()
     walls: tuple[Wall, ...] = ()
+    boxes: tuple[Box, ...] = ()
 
     def collision(self, r_I: np.ndarray, radius_m: float) -> int | None:
-        """Index of the first wall a sphere touches, or None."""
+        """Index of the first wall a sphere touches, or None; boxes count after the walls (len(walls) + i)."""
         for index, wall in enumerate(self.walls):
             if wall.collides(r_I, radius_m):
                 return index
+        for index, box in enumerate(self.boxes):
+            if box.collides(r_I, radius_m):
+                return len(self.walls) + index
         return None
+
+    def obstacle_name(self, index: int) -> str:
+        """"wall i" or "box j" of a `collision` index."""
+        return f"wall {index}" if index < len(self.walls) else f"box {index - len(self.walls)}"
 
     def landing_xy(self, x: float, y: float, clearance_m: float) -> tuple[float, float]:
         """The nearest (x, y) from which a vertical descent to the ground keeps `clearance_m` from every wall (a
@@ -186,6 +235,13 @@ class World:
                     uy = (wall.end_m[1] - wall.start_m[1]) / wall.length_m
                     push = math.copysign(keep, normal if normal != 0.0 else 1.0) - normal
                     x, y, moved = x - uy * push, y + ux * push, True
+            for box in self.boxes:  # off a box's footprint: out across its nearest side
+                x0, y0, x1, y1 = box.min_m[0] - clearance_m, box.min_m[1] - clearance_m, box.max_m[0] + clearance_m, \
+                    box.max_m[1] + clearance_m
+                if x0 < x < x1 and y0 < y < y1:
+                    exits = ((x - x0, x0, y), (x1 - x, x1, y), (y - y0, x, y0), (y1 - y, x, y1))
+                    _, x, y = min(exits)
+                    moved = True
             if not moved:
                 break
         return x, y
@@ -193,6 +249,11 @@ class World:
     def sweep(self, r0_I: list[float], r1_I: list[float], radius_m: float) -> tuple[int | None, list[tuple[int, int]]]:
         """A sphere moved from r0 to r1 (one simulation step): the wall it touches at r1, or None and the
         (wall, opening) pairs it passed through."""
+        if self.boxes:
+            r = np.array(r1_I)
+            for b_index, box in enumerate(self.boxes):
+                if box.collides(r, radius_m):
+                    return len(self.walls) + b_index, []
         if not self.walls:
             return None, []
         near = self.near_walls(r1_I[0], r1_I[1], radius_m + 0.05)

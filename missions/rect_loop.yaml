@@ -21,6 +21,12 @@ controller:
 
 geofence: {x_m: [-1.0, 4.5], y_m: [-1.0, 3.0], max_height_m: 2.5}
 
+world:
+  boxes:
+    # A crate inside the loop and a step beside its first side: the map is not one plane.
+    - {min_m: [1.5, 0.7], max_m: [2.2, 1.3], height_m: 0.5}
+    - {min_m: [2.6, 0.45], max_m: [3.0, 0.75], height_m: 0.2}
+
 mission:
   takeoff_height_m: 0.8
   cruise_speed_m_s: 0.15

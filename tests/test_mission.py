@@ -236,19 +236,19 @@ def test_walls_times_openings_through_aliases_are_refused(tmp_path):
 
 
 @pytest.mark.parametrize("old, new, key_path, line, reason", [
-    ("{xy_m: [4.6, 0.0], height_m: 1.0}", "{xy_m: [60.0, 0.0], height_m: 1.0}", "mission.waypoints[3]", 49,
+    ("{xy_m: [4.6, 0.0], height_m: 1.0}", "{xy_m: [60.0, 0.0], height_m: 1.0}", "mission.waypoints[3]", 53,
      "outside the geofence"),
-    ("{xy_m: [4.6, 0.0], height_m: 1.0}", "{xy_m: [4.6, 0.0], height_m: 9.9}", "mission.waypoints[3]", 49,
+    ("{xy_m: [4.6, 0.0], height_m: 1.0}", "{xy_m: [4.6, 0.0], height_m: 9.9}", "mission.waypoints[3]", 53,
      "outside the geofence"),
-    ("{xy_m: [4.6, 0.0], height_m: 1.0}", "{xy_m: [3.0, 1.0], height_m: 1.0}", "mission.waypoints[3]", 49,
+    ("{xy_m: [4.6, 0.0], height_m: 1.0}", "{xy_m: [3.0, 1.0], height_m: 1.0}", "mission.waypoints[3]", 53,
      "inside wall 0"),
-    ("{xy_m: [3.8, 0.0], height_m: 1.0}", "{xy_m: [3.8, 1.2], height_m: 1.0}", "mission.waypoints[2]", 48,
+    ("{xy_m: [3.8, 0.0], height_m: 1.0}", "{xy_m: [3.8, 1.2], height_m: 1.0}", "mission.waypoints[2]", 52,
      "hits wall 0 (outside its openings"),
-    ("{xy_m: [3.8, 0.0], height_m: 1.0}", "{xy_m: [3.8, 0.35], height_m: 1.0}", "mission.waypoints[2]", 48,
+    ("{xy_m: [3.8, 0.0], height_m: 1.0}", "{xy_m: [3.8, 0.35], height_m: 1.0}", "mission.waypoints[2]", 52,
      "passes through opening 0 of wall 0 with less than the vehicle radius 0.3 m"),
     ("[1.7, 0.0], height_m: 1.0}  # the realign stop before the window: 1 m of room to the wall\n"
      "    - {xy_m: [3.8, 0.0], height_m: 1.0}",
-     "[1.7, 0.0], height_m: 2.7}\n    - {xy_m: [3.8, 0.0], height_m: 2.7}", "mission.waypoints[2]", 48,
+     "[1.7, 0.0], height_m: 2.7}\n    - {xy_m: [3.8, 0.0], height_m: 2.7}", "mission.waypoints[2]", 52,
      "the leg from waypoint 1 to waypoint 2 hits wall 0"),  # 0.2 m over the wall's top
 ])
 def test_unflyable_geometry_is_refused_at_the_waypoint(tmp_path, old, new, key_path, line, reason):
@@ -337,6 +337,7 @@ def test_a_leg_is_clear_exactly_when_every_point_on_it_is():
 
 MINIMAL_ITEMS = {"Waypoint": {"xy_m": [0.0, 0.0], "height_m": 1.0},
                  "Wall": {"start_m": [10.0, 0.0], "end_m": [10.0, 4.0]},
+                 "Box": {"min_m": [10.0, 0.0], "max_m": [11.0, 1.0]},
                  "Opening": {"center_along_m": 2.0, "center_height_m": 1.0},
                  "GroundRegion": {"kind": "checker", "x_min_m": 0.0, "y_min_m": 0.0, "x_max_m": 1.0, "y_max_m": 1.0},
                  "FaultSpec": {"kind": "occlusion"}, "EstimatorFault": {"kind": "pose_delay"}}
@@ -500,3 +501,27 @@ def test_mutated_missions_through_the_cli_are_one_line_and_exit_0_or_1(tmp_path)
 def test_a_hundred_thousand_mutated_missions(tmp_path):
     stats = _fuzz_load_mission(tmp_path, "mission-fuzz-long", 100_000)
     _fly_sample(stats, 30)
+
+
+def test_a_box_in_the_way_is_refused_and_a_landing_point_is_pushed_off_its_top(tmp_path):
+    """A box is solid from the ground to its height: a leg or a waypoint through it is refused at its line, a
+    leg over it with the vehicle's radius to spare is not, and a failsafe landing point over it moves off its
+    footprint to the nearest side."""
+    boxed = "    - {min_m: [1.33, -0.3], max_m: [1.37, 0.3], height_m: %s}\n"
+    wall_line = "    - {min_m: [0.3, 0.55], max_m: [0.8, 1.0], height_m: 0.4}\n"  # the shipped box 0
+    err = error_of(tmp_path, emav_with(wall_line, boxed % "0.9"))
+    assert err.key_path == "mission.waypoints[1]" and "hits box 0 (vehicle radius 0.3 m)" in err.reason, err
+    assert "the leg from waypoint 0 to waypoint 1" in err.reason
+    load_mission(write(tmp_path, emav_with(wall_line, boxed % "0.6")))  # 0.4 m under the 1 m legs: clear
+    err = error_of(tmp_path, emav_with(wall_line, boxed % "0.0"))
+    assert err.key_path == "world.boxes[0].height_m" and err.line == 44, err
+
+    from hal.world import Box, World
+
+    world = World(boxes=(Box((1.0, -0.5), (2.0, 0.5), 0.4),))
+    assert world.landing_xy(1.2, 0.1, 0.31) == pytest.approx((1.0 - 0.31, 0.1))  # nearest side: -x
+    assert world.landing_xy(1.6, 0.4, 0.31) == pytest.approx((1.6, 0.5 + 0.31))  # nearest side: +y
+    lx, ly = world.landing_xy(1.6, 0.4, 0.31)
+    assert all(world.collision(np.array([lx, ly, -h]), 0.3) is None for h in np.linspace(0.0, 1.0, 11))
+    assert world.collision(np.array([1.5, 0.0, -0.6]), 0.3) == 0  # 0.2 m over its top: the sphere touches it
+    assert world.obstacle_name(0) == "box 0"

@@ -438,7 +438,7 @@ def test_the_foxglove_topics_carry_the_pose_the_world_and_the_state_changes(emav
     assert R == pytest.approx(np.array(pose["R_IH"]).reshape(3, 3), abs=1e-9)
     (scene,) = by_topic["/scene/world"]
     ids = [e["id"] for e in scene["entities"]]
-    assert ids == ["wall_0", "wall_1", "wall_2", "wall_3", "geofence", "waypoints"]
+    assert ids == ["wall_0", "wall_1", "wall_2", "wall_3", "box_0", "box_1", "geofence", "waypoints"]
     (rim,) = scene["entities"][0]["lines"]
     centre = np.mean([[p["x"], p["y"], p["z"]] for p in rim["points"]], axis=0)
     assert rim["type"] == 1 and centre == pytest.approx([3.0, 0.0, -1.0], abs=1e-9)  # the window, 1 m up

@@ -522,3 +522,84 @@ def test_motion_blur_is_the_image_centres_motion_in_the_exposure():
     depth = 1.0 - cam.params.mount_offset_H_m[2]
     assert math.hypot(du, dv) == pytest.approx(cam.calibration.fx * exposure_s / depth, rel=0.02)
     assert abs(dv) > 10 * abs(du)
+
+
+def test_flying_into_a_box_crashes_and_flying_over_it_does_not():
+    from hal.world import Box
+
+    world = World(boxes=(Box((1.5, -0.5), (2.5, 0.5), 0.5),))
+    pitch = -0.15  # nose down: accelerate along +x towards the box
+    for height_m, crashes in ((0.5, True), (1.2, False)):
+        sim = SimBackend(SimParams(physics=IDEAL, wind=CALM, start_height_m=height_m), world=world, seed=1)
+        sim.arm()
+        fly(sim, AttitudeCommand(0.0, pitch, 0.0, sim.vehicle.hover_thrust_n / math.cos(pitch)), 2.5)
+        assert sim.crashed == crashes
+        assert any(e == "crash: hit box 0" for _, e in sim.truth.events) == crashes
+
+
+def test_a_box_and_a_wall_render_where_opencv_fisheye_projects_their_outlines(tmp_path):
+    """A box's top and sides and a wall with an opening, through the distorted 150 deg lens from a tilted, yawed
+    pose, each facet painted one gray: every pixel the render gives the top (or a side) lies within 1 px of where
+    cv2.fisheye.projectPoints puts the top's outline (the sides' union), the ground behind the box is hidden, and
+    the opening shows the ground behind the wall."""
+    import cv2
+
+    from hal.sim.camera import CameraRenderer, Exposure, scene_rays
+    from hal.sim.scene import Scene
+    from hal.world import Box, Opening, Wall
+
+    path = tmp_path / "dark.png"
+    cv2.imwrite(str(path), np.full((256, 256), 10, np.uint8))
+    box = Box((0.3, -0.35), (0.75, 0.05), 0.45)
+    wall = Wall((1.5, 1.2), (-1.5, 1.2), 2.0, openings=(Opening(1.5, 0.6, 0.5),))
+    world = World(ground=GroundSpec(texture=str(path), x_min_m=-3.0, y_min_m=-3.0, size_m=6.0), walls=(wall,),
+                  boxes=(box,))
+    camera = CameraParams(lens="fisheye", hfov_deg=150.0, fisheye_k=(0.03, -0.01, 0.002, 0.0), noise_std=0.0,
+                          illumination_amplitude=0.0, mount_error_rad=(0.0, 0.0, 0.0))
+    sim = SimBackend(SimParams(sensors="ideal", camera=camera, start_height_m=1.0), world=world)
+    scene = Scene(world)
+    grays = {0: 70, 1: 70, 2: 120, 3: 120, 4: 120, 5: 120, 6: 240}  # wall faces, the box's four sides, its top
+    for index, gray in grays.items():
+        texture = scene.texture(index)
+        texture.levels = [np.full_like(level, gray) for level in texture.levels]
+    euler, r_I = np.array([0.1, -0.12, 0.2]), np.array([0.05, 0.1, -1.3])
+    R_IC, p_C = sim.camera_pose(euler, r_I)
+    renderer = CameraRenderer(sim.params.camera, sim.camera.ground(), seed=0, scene=scene)
+    assert renderer.scene_rays is scene_rays(renderer.calibration)
+    image = renderer.render(R_IC.T.copy(), p_C, Exposure(1.0, 0.0, False, 0, 0))
+    cal, R_CI = renderer.calibration, R_IC.T
+    rvec, _ = cv2.Rodrigues(R_CI)
+
+    def outline(corners):
+        """The projected outline of a planar polygon (its edges sampled densely), as float pixel points."""
+        corners = np.asarray(corners, float)
+        pts = np.vstack([a + (b - a) * t for a, b in zip(corners, np.roll(corners, -1, axis=0))
+                         for t in np.linspace(0.0, 1.0, 200, endpoint=False)])
+        uv, _ = cv2.fisheye.projectPoints(pts.reshape(-1, 1, 3), rvec, -R_CI @ p_C, cal.K, np.array(cal.distortion))
+        return uv.reshape(-1, 2).astype(np.float32)
+
+    (xa, ya), (xb, yb), h = box.min_m, box.max_m, -box.height_m
+    top = outline([(xa, ya, h), (xb, ya, h), (xb, yb, h), (xa, yb, h)])
+    sides = [outline([(x0, y0, 0.0), (x1, y1, 0.0), (x1, y1, h), (x0, y0, h)])
+             for (x0, y0), (x1, y1) in [((xa, ya), (xb, ya)), ((xb, ya), (xb, yb)), ((xb, yb), (xa, yb)),
+                                         ((xa, yb), (xa, ya))]]
+
+    def distance_inside(poly, u, v):
+        return cv2.pointPolygonTest(poly.reshape(-1, 1, 2), (float(u), float(v)), True)
+
+    rows, cols = np.nonzero(image == 240)
+    assert len(rows) > 2000
+    assert min(distance_inside(top, u, v) for v, u in zip(rows, cols)) > -1.0
+    rows, cols = np.nonzero(image == 120)
+    assert len(rows) > 500
+    assert min(max(distance_inside(side, u, v) for side in sides) for v, u in zip(rows, cols)) > -1.0
+    # Every pixel more than a pixel inside the top's outline shows the top: the ground behind is hidden
+    vv, uu = np.mgrid[0:cal.height:3, 0:cal.width:3]
+    inner = [(v, u) for v, u in zip(vv.ravel(), uu.ravel()) if distance_inside(top, u, v) > 1.0]
+    assert inner and all(image[v, u] == 240 for v, u in inner)
+    # The opening's centre shows the dark ground behind the wall; the wall beside it is the wall
+    centre = outline([wall.center_of(0)] * 2)[0]
+    beside = outline([wall.center_of(0) + np.array([0.6, 0.0, 0.0])] * 2)[0]
+    assert all(5 < u < cal.width - 5 and 5 < v < cal.height - 5 for u, v in (centre, beside))
+    assert image[int(round(centre[1])), int(round(centre[0]))] == 10
+    assert image[int(round(beside[1])), int(round(beside[0]))] == 70

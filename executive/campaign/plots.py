@@ -52,13 +52,16 @@ def outcome_vs_magnitude(campaign: Campaign, rows: list[dict], estimator: str, p
 
 
 def crash_map(campaign: Campaign, bases: list[BaseMission], rows: list[dict], path: Path) -> Path:
-    """Top view of every base mission's walls and the truth x/y at each crash, by mission and estimator."""
+    """Top view of every base mission's walls, boxes and the truth x/y at each crash, by mission and estimator."""
     fig, ax = plt.subplots(figsize=(7, 6))
     markers = {e.name: m for e, m in zip(campaign.estimators, "ox^sv")}
     for i, base in enumerate(bases):
         colour = f"C{i}"
         for wall in base.mission.world.walls:
             ax.plot([wall.start_m[0], wall.end_m[0]], [wall.start_m[1], wall.end_m[1]], color=colour, lw=2, alpha=0.5)
+        for box in base.mission.world.boxes:
+            (x0, y0), (x1, y1) = box.min_m, box.max_m
+            ax.fill([x0, x1, x1, x0], [y0, y0, y1, y1], color=colour, alpha=0.3)
         path_xy = np.asarray(base.path_xy)
         ax.plot(path_xy[:, 0], path_xy[:, 1], ":", color=colour, lw=1, label=f"{base.mission.name} path")
         for estimator, marker in markers.items():

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from hal.simparams import SimParams
-from hal.world import World, leg_touches
+from hal.world import MAX_BOXES, World, leg_touches
 
 MAX_WALLS = 64
 MAX_WAYPOINTS = 500
@@ -51,6 +51,8 @@ def check_geometry(mission: Any) -> None:
         raise ValueError(f"mission.waypoints: at most {MAX_WAYPOINTS} waypoints, got {len(plan.waypoints)}")
     if len(world.walls) > MAX_WALLS:
         raise ValueError(f"world.walls: at most {MAX_WALLS} walls, got {len(world.walls)}")
+    if len(world.boxes) > MAX_BOXES:
+        raise ValueError(f"world.boxes: at most {MAX_BOXES} boxes, got {len(world.boxes)}")
     sim = sim_params(mission.backend.params) or SimParams()
     radius = vehicle_radius_m(mission)
     ground = np.array([sim.start_xy_m[0], sim.start_xy_m[1], 0.0])
@@ -80,7 +82,7 @@ def _check_point(fence: Any, world: World, key: str, name: str, r_I: np.ndarray,
                          f"y {list(fence.y_m)}, up to {fence.max_height_m:g} m) less the vehicle radius {radius:g} m")
     hit = world.collision(r_I, radius)
     if hit is not None:
-        raise ValueError(f"{key}: {name} ({x:g}, {y:g}) at {height:g} m is inside wall {hit} "
+        raise ValueError(f"{key}: {name} ({x:g}, {y:g}) at {height:g} m is inside {world.obstacle_name(hit)} "
                          f"(or within the vehicle radius {radius:g} m of it)")
 
 
@@ -94,3 +96,6 @@ def _check_leg(world: World, key: str, name: str, r0: np.ndarray, r1: np.ndarray
             raise ValueError(f"{key}: {name} passes through opening {opening} of wall {index} with less than the "
                              f"vehicle radius {radius:g} m to its rim")
         raise ValueError(f"{key}: {name} hits wall {index} (outside its openings, vehicle radius {radius:g} m)")
+    for index, box in enumerate(world.boxes):
+        if box.leg_touches(r0, r1, radius):
+            raise ValueError(f"{key}: {name} hits box {index} (vehicle radius {radius:g} m)")

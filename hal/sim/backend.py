@@ -106,7 +106,7 @@ class SimBackend(VehicleBackend):
         self.imu = ImuModel(params.imu, rng_imu)
         self.attitude = OnboardAttitude(params.imu, params.physics.tilt_trim_error_rad, rng_att)
         self.baro = Barometer(params.baro, rng_baro)
-        self.camera = SimCamera(params.camera, self.world.ground, params.faults, rng_cam, seed)
+        self.camera = SimCamera(params.camera, self.world, params.faults, rng_cam, seed)
         self._clock = SimClock(self)
         history = max(2, int(params.truth_history_s * params.physics_rate_hz))
         self.truth = SimTruth(self, history)
@@ -281,7 +281,7 @@ class SimBackend(VehicleBackend):
             return
         hit, passed = self.world.sweep(r_prev, s[0:3], phys.collision_radius_m)
         if hit is not None:
-            self._crash(t, f"crash: hit wall {hit}")
+            self._crash(t, f"crash: hit {self.world.obstacle_name(hit)}")
         for w_index, opening in passed:
             self.truth.events.append((t, f"passed opening {opening} of wall {w_index}"))
 

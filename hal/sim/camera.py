@@ -8,6 +8,7 @@ someone looks, over the ground with the mission's fault regions painted in.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, replace
 
@@ -18,11 +19,12 @@ from hal.frames import R_IH
 from hal.sim.faults import FaultSchedule
 from hal.sim.ground import GroundTexture, ground_texture
 from hal.sim.imaging import AutoExposure, SensorImage
-from hal.sim.lens import fisheye_raster
+from hal.sim.lens import MAX_THETA_RAD, fisheye_project, fisheye_raster, fisheye_rays
+from hal.sim.scene import Scene, SceneRays, draw_scene, pinhole_rays, scene_for
 from hal.sim.sensors import body_rates
 from hal.simparams import REGION_KINDS, CameraParams, FaultSpec
 from hal.types import CameraCalibration, CameraFrame
-from hal.world import GroundRegion, GroundSpec
+from hal.world import GroundRegion, GroundSpec, World
 
 
 @dataclass(frozen=True)
@@ -43,12 +45,14 @@ class CameraRenderer:
 
     NOISE_MARGIN = 64
 
-    def __init__(self, params: CameraParams, ground: GroundTexture, seed: int) -> None:
+    def __init__(self, params: CameraParams, ground: GroundTexture, seed: int, scene: Scene | None = None) -> None:
         self.params = params
         self.ground = ground
         self.calibration = params.calibration()
         self.K = self.calibration.K
         self.fisheye = fisheye_raster(self.calibration) if self.calibration.distortion_model == "equidistant" else None
+        self.scene = scene if scene else None
+        self.scene_rays = scene_rays(self.calibration) if self.scene is not None else None
         rng = np.random.default_rng([seed, 0xCA3])
         shape = (params.height + self.NOISE_MARGIN, params.width + self.NOISE_MARGIN)
         noise = rng.normal(0.0, params.noise_std, shape)
@@ -79,6 +83,8 @@ class CameraRenderer:
                 image = cv2.warpPerspective(self.ground.levels[level], H, (p.width, p.height),
                                             flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                                             borderValue=0)
+        if self.scene is not None and not exposure.blackout:
+            draw_scene(image, self.scene, self.scene_rays, R_CI, p_C_I)
         window = (slice(exposure.noise_dy, exposure.noise_dy + p.height),
                   slice(exposure.noise_dx, exposure.noise_dx + p.width))
         if self.sensor is not None:
@@ -104,12 +110,31 @@ class CameraRenderer:
         return self.fisheye.render(self.ground.levels, base, A)
 
 
+@functools.lru_cache(maxsize=4)
+def scene_rays(cal: CameraCalibration) -> SceneRays:
+    """Every pixel's ray of a calibration (the fisheye's unprojection, or the pinhole's K^-1), built once."""
+    if cal.distortion_model == "equidistant":
+        theta, xy = fisheye_rays(cal)
+        rays = np.column_stack((xy, np.ones(len(xy))))
+        rays[theta >= MAX_THETA_RAD] = np.nan
+        return SceneRays(rays, (cal.height, cal.width), cal.fx, functools.partial(fisheye_project, cal))
+    K = cal.K
+
+    def project(X_C: np.ndarray) -> np.ndarray:
+        z = np.maximum(X_C[:, 2:3], 1e-9)
+        return np.clip(X_C[:, :2] / z, -1e4, 1e4) * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
+
+    return SceneRays(pinhole_rays(K, cal.width, cal.height), (cal.height, cal.width), cal.fx, project)
+
+
 class SimCamera:
     """The simulator's downward camera: capture schedule state, exposure faults, lazily rendered frames."""
 
-    def __init__(self, params: CameraParams, ground: GroundSpec, faults: tuple[FaultSpec, ...],
+    def __init__(self, params: CameraParams, world: World, faults: tuple[FaultSpec, ...],
                  rng: np.random.Generator, seed: int) -> None:
         self.params = params
+        self.scene = scene_for(world) if params.sees_clutter else None  # walls and boxes, or the ground alone
+        ground = world.ground
         self.seed = seed
         self.calibration: CameraCalibration = params.calibration()
         self._R_HC = params.true_R_HC()
@@ -177,7 +202,7 @@ class SimCamera:
             if painted:
                 extra = [self._timed_regions[i] for i in painted]
                 ground = ground_texture(_with_fault_regions(self._ground_spec, extra))
-            renderer = self._renderers[painted] = CameraRenderer(self.params, ground, self.seed)
+            renderer = self._renderers[painted] = CameraRenderer(self.params, ground, self.seed, self.scene)
         R_IC, p_C = self.pose(np.array(pose[0:3]), np.array(pose[3:6]))
         return renderer.render(R_IC.T.copy(), p_C, exposure)
 

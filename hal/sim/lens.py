@@ -39,6 +39,18 @@ def fisheye_rays(cal: CameraCalibration) -> tuple[np.ndarray, np.ndarray]:
     return theta, np.column_stack((mx * scale, my * scale))
 
 
+def fisheye_project(cal: CameraCalibration, X_C: np.ndarray) -> np.ndarray:
+    """Pixels (N, 2) of camera-frame points (N, 3) through the equidistant lens, their angle off the axis clamped to
+    `MAX_THETA_RAD` (a point beyond it lands on the rim of what the lens sees)."""
+    rho = np.hypot(X_C[:, 0], X_C[:, 1])
+    theta = np.minimum(np.arctan2(rho, X_C[:, 2]), MAX_THETA_RAD)
+    k1, k2, k3, k4 = cal.distortion
+    t2 = theta * theta
+    theta_d = theta * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+    scale = np.where(rho > 1e-12, theta_d / np.maximum(rho, 1e-12), 0.0)
+    return np.column_stack((cal.cx + cal.fx * scale * X_C[:, 0], cal.cy + cal.fy * scale * X_C[:, 1]))
+
+
 class FisheyeRaster:
     """The fixed per-pixel geometry of a fisheye camera, grouped in rings of one mip octave each."""
 
