@@ -1,0 +1,1 @@
+"""Inertial-visual fusion (#16): an IMU-driven error-state EKF over a pose source."""
