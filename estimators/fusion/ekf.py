@@ -28,6 +28,7 @@ N_ERR = 18
 E_Z = np.array([0.0, 0.0, 1.0])
 CHI2_6DOF_999 = 22.46
 ITERATIONS = 3
+ORTHONORMALIZE_EVERY = 20  # IMU steps: each product of rotations leaves ~1e-16 of round-off, an SVD costs more
 
 
 @dataclass(frozen=True)
@@ -97,6 +98,9 @@ class FusionEkf:
         self.history: deque[Step] = deque()
         self.rejected = 0
         self.repropagated = 0  # IMU steps propagated again for late measurements
+        self._steps = 0
+        self._eye, self._eye3, self._diag = np.eye(N_ERR), np.eye(3), np.diag_indices(N_ERR)
+        self._q, self._q_dt = np.zeros(N_ERR), -1.0
 
     @property
     def initialized(self) -> bool:
@@ -135,32 +139,43 @@ class FusionEkf:
 
     def _propagate(self, x: FusionState, t_s: float, accel_H: np.ndarray, gyro_H: np.ndarray) -> None:
         dt = t_s - x.t_s
-        pr = self.params
         w = gyro_H - x.b_g
         f = accel_H - x.b_a
         R = x.R_IH
-        a = R @ f + self.g * E_Z
+        Rf = R @ f
+        a = Rf + self.g * E_Z
         x.p = x.p + x.v * dt + 0.5 * a * dt * dt
         x.v = x.v + a * dt
-        x.R_IH = orthonormalize(R @ so3_exp(w * dt))
-        F = np.eye(N_ERR)
-        F[P, V] = np.eye(3) * dt
-        F[V, TH] = -skew(R @ f) * dt
+        x.R_IH = R @ so3_exp(w * dt)
+        self._steps += 1
+        if self._steps % ORTHONORMALIZE_EVERY == 0:
+            x.R_IH = orthonormalize(x.R_IH)
+        F = self._eye.copy()
+        F[P, V] = self._eye3 * dt
+        F[V, TH] = -skew(Rf) * dt
         F[V, BA] = -R * dt
-        F[TH, BG] = -R * dt
-        F[P, TH] = 0.5 * F[V, TH] * dt
-        F[P, BA] = 0.5 * F[V, BA] * dt
+        F[TH, BG] = F[V, BA]
+        F[P, TH] = 0.5 * dt * F[V, TH]
+        F[P, BA] = 0.5 * dt * F[V, BA]
         x.P = F @ x.P @ F.T
-        q = np.zeros(N_ERR)
-        q[V] = pr.accel_noise ** 2 * dt
-        q[P] = q[V] * dt * dt / 3.0
-        q[TH] = pr.gyro_noise ** 2 * dt
-        q[BA] = pr.accel_bias_walk ** 2 * dt
-        q[BG] = pr.gyro_bias_walk ** 2 * dt
-        q[LA] = (pr.scale_walk * x.scale) ** 2 * dt
-        q[PHI] = pr.map_tilt_walk ** 2 * dt
-        x.P[np.diag_indices(N_ERR)] += q
+        x.P[self._diag] += self._process_noise(dt, x.scale)
         x.t_s = t_s
+
+    def _process_noise(self, dt: float, scale: float) -> np.ndarray:
+        """The diagonal of Q for a step of dt (cached: the steps are one IMU period but for late poses)."""
+        if dt != self._q_dt:
+            pr = self.params
+            q = np.zeros(N_ERR)
+            q[V] = pr.accel_noise ** 2 * dt
+            q[P] = q[V] * dt * dt / 3.0
+            q[TH] = pr.gyro_noise ** 2 * dt
+            q[BA] = pr.accel_bias_walk ** 2 * dt
+            q[BG] = pr.gyro_bias_walk ** 2 * dt
+            q[PHI] = pr.map_tilt_walk ** 2 * dt
+            self._q, self._q_dt = q, dt
+        q = self._q.copy()
+        q[LA] = (self.params.scale_walk * scale) ** 2 * dt
+        return q
 
     # -- measurement ---------------------------------------------------------------------------------------
     def update_pose(self, t_s: float, z_p: np.ndarray, z_R: np.ndarray) -> bool:
