@@ -239,22 +239,24 @@ def draw_scene(image: np.ndarray, scene: Scene, rays: SceneRays, R_CI: np.ndarra
         inside, s, a, b = _hits(proj, num, a0, b0, facet)
         with np.errstate(divide="ignore", invalid="ignore"):
             inside &= s * proj[:, 3] < -c[2]  # nearer than the ground along the ray (no ground: inf there)
+        behind = depth[idx]
         if drawn:
-            inside &= s < depth[idx]
-        if not inside.any():
+            inside &= s < behind
+        hits = np.flatnonzero(inside)
+        if not len(hits):
             continue
-        idx, s, a, b, cos_n = idx[inside], s[inside], a[inside], b[inside], proj[inside, 0]
-        depth[idx] = s
-        drawn.append(idx)
-        some = slice(None, None, max(1, len(idx) // 512))  # the footprint's median from a sample of the hits
+        # The arrays stay whole (masked writes below): compressing each by `inside` cost more than the work
+        some = hits[::max(1, len(hits) // 512)]  # the footprint's median from a sample of the hits
         norm = rays.norm[idx[some]]
-        footprint = s[some] * norm / (rays.fx * np.maximum(np.abs(cos_n[some]) / norm, 0.05))
+        footprint = s[some] * norm / (rays.fx * np.maximum(np.abs(proj[some, 0]) / norm, 0.05))
         texture = scene.texture(index)
         level = texture.level_for(float(np.median(footprint)))
         T = texture.texel(level).astype(np.float32)
         map_x = T[0, 0] * a + T[0, 1] * b + T[0, 2]
         map_y = T[1, 0] * a + T[1, 1] * b + T[1, 2]
-        flat[idx] = _sample(texture.levels[level], map_x, map_y)
+        flat[idx] = np.where(inside, _sample(texture.levels[level], map_x, map_y), flat[idx])
+        depth[idx] = np.where(inside, s, behind)
+        drawn.append(idx)
     for idx in drawn:
         depth[idx] = np.inf
 
