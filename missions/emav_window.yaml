@@ -40,8 +40,9 @@ world:
     - {start_m: [3.0, 2.0], end_m: [7.0, 2.0], height_m: 2.5}
     - {start_m: [7.0, -2.0], end_m: [7.0, 2.0], height_m: 2.5}
   boxes:
-    # Crates in the hall, beside the path: the camera sees them, so the map is not one plane.
-    - {min_m: [0.3, 0.55], max_m: [0.8, 1.0], height_m: 0.4}
+    # Crates in the hall, beside the path and over a metre from the takeoff pad (a blind takeoff drifts): the
+    # camera sees them, so the map is not one plane.
+    - {min_m: [0.9, 0.8], max_m: [1.4, 1.25], height_m: 0.4}
     - {min_m: [1.6, -1.4], max_m: [2.4, -0.7], height_m: 0.25}
 
 mission:

@@ -236,19 +236,19 @@ def test_walls_times_openings_through_aliases_are_refused(tmp_path):
 
 
 @pytest.mark.parametrize("old, new, key_path, line, reason", [
-    ("{xy_m: [4.6, 0.0], height_m: 1.0}", "{xy_m: [60.0, 0.0], height_m: 1.0}", "mission.waypoints[3]", 53,
+    ("{xy_m: [4.6, 0.0], height_m: 1.0}", "{xy_m: [60.0, 0.0], height_m: 1.0}", "mission.waypoints[3]", 54,
      "outside the geofence"),
-    ("{xy_m: [4.6, 0.0], height_m: 1.0}", "{xy_m: [4.6, 0.0], height_m: 9.9}", "mission.waypoints[3]", 53,
+    ("{xy_m: [4.6, 0.0], height_m: 1.0}", "{xy_m: [4.6, 0.0], height_m: 9.9}", "mission.waypoints[3]", 54,
      "outside the geofence"),
-    ("{xy_m: [4.6, 0.0], height_m: 1.0}", "{xy_m: [3.0, 1.0], height_m: 1.0}", "mission.waypoints[3]", 53,
+    ("{xy_m: [4.6, 0.0], height_m: 1.0}", "{xy_m: [3.0, 1.0], height_m: 1.0}", "mission.waypoints[3]", 54,
      "inside wall 0"),
-    ("{xy_m: [3.8, 0.0], height_m: 1.0}", "{xy_m: [3.8, 1.2], height_m: 1.0}", "mission.waypoints[2]", 52,
+    ("{xy_m: [3.8, 0.0], height_m: 1.0}", "{xy_m: [3.8, 1.2], height_m: 1.0}", "mission.waypoints[2]", 53,
      "hits wall 0 (outside its openings"),
-    ("{xy_m: [3.8, 0.0], height_m: 1.0}", "{xy_m: [3.8, 0.35], height_m: 1.0}", "mission.waypoints[2]", 52,
+    ("{xy_m: [3.8, 0.0], height_m: 1.0}", "{xy_m: [3.8, 0.35], height_m: 1.0}", "mission.waypoints[2]", 53,
      "passes through opening 0 of wall 0 with less than the vehicle radius 0.3 m"),
     ("[1.7, 0.0], height_m: 1.0}  # the realign stop before the window: 1 m of room to the wall\n"
      "    - {xy_m: [3.8, 0.0], height_m: 1.0}",
-     "[1.7, 0.0], height_m: 2.7}\n    - {xy_m: [3.8, 0.0], height_m: 2.7}", "mission.waypoints[2]", 52,
+     "[1.7, 0.0], height_m: 2.7}\n    - {xy_m: [3.8, 0.0], height_m: 2.7}", "mission.waypoints[2]", 53,
      "the leg from waypoint 1 to waypoint 2 hits wall 0"),  # 0.2 m over the wall's top
 ])
 def test_unflyable_geometry_is_refused_at_the_waypoint(tmp_path, old, new, key_path, line, reason):
@@ -508,13 +508,13 @@ def test_a_box_in_the_way_is_refused_and_a_landing_point_is_pushed_off_its_top(t
     leg over it with the vehicle's radius to spare is not, and a failsafe landing point over it moves off its
     footprint to the nearest side."""
     boxed = "    - {min_m: [1.33, -0.3], max_m: [1.37, 0.3], height_m: %s}\n"
-    wall_line = "    - {min_m: [0.3, 0.55], max_m: [0.8, 1.0], height_m: 0.4}\n"  # the shipped box 0
+    wall_line = "    - {min_m: [0.9, 0.8], max_m: [1.4, 1.25], height_m: 0.4}\n"  # the shipped box 0
     err = error_of(tmp_path, emav_with(wall_line, boxed % "0.9"))
     assert err.key_path == "mission.waypoints[1]" and "hits box 0 (vehicle radius 0.3 m)" in err.reason, err
     assert "the leg from waypoint 0 to waypoint 1" in err.reason
     load_mission(write(tmp_path, emav_with(wall_line, boxed % "0.6")))  # 0.4 m under the 1 m legs: clear
     err = error_of(tmp_path, emav_with(wall_line, boxed % "0.0"))
-    assert err.key_path == "world.boxes[0].height_m" and err.line == 44, err
+    assert err.key_path == "world.boxes[0].height_m" and err.line == 45, err
 
     from hal.world import Box, World
 
