@@ -189,6 +189,11 @@ class Box:
     def collides(self, r_I: np.ndarray, radius_m: float) -> bool:
         return self.clearance(r_I) < radius_m
 
+    def carries(self, r_I: np.ndarray) -> bool:
+        """The point is above the box's top, inside its footprint: the gear, not the sphere, meets the box there."""
+        x, y, height = float(r_I[0]), float(r_I[1]), -float(r_I[2])
+        return self.min_m[0] < x < self.max_m[0] and self.min_m[1] < y < self.max_m[1] and height >= self.height_m
+
     def leg_touches(self, r0_I: np.ndarray, r1_I: np.ndarray, radius_m: float, tolerance_m: float = 0.01) -> bool:
         """True when a sphere moving straight from r0 to r1 comes within tolerance_m of the box."""
         p0 = (float(r0_I[0]), float(r0_I[1]), -float(r0_I[2]))
@@ -217,6 +222,11 @@ class World:
             if box.collides(r_I, radius_m):
                 return len(self.walls) + index
         return None
+
+    def floor_m(self, x: float, y: float) -> float:
+        """Height of what the vehicle stands on at (x, y): the top of the box it is over, else the ground (0)."""
+        return max((b.height_m for b in self.boxes if b.min_m[0] < x < b.max_m[0] and b.min_m[1] < y < b.max_m[1]),
+                   default=0.0)
 
     def obstacle_name(self, index: int) -> str:
         """"wall i" or "box j" of a `collision` index."""
@@ -249,10 +259,10 @@ class World:
     def sweep(self, r0_I: list[float], r1_I: list[float], radius_m: float) -> tuple[int | None, list[tuple[int, int]]]:
         """A sphere moved from r0 to r1 (one simulation step): the wall it touches at r1, or None and the
         (wall, opening) pairs it passed through."""
-        if self.boxes:
+        if self.boxes:  # a side or an edge; over the top the gear meets it (the simulator's floor, `floor_m`)
             r = np.array(r1_I)
             for b_index, box in enumerate(self.boxes):
-                if box.collides(r, radius_m):
+                if box.collides(r, radius_m) and not box.carries(r):
                     return len(self.walls) + b_index, []
         if not self.walls:
             return None, []

@@ -524,6 +524,28 @@ def test_motion_blur_is_the_image_centres_motion_in_the_exposure():
     assert abs(dv) > 10 * abs(du)
 
 
+def test_a_slow_descent_onto_a_box_lands_on_its_top():
+    """A box's top is a floor: descending slowly onto a 0.4 m crate, the gear meets it (touchdown, not a crash)
+    and the vehicle rests on it; it lifts off from there. A fast one onto it is a ground impact there."""
+    from hal.world import Box
+
+    world = World(boxes=(Box((-0.5, -0.5), (0.5, 0.5), 0.4),))
+    for thrust_ratio, crashes in ((0.97, False), (0.0, True)):
+        sim = SimBackend(SimParams(physics=IDEAL, wind=CALM, start_height_m=1.2), world=world, seed=1)
+        sim.arm()
+        hover = sim.vehicle.hover_thrust_n
+        fly(sim, AttitudeCommand(0.0, 0.0, 0.0, hover * 0.9), 0.6)  # start down
+        fly(sim, AttitudeCommand(0.0, 0.0, 0.0, hover * thrust_ratio), 4.0)
+        assert sim.crashed == crashes
+        if crashes:
+            assert any(e.startswith("crash: ground impact") for _, e in sim.truth.events)
+            continue
+        assert sim.on_ground and any(e == "touchdown" for _, e in sim.truth.events)
+        assert -sim.body.state[2] == pytest.approx(0.4 + sim.params.physics.gear_height_m)
+        fly(sim, AttitudeCommand(0.0, 0.0, 0.0, hover * 1.2), 1.0)
+        assert not sim.on_ground and -sim.body.state[2] > 0.6
+
+
 def test_flying_into_a_box_crashes_and_flying_over_it_does_not():
     from hal.world import Box
 

@@ -248,7 +248,7 @@ class SimBackend(VehicleBackend):
                 body.step(cmd.roll_rad + trim[0], cmd.pitch_rad + trim[1], cmd.yaw_rate_rad_s, thrust, wind)
                 self._contact_and_collisions(r_prev, t_next)
             else:
-                body.rest_on_ground()
+                body.rest_on_ground(self.world.floor_m(body.state[0], body.state[1]))
         self.battery.step(thrust, self.dt_s)
         self.step_index += 1
         self._record_truth()
@@ -268,7 +268,7 @@ class SimBackend(VehicleBackend):
 
     def _contact_and_collisions(self, r_prev: list[float], t: float) -> None:
         s, phys = self.body.state, self.params.physics
-        if s[2] >= -phys.gear_height_m:
+        if s[2] >= -(floor := self.world.floor_m(s[0], s[1])) - phys.gear_height_m:  # the ground, or a box's top
             crash = ground_impact(s, phys)
             if crash:
                 self._crash(t, crash)
@@ -276,7 +276,7 @@ class SimBackend(VehicleBackend):
                 self.on_ground = True
                 # The ground stops the vehicle within one step: the accelerometer feels that impulse.
                 self._impact_dv_I = tuple(-v for v in s[3:6])
-                self.body.rest_on_ground()
+                self.body.rest_on_ground(floor)
                 self.truth.events.append((t, "touchdown"))
             return
         hit, passed = self.world.sweep(r_prev, s[0:3], phys.collision_radius_m)
@@ -288,7 +288,7 @@ class SimBackend(VehicleBackend):
     def _crash(self, t: float, reason: str) -> None:
         self.crashed = True
         self._armed = False
-        self.body.wreck()
+        self.body.wreck(self.world.floor_m(self.body.state[0], self.body.state[1]))
         self.truth.events.append((t, reason))
 
     def _record_truth(self) -> None:

@@ -129,17 +129,17 @@ class PointMassVehicle:
             s[3 + i] = vel + h6 * (k1 + 2.0 * (k2 + k3) + k4)
         s[6], s[7], s[8], s[9], s[10] = r_1, rd_1, p_1, pd_1, y_1
 
-    def wreck(self) -> None:
-        """A crash stops the vehicle where it is (attitude kept); it does not sink into the ground."""
+    def wreck(self, floor_m: float = 0.0) -> None:
+        """A crash stops the vehicle where it is (attitude kept); it does not sink into the floor."""
         s = self.state
         for i in (3, 4, 5, 7, 9):
             s[i] = 0.0
-        s[2] = max(s[2], -self.physics.gear_height_m)
+        s[2] = max(s[2], -floor_m - self.physics.gear_height_m)
 
-    def rest_on_ground(self) -> None:
-        """Sitting on the gear: level, at rest, at gear height (yaw kept)."""
+    def rest_on_ground(self, floor_m: float = 0.0) -> None:
+        """Sitting on the gear on a floor floor_m up (the ground, or a box's top): level, at rest (yaw kept)."""
         s = self.state
-        s[2] = -self.physics.gear_height_m
+        s[2] = -floor_m - self.physics.gear_height_m
         for i in (3, 4, 5, 6, 7, 8, 9):
             s[i] = 0.0
 
