@@ -189,10 +189,13 @@ class Box:
     def collides(self, r_I: np.ndarray, radius_m: float) -> bool:
         return self.clearance(r_I) < radius_m
 
+    def over(self, x: float, y: float) -> bool:
+        """(x, y) is strictly inside the box's footprint."""
+        return self.min_m[0] < x < self.max_m[0] and self.min_m[1] < y < self.max_m[1]
+
     def carries(self, r_I: np.ndarray) -> bool:
         """The point is above the box's top, inside its footprint: the gear, not the sphere, meets the box there."""
-        x, y, height = float(r_I[0]), float(r_I[1]), -float(r_I[2])
-        return self.min_m[0] < x < self.max_m[0] and self.min_m[1] < y < self.max_m[1] and height >= self.height_m
+        return self.over(float(r_I[0]), float(r_I[1])) and -float(r_I[2]) >= self.height_m
 
     def leg_touches(self, r0_I: np.ndarray, r1_I: np.ndarray, radius_m: float, tolerance_m: float = 0.01) -> bool:
         """True when a sphere moving straight from r0 to r1 comes within tolerance_m of the box."""
@@ -225,8 +228,9 @@ class World:
 
     def floor_m(self, x: float, y: float) -> float:
         """Height of what the vehicle stands on at (x, y): the top of the box it is over, else the ground (0)."""
-        return max((b.height_m for b in self.boxes if b.min_m[0] < x < b.max_m[0] and b.min_m[1] < y < b.max_m[1]),
-                   default=0.0)
+        if not self.boxes:  # every physics step asks: most worlds have none
+            return 0.0
+        return max((b.height_m for b in self.boxes if b.over(x, y)), default=0.0)
 
     def obstacle_name(self, index: int) -> str:
         """"wall i" or "box j" of a `collision` index."""

@@ -15,7 +15,6 @@ propagated again (store and re-propagate, as MSF does).
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -241,10 +240,6 @@ class FusionEkf:
         return H, np.concatenate((z_p - lam * R_VI @ x.p, so3_log(z_R @ (R_VI @ x.R_IH).T)))
 
     # -- what it says -------------------------------------------------------------------------------------
-    def map_tilt_rad(self) -> float:
-        """The angle of the map's rotation against I (its yaw included)."""
-        return float(np.linalg.norm(so3_log(self.state.R_VI))) if self.state else math.nan
-
     def error_of(self, p: np.ndarray, v: np.ndarray, R_IH: np.ndarray, b_a: np.ndarray, b_g: np.ndarray,
                  scale: float, R_VI: np.ndarray) -> np.ndarray:
         """The error state (18) that takes this filter's estimate to the given true state (for NEES)."""

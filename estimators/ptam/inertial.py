@@ -285,7 +285,6 @@ class Inertial:
         return RealignResult(True, correction.angle_rad, r_after - r_I)
 
 
-
 def velocity_at(velocities: deque[tuple[float, np.ndarray]], t_s: float) -> np.ndarray:
     """The EKF velocity recorded nearest t_s (zero with none)."""
     if not velocities:

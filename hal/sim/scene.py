@@ -18,12 +18,12 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from hal.sim.lens import ROW_PX
 from hal.world import GroundSpec, World
 
 BLOCK_PX = 4
 Z_FRONT_M = 1e-3  # a facet's outline is clipped to this far in front of the camera
 EDGE_SAMPLES = 16  # per edge of a facet's outline, projected to bound it (a fisheye bends its straight edges)
-ROW_PX = 1024
 WALL_TEXTURE_M_PX = 0.004
 BOX_TEXTURE_M_PX = 0.003
 WALL_SHADE = 0.75  # a vertical face takes less of the overhead light than the floor
@@ -44,10 +44,6 @@ class Facet:
     seed: int
     shade: float = 1.0
     holes: tuple[tuple[float, float, float], ...] = ()
-
-    @property
-    def normal_I(self) -> np.ndarray:
-        return np.cross(self.u_I, self.v_I)
 
 
 def facets(world: World) -> list[Facet]:
@@ -115,7 +111,6 @@ class FacetTexture:
         texture = GroundTexture(GroundSpec(texture=facet.texture, x_min_m=0.0, y_min_m=0.0, size_m=size,
                                            resolution_m_px=res, seed=facet.seed))
         self.levels = [np.clip(level * facet.shade, 0, 255).astype(np.uint8) for level in texture.levels]
-        self.resolution_m_px = res
         self._texture = texture
 
     def texel(self, level: int) -> np.ndarray:
